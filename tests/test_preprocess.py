@@ -1,0 +1,269 @@
+"""Preprocessing of tactile recordings and images."""
+
+import cv2
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vtl import preprocess as P
+
+
+def raw_recording(seed=0, steps=950, taxels=16):
+  """A raw uSkin-like recording: per-taxel offsets, a drifting stroke, noise."""
+  rng = np.random.default_rng(seed)
+  offsets = rng.uniform(20000, 40000, size=(1, taxels, 3))
+  t = np.arange(steps)[:, None, None]
+  stroke = (t >= 50) * 800 * np.sin(t / rng.uniform(5, 20)) * rng.uniform(
+      0.5, 1.5, size=(1, taxels, 3))
+  noise = rng.normal(0, 30, size=(steps, taxels, 3))
+  return np.clip(offsets + stroke + noise, 0, 65535).astype(np.uint16)
+
+
+def texture(seed=0, shape=(480, 640), blur=3.0, color=(200, 100, 50)):
+  """A coloured random relief: smooth noise shaded into RGB uint8."""
+  rng = np.random.default_rng(seed)
+  height = cv2.GaussianBlur(rng.normal(size=shape).astype(np.float32), (0, 0),
+                            blur)
+  height = (height - height.min()) / np.ptp(height)
+  rgb = np.stack([height * c + 30 for c in color], axis=-1)
+  return np.clip(rgb, 0, 255).astype(np.uint8)
+
+
+def stripes(shape=(480, 640), period=12):
+  cols = np.arange(shape[1])
+  row = 128 + 90 * np.sign(np.sin(2 * np.pi * cols / period))
+  grey = np.broadcast_to(row, shape)
+  return np.repeat(grey[..., None], 3, axis=-1).astype(np.uint8)
+
+
+def rotate_hue(rgb, shift):
+  hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+  hsv[..., 0] = (hsv[..., 0].astype(int) + shift) % 180
+  return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+
+
+# --- tactile -----------------------------------------------------------------
+
+
+def test_calibration_makes_the_first_50_steps_mean_zero():
+  raw = raw_recording()
+  calibrated = P.calibrate_tactile(raw)
+  assert calibrated.shape == raw.shape and calibrated.dtype == np.float32
+  np.testing.assert_allclose(calibrated[:50].mean(axis=0), 0, atol=1e-3)
+  # The stroke itself keeps its shape: calibration only shifts each channel.
+  shift = raw.astype(np.float64) - calibrated
+  np.testing.assert_allclose(shift, np.broadcast_to(shift[:1], shift.shape),
+                             atol=1e-2)
+
+
+def test_resampling_900_steps_takes_window_means():
+  sequence = np.random.default_rng(0).normal(size=(900, 16, 3)).astype(
+      np.float32)
+  resampled = P.resample_tactile(sequence)
+  assert resampled.shape == (90, 16, 3)
+  want = sequence.reshape(90, 10, 16, 3).mean(axis=1)
+  np.testing.assert_allclose(resampled, want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("steps", [900, 1000, 333, 90, 45])
+def test_resampling_other_lengths(steps):
+  t = np.arange(steps, dtype=np.float64)
+  ramp = np.broadcast_to((t / steps)[:, None, None], (steps, 16, 3))
+  resampled = P.resample_tactile(ramp)
+  assert resampled.shape == (90, 16, 3)
+  # A ramp resampled by window means (or interpolation) is the ramp sampled
+  # at the window centres; windows with fractional edges weigh the samples
+  # as steps, which is off by less than one sample's increment.
+  centres = (np.arange(90) + 0.5) * steps / 90 - 0.5
+  want = np.clip(centres, 0, steps - 1) / steps
+  exact = steps % 90 == 0 or steps < 90
+  np.testing.assert_allclose(resampled[:, 0, 0], want,
+                             atol=1e-5 if exact else 1 / steps)
+  constant = np.full((steps, 16, 3), 7.0)
+  np.testing.assert_allclose(P.resample_tactile(constant), 7.0, rtol=1e-6)
+
+
+def test_resampling_suppresses_aliasing():
+  # An 11-step oscillation is far above what 90 of 900 steps can carry; plain
+  # decimation (every 10th step) aliases it to a slow wave of full amplitude,
+  # 10-step means leave |sum of 10 phases| / 10 = 0.1 of it.
+  t = np.arange(900)
+  fast = np.broadcast_to(np.sin(2 * np.pi * t / 11)[:, None, None],
+                         (900, 16, 3))
+  assert np.abs(fast[::10]).max() > 0.9
+  assert np.abs(P.resample_tactile(fast)).max() < 0.11
+
+
+def test_prepare_tactile_drops_calibration_and_resamples():
+  prepared = P.prepare_tactile(raw_recording())
+  assert prepared.shape == (90, 16, 3) and prepared.dtype == np.float32
+  calibrated = P.calibrate_tactile(raw_recording())
+  np.testing.assert_allclose(prepared[0], calibrated[50:60].mean(axis=0),
+                             rtol=1e-4, atol=1e-3)
+
+
+def test_normalised_training_data_lies_in_minus_one_to_one():
+  training = np.stack([P.prepare_tactile(raw_recording(s)) for s in range(8)])
+  scale = P.fit_tactile_scale(training)
+  assert scale.center.shape == (3,) and scale.half_range.shape == (3,)
+  normalized = P.normalize_tactile(training, scale)
+  assert normalized.min() >= -1 - 1e-6 and normalized.max() <= 1 + 1e-6
+  # Each axis spans the whole range.
+  np.testing.assert_allclose(normalized.min(axis=(0, 1, 2)), -1, atol=1e-6)
+  np.testing.assert_allclose(normalized.max(axis=(0, 1, 2)), 1, atol=1e-6)
+  np.testing.assert_allclose(P.denormalize_tactile(normalized, scale),
+                             training, rtol=1e-5, atol=1e-2)
+
+
+def test_new_recordings_use_the_training_scale():
+  training = np.stack([P.prepare_tactile(raw_recording(s)) for s in range(4)])
+  scale = P.fit_tactile_scale(training)
+  stronger = P.prepare_tactile(raw_recording(9)) * 3
+  normalized = P.normalize_tactile(stronger, scale)
+  # Not refitted: a recording stronger than any training one leaves [-1, 1].
+  assert np.abs(normalized).max() > 1.5
+  # The same arithmetic runs on jax arrays (inside a jitted step).
+  on_jax = P.normalize_tactile(jnp.asarray(stronger), scale)
+  np.testing.assert_allclose(np.asarray(on_jax), normalized, rtol=1e-6)
+
+
+# --- images ------------------------------------------------------------------
+
+
+def test_edges_ignore_hue():
+  rgb = texture()
+  edges = P.edge_image(rgb)
+  for shift in (30, 60, 97):
+    rotated = rotate_hue(rgb, shift)
+    assert np.abs(rotated.astype(int) - rgb).mean() > 20  # colours changed
+    np.testing.assert_allclose(P.edge_image(rotated), edges, atol=0.02)
+
+
+def test_different_textures_give_different_edges():
+  fine, coarse = P.edge_image(texture(1, blur=1.5)), P.edge_image(texture(2, blur=6))
+  line = P.edge_image(stripes())
+  assert np.abs(fine - coarse).mean() > 0.2
+  assert np.abs(fine - line).mean() > 0.2
+  # Finer relief has more edge energy.
+  assert fine.mean() > coarse.mean() + 0.2
+
+
+def test_edges_ignore_global_lighting_strength():
+  rgb = texture(3)
+  dimmer = np.round(rgb * 0.6).astype(np.uint8)
+  np.testing.assert_allclose(P.edge_image(dimmer), P.edge_image(rgb),
+                             atol=0.03)
+
+
+@pytest.mark.parametrize("operator", P.EDGE_OPERATORS)
+def test_every_edge_operator_maps_to_minus_one_to_one(operator):
+  edges = P.edge_image(texture(4, blur=1.5), operator=operator)
+  assert edges.shape == (480, 640) and edges.dtype == np.float32
+  assert edges.min() >= -1 and edges.max() <= 1
+  assert edges.min() < -0.999 and edges.max() > 0  # flat regions, real edges
+  flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator=operator)
+  np.testing.assert_array_equal(flat, -1)
+
+
+def test_grey_and_float_images_match_rgb():
+  grey = texture(5)[..., 0]
+  rgb = np.repeat(grey[..., None], 3, axis=-1)
+  np.testing.assert_array_equal(P.edge_image(grey), P.edge_image(rgb))
+  np.testing.assert_allclose(P.edge_image(grey / 255.0), P.edge_image(grey),
+                             atol=1e-5)
+
+
+def test_crops_are_deterministic_per_seed_and_differ_across_seeds():
+  rgb = texture(6)
+  a, b = P.edge_crops(rgb, seed=(0, 3, 1)), P.edge_crops(rgb, seed=(0, 3, 1))
+  assert a.shape == (8, 200, 200) and a.dtype == np.float32
+  np.testing.assert_array_equal(a, b)
+  c = P.edge_crops(rgb, seed=(0, 3, 2))
+  assert np.abs(a - c).mean() > 0.05
+  np.testing.assert_array_equal(P.crop_params((480, 640), 7),
+                                P.crop_params((480, 640), 7))
+  assert not np.allclose(P.crop_params((480, 640), 7),
+                         P.crop_params((480, 640), 8))
+
+
+def test_crops_are_spread_out_and_rotated():
+  params = P.crop_params((480, 640), seed=11)
+  rows, cols, angles = params.T
+  reach = 199 / 2 * np.sqrt(2)  # a 200 crop at 45 degrees
+  assert rows.min() >= reach and rows.max() <= 479 - reach
+  assert cols.min() >= reach and cols.max() <= 639 - reach
+  # Centres cover the valid region: both halves, left and right.
+  assert (cols < 320).sum() >= 2 and (cols > 320).sum() >= 2
+  distances = np.hypot(rows[:, None] - rows, cols[:, None] - cols)
+  assert distances[np.triu_indices(8, 1)].min() > 10
+  # Angles are stratified: one per 45-degree bin of [-180, 180].
+  bins = np.floor((angles + 180) / 45)
+  assert sorted(bins) == list(range(8))
+
+
+def test_extract_crops_geometry():
+  image = np.random.default_rng(0).normal(size=(300, 400)).astype(np.float32)
+  params = np.array([[150.0, 200.0, 0.0], [150.0, 200.0, 90.0]])
+  straight, quarter = P.extract_crops(image, params, crop_size=11)
+  np.testing.assert_allclose(straight, image[145:156, 195:206], atol=1e-5)
+  # A quarter turn is the same pixels rotated.
+  assert any(np.allclose(quarter, np.rot90(straight, k), atol=1e-4)
+             for k in (1, 3))
+
+
+def test_unrotated_crops_need_less_room():
+  params = P.crop_params((210, 210), seed=0, max_rotation=0)
+  assert np.all(params[:, 2] == 0)
+  with pytest.raises(ValueError, match="needs 283x283"):
+    P.crop_params((210, 210), seed=0)
+
+
+# --- bad input ----------------------------------------------------------------
+
+GOOD_RAW = raw_recording()
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda: P.calibrate_tactile(GOOD_RAW[:, :15]),
+     r"must have shape \(time, 16, 3\), got \(950, 15, 3\)"),
+    (lambda: P.calibrate_tactile(GOOD_RAW[..., :2]), r"got \(950, 16, 2\)"),
+    (lambda: P.calibrate_tactile(GOOD_RAW[0]), r"must have shape \(time, 16, 3\)"),
+    (lambda: P.calibrate_tactile(GOOD_RAW[:40]),
+     "40 time steps; need more than the 50 calibration steps"),
+    (lambda: P.calibrate_tactile(GOOD_RAW.astype(np.float32) - 40000),
+     r"counts in \[0, 65535\]"),
+    (lambda: P.calibrate_tactile(np.where(np.arange(950)[:, None, None] == 7,
+                                          np.nan, GOOD_RAW)),
+     r"48 NaN or infinite value\(s\), the first at index \(7, 0, 0\)"),
+    (lambda: P.calibrate_tactile(GOOD_RAW.astype(str)), "integers or floats"),
+    (lambda: P.resample_tactile(np.full((100, 16, 3), np.inf)), "NaN or infinite"),
+    (lambda: P.resample_tactile(np.zeros((100, 16))), r"\(time, taxels, 3\)"),
+    (lambda: P.fit_tactile_scale(np.zeros((4, 90, 16, 3))),
+     "axis x, y, z is constant over all training sequences"),
+    (lambda: P.fit_tactile_scale(np.zeros((90, 16, 3))),
+     r"\(sequences, time, taxels, 3\)"),
+    (lambda: P.normalize_tactile(np.zeros((90, 16, 3)), (0, 1)),
+     "must be a TactileScale"),
+    (lambda: P.normalize_tactile(np.zeros((90, 16, 2)),
+                                 P.TactileScale(np.zeros(3), np.ones(3))),
+     "must end in the 3 axes"),
+    (lambda: P.edge_image(np.zeros((480, 640, 4), np.uint8)), "drop the alpha"),
+    (lambda: P.edge_image(np.zeros((480,), np.uint8)), r"\(H, W, 3\) RGB"),
+    (lambda: P.edge_image(np.full((48, 64, 3), 2.0)), r"float image must lie in \[0, 1\]"),
+    (lambda: P.edge_image(np.full((48, 64, 3), np.nan)), "NaN or infinite"),
+    (lambda: P.edge_image(np.zeros((48, 64, 3), np.int32)), "uint8, uint16 or float"),
+    (lambda: P.edge_image(np.zeros((48, 64), np.uint8), operator="sobol"),
+     "unknown edge operator 'sobol'"),
+    (lambda: P.edge_image(np.zeros((48, 64), np.uint8), operator="canny",
+                          canny_thresholds=(100, 50)), "low <= high"),
+    (lambda: P.edge_crops(np.zeros((150, 150, 3), np.uint8), seed=0),
+     "image is 150x150 pixels, smaller than a 200x200 crop"),
+    (lambda: P.crop_params((480, 640), seed=0, max_rotation=270),
+     r"max_rotation must be in \[0, 180\]"),
+    (lambda: P.extract_crops(np.zeros((100, 100)), [[50, 50, 0]], crop_size=200),
+     "does not fit inside the 100x100 image"),
+    (lambda: P.extract_crops(np.zeros((100, 100)), [[50, 50]]), r"must be \(n, 3\)"),
+])
+def test_bad_input_raises_a_useful_value_error(call, message):
+  with pytest.raises(ValueError, match=message):
+    call()

@@ -1,0 +1,493 @@
+"""Pure preprocessing: raw uSkin recordings and camera images to network data.
+
+Arrays in, arrays out (numpy and OpenCV); no I/O, no global state, and every
+random choice takes an explicit seed. Each function checks its input and raises
+`ValueError` saying what was wrong.
+
+Tactile targets (paper Sec. IV-B), per recording::
+
+    raw (T, 16, 3) uSkin counts in [0, 65535], 100 Hz
+      calibrate_tactile     the first 50 steps (sensor pressed, not moving) are
+                            the baseline: their mean is subtracted per taxel/axis
+      drop those 50 steps, resample_tactile to 90 steps (window means)
+                            -> prepare_tactile returns this, (90, 16, 3) counts
+      normalize_tactile     with a TactileScale fitted by fit_tactile_scale on
+                            the *training* sequences -> [-1, 1] on training data
+
+The paper normalises before downsampling; both steps are affine along time, so
+the order does not change the result, and fitting the scale on the resampled
+sequences makes the training data span exactly [-1, 1].
+
+Image inputs::
+
+    image (H, W, 3) RGB, or (H, W) grey
+      edge_image            brightness (HSV value, so colour and hue do not
+                            matter) -> edge magnitude -> (H, W) in [-1, 1]
+      crop_params(seed)     spread-out centres and rotations, 8 per trial
+      extract_crops         -> (8, 200, 200) rotated crops of the edge map
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+RAW_COUNT_MAX = 65535  # uSkin counts are 16-bit
+NUM_TAXELS = 16
+NUM_AXES = 3
+AXIS_NAMES = ("x", "y", "z")
+CALIBRATION_STEPS = 50
+SEQUENCE_LENGTH = 90
+CROP_SIZE = 200
+NUM_CROPS = 8
+EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny")
+# Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
+# brightness per pixel for the gradients, per pixel squared for the Laplacian,
+# whose magnitudes run lower on the same texture.
+DEFAULT_EDGE_SCALE = {"sobel": 0.25, "scharr": 0.25, "laplacian": 0.15}
+
+# Below this mean brightness (of 1.0) an image counts as dark, and edges are
+# measured against this floor instead of its mean, so noise is not blown up.
+_MIN_MEAN_BRIGHTNESS = 0.05
+
+
+# ----------------------------------------------------------------------------
+# Input checks shared by the functions below.
+
+
+def _numeric_array(x, name: str) -> np.ndarray:
+  try:
+    array = np.asarray(x)
+  except Exception as e:  # e.g. ragged lists
+    raise ValueError(f"{name} must be a numeric array: {e}") from None
+  if not (np.issubdtype(array.dtype, np.integer)
+          or np.issubdtype(array.dtype, np.floating)):
+    raise ValueError(f"{name} must hold integers or floats, got dtype "
+                     f"{array.dtype}")
+  return array
+
+
+def _check_finite(array: np.ndarray, name: str) -> None:
+  if np.issubdtype(array.dtype, np.floating) and not np.all(np.isfinite(array)):
+    bad = np.argwhere(~np.isfinite(array))
+    raise ValueError(f"{name} contains {len(bad)} NaN or infinite value(s), "
+                     f"the first at index {tuple(int(i) for i in bad[0])}")
+
+
+def _check_sequence(x, name: str, num_taxels: int | None,
+                    batched: bool = False) -> np.ndarray:
+  """Checks a (time, taxels, 3) array, or (sequences, time, taxels, 3) if batched."""
+  array = _numeric_array(x, name)
+  axes = ["sequences"] * batched + ["time", "taxels" if num_taxels is None
+                                    else str(num_taxels), str(NUM_AXES)]
+  if (array.ndim != len(axes) or array.shape[-1] != NUM_AXES
+      or (num_taxels is not None and array.shape[-2] != num_taxels)):
+    raise ValueError(f"{name} must have shape ({', '.join(axes)}), got "
+                     f"{array.shape}")
+  _check_finite(array, name)
+  return array
+
+
+# ----------------------------------------------------------------------------
+# Tactile.
+
+
+def calibrate_tactile(raw, calibration_steps: int = CALIBRATION_STEPS,
+                      num_taxels: int | None = NUM_TAXELS) -> np.ndarray:
+  """Removes each taxel's and axis's baseline, the mean of the first steps.
+
+  Args:
+    raw: (T, taxels, 3) raw uSkin counts in [0, 65535] (any integer or float
+      dtype), sampled at 100 Hz; the first `calibration_steps` are recorded
+      while the sensor presses the surface without moving.
+    calibration_steps: number of baseline steps (paper: 50).
+    num_taxels: expected taxel count (None accepts any).
+
+  Returns:
+    (T, taxels, 3) float32 counts relative to the baseline: the first
+    `calibration_steps` steps have mean zero.
+  """
+  array = _check_sequence(raw, "raw tactile recording", num_taxels)
+  if calibration_steps < 1:
+    raise ValueError(f"calibration_steps must be >= 1, got {calibration_steps}")
+  if array.shape[0] <= calibration_steps:
+    raise ValueError(f"raw tactile recording has {array.shape[0]} time steps; "
+                     f"need more than the {calibration_steps} calibration steps")
+  low, high = array.min(), array.max()
+  if low < 0 or high > RAW_COUNT_MAX:
+    raise ValueError(f"raw tactile recording must hold uSkin counts in [0, "
+                     f"{RAW_COUNT_MAX}], got values in [{low}, {high}]; "
+                     "pass the recording before any preprocessing")
+  array = array.astype(np.float64)
+  baseline = array[:calibration_steps].mean(axis=0)
+  return (array - baseline).astype(np.float32)
+
+
+def resample_tactile(sequence, length: int = SEQUENCE_LENGTH) -> np.ndarray:
+  """Resamples a sequence along time to `length` steps, without aliasing.
+
+  Downsampling averages each output step's window of the input (fractional
+  windows are weighted), e.g. 900 -> 90 takes means of 10 steps. Upsampling
+  interpolates linearly.
+
+  Args:
+    sequence: (T, taxels, 3) float values.
+    length: output time steps.
+
+  Returns:
+    (length, taxels, 3) float32.
+  """
+  array = _check_sequence(sequence, "tactile sequence", None)
+  if length < 1:
+    raise ValueError(f"length must be >= 1, got {length}")
+  steps = array.shape[0]
+  if steps < 1:
+    raise ValueError("tactile sequence has no time steps")
+  x = array.astype(np.float64)
+  if steps >= length:
+    cumulative = np.concatenate([np.zeros((1, *x.shape[1:])),
+                                 np.cumsum(x, axis=0)])
+    edges = np.arange(length + 1) * (steps / length)
+    whole = np.minimum(np.floor(edges).astype(int), steps - 1)
+    frac = (edges - whole)[:, None, None]
+    # Integral of the step function x from 0 to each window edge.
+    integral = cumulative[whole] + frac * x[whole]
+    out = np.diff(integral, axis=0) / (steps / length)
+  else:
+    centres = (np.arange(length) + 0.5) * (steps / length) - 0.5
+    centres = np.clip(centres, 0, steps - 1)
+    lo = np.floor(centres).astype(int)
+    hi = np.minimum(lo + 1, steps - 1)
+    frac = (centres - lo)[:, None, None]
+    out = (1 - frac) * x[lo] + frac * x[hi]
+  return out.astype(np.float32)
+
+
+def prepare_tactile(raw, calibration_steps: int = CALIBRATION_STEPS,
+                    length: int = SEQUENCE_LENGTH,
+                    num_taxels: int | None = NUM_TAXELS) -> np.ndarray:
+  """Raw recording -> calibrated stroke resampled to `length` steps (not normalised).
+
+  Args:
+    raw: (T, taxels, 3) raw uSkin counts, see `calibrate_tactile`.
+    calibration_steps: baseline steps, dropped after calibration.
+    length: output time steps (paper: 90, from 900).
+    num_taxels: expected taxel count (None accepts any).
+
+  Returns:
+    (length, taxels, 3) float32 counts relative to the baseline.
+  """
+  calibrated = calibrate_tactile(raw, calibration_steps, num_taxels)
+  return resample_tactile(calibrated[calibration_steps:], length)
+
+
+class TactileScale(NamedTuple):
+  """Per-axis affine map of calibrated counts onto [-1, 1].
+
+  ``normalized = (counts - center) / half_range``. A NamedTuple of arrays, so
+  it is a pytree: an ensemble can hold one per member and apply it under jit.
+
+  Attributes:
+    center: (3,) float32, counts mapped to 0, per axis x, y, z.
+    half_range: (3,) float32, counts mapped to +-1 around `center`.
+  """
+  center: np.ndarray
+  half_range: np.ndarray
+
+
+def fit_tactile_scale(sequences) -> TactileScale:
+  """Fits the per-axis scale that maps training sequences onto [-1, 1].
+
+  Fit it on the known materials' training trials only; validation, test,
+  unknown materials and new recordings then reuse it.
+
+  Args:
+    sequences: (M, T, taxels, 3) prepared training sequences (`prepare_tactile`).
+
+  Returns:
+    The TactileScale whose min and max per axis go to -1 and 1.
+  """
+  array = _check_sequence(sequences, "training tactile sequences", None,
+                          batched=True)
+  if array.shape[0] == 0 or array.shape[1] == 0:
+    raise ValueError("training tactile sequences are empty; fit the scale on "
+                     "at least one training sequence")
+  low = array.min(axis=(0, 1, 2)).astype(np.float64)
+  high = array.max(axis=(0, 1, 2)).astype(np.float64)
+  half_range = (high - low) / 2
+  flat = [AXIS_NAMES[i] for i in np.flatnonzero(half_range <= 1e-6)]
+  if flat:
+    raise ValueError(f"axis {', '.join(flat)} is constant over all training "
+                     "sequences, so it cannot be scaled to [-1, 1]; check the "
+                     "recordings (a disconnected sensor reads constant)")
+  return TactileScale(center=((high + low) / 2).astype(np.float32),
+                      half_range=half_range.astype(np.float32))
+
+
+def _check_scale(scale: TactileScale) -> None:
+  if not isinstance(scale, TactileScale):
+    raise ValueError("scale must be a TactileScale (see fit_tactile_scale), "
+                     f"got {type(scale).__name__}")
+  for name, value in zip(scale._fields, scale):
+    if np.shape(value) != (NUM_AXES,):
+      raise ValueError(f"scale.{name} must have shape ({NUM_AXES},), got "
+                       f"{np.shape(value)}")
+
+
+def normalize_tactile(sequence, scale: TactileScale):
+  """Calibrated counts (..., taxels, 3) -> normalised values (1 at the training max).
+
+  Plain arithmetic, so it also runs on jax arrays inside a jitted step; numpy
+  inputs are checked for NaN. Values beyond the training range stay beyond
+  [-1, 1] rather than being clipped.
+  """
+  _check_scale(scale)
+  if isinstance(sequence, np.ndarray):
+    _check_finite(sequence, "tactile sequence")
+  if np.shape(sequence)[-1:] != (NUM_AXES,):
+    raise ValueError(f"tactile sequence must end in the {NUM_AXES} axes, got "
+                     f"shape {np.shape(sequence)}")
+  return (sequence - scale.center) / scale.half_range
+
+
+def denormalize_tactile(sequence, scale: TactileScale):
+  """Inverse of `normalize_tactile`: normalised values -> calibrated counts."""
+  _check_scale(scale)
+  if np.shape(sequence)[-1:] != (NUM_AXES,):
+    raise ValueError(f"tactile sequence must end in the {NUM_AXES} axes, got "
+                     f"shape {np.shape(sequence)}")
+  return sequence * scale.half_range + scale.center
+
+
+# ----------------------------------------------------------------------------
+# Images.
+
+
+def brightness(image) -> np.ndarray:
+  """Per-pixel brightness in [0, 1]: the HSV value, max(R, G, B).
+
+  A hue rotation leaves the HSV value unchanged, so everything computed from
+  it ignores colour; on a grey image it is the grey level.
+
+  Args:
+    image: (H, W, 3) RGB or (H, W) / (H, W, 1) grey; uint8, uint16, or float
+      in [0, 1].
+
+  Returns:
+    (H, W) float32 in [0, 1].
+  """
+  array = _numeric_array(image, "image")
+  if array.ndim == 3 and array.shape[-1] in (1, 3):
+    pass
+  elif array.ndim == 3 and array.shape[-1] == 4:
+    raise ValueError("image has 4 channels; pass RGB (drop the alpha channel)")
+  elif array.ndim != 2:
+    raise ValueError("image must be (H, W, 3) RGB or (H, W) grey, got shape "
+                     f"{array.shape}")
+  if min(array.shape[:2]) < 3:
+    raise ValueError(f"image is {array.shape[0]}x{array.shape[1]} pixels; "
+                     "edges need at least 3x3")
+  if array.dtype == np.uint8:
+    scale = 255.0
+  elif array.dtype == np.uint16:
+    scale = 65535.0
+  elif np.issubdtype(array.dtype, np.floating):
+    _check_finite(array, "image")
+    if array.min() < 0 or array.max() > 1:
+      raise ValueError("a float image must lie in [0, 1], got values in "
+                       f"[{array.min():.3g}, {array.max():.3g}]")
+    scale = 1.0
+  else:
+    raise ValueError(f"image must be uint8, uint16 or float in [0, 1], got "
+                     f"dtype {array.dtype}")
+  value = array.max(axis=-1) if array.ndim == 3 else array
+  return (value.astype(np.float32) / np.float32(scale))
+
+
+def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
+               scale: float | None = None,
+               canny_thresholds: Sequence[float] = (40.0, 120.0)) -> np.ndarray:
+  """Edge map of an image, in [-1, 1]: -1 where flat, up to +1 on strong edges.
+
+  Brightness (`brightness`) is first divided by its image mean, so a global
+  change of lighting strength or of the material's albedo does not change the
+  edges; then it is blurred to suppress camera noise and differentiated.
+
+  The default operator, ``sobel`` (gradient magnitude), keeps the *strength*
+  of each edge, so the depth of a relief's shading, which is what carries the
+  degree of roughness, survives; its magnitude is rotation invariant, which the
+  rotated crops need. ``canny`` returns binary edges that drop that strength,
+  ``laplacian`` (absolute second derivative) amplifies noise, and ``scharr``
+  is a more rotation-accurate gradient at slightly higher noise.
+
+  Args:
+    image: RGB or grey image, see `brightness`.
+    operator: one of `EDGE_OPERATORS`.
+    blur_sigma: Gaussian blur before differentiation, in pixels (0 for none).
+    scale: for sobel, scharr and laplacian, the edge magnitude mapped to +1
+      (larger magnitudes saturate), in relative brightness per pixel: 0.25
+      means a step of a quarter of the mean brightness across one pixel.
+      None takes the operator's `DEFAULT_EDGE_SCALE`.
+    canny_thresholds: (low, high) hysteresis thresholds of OpenCV's Canny on
+      the 8-bit image whose mean brightness is 128.
+
+  Returns:
+    (H, W) float32 in [-1, 1].
+  """
+  if operator not in EDGE_OPERATORS:
+    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
+                     f"{list(EDGE_OPERATORS)}")
+  if not blur_sigma >= 0:
+    raise ValueError(f"blur_sigma must be >= 0 pixels, got {blur_sigma}")
+  if scale is None:
+    scale = DEFAULT_EDGE_SCALE.get(operator, 1.0)
+  if not scale > 0:
+    raise ValueError(f"edge scale must be > 0, got {scale}")
+  value = brightness(image)
+  relative = value / max(float(value.mean()), _MIN_MEAN_BRIGHTNESS)
+  if blur_sigma > 0:
+    relative = cv2.GaussianBlur(relative, (0, 0), blur_sigma)
+
+  if operator == "canny":
+    low, high = (float(t) for t in canny_thresholds)
+    if not 0 <= low <= high:
+      raise ValueError("canny_thresholds must be (low, high) with "
+                       f"0 <= low <= high, got {tuple(canny_thresholds)}")
+    eight_bit = np.clip(relative * 128.0, 0, 255).astype(np.uint8)
+    edges = cv2.Canny(eight_bit, low, high, L2gradient=True)
+    return np.where(edges > 0, 1.0, -1.0).astype(np.float32)
+
+  if operator == "laplacian":
+    magnitude = np.abs(cv2.Laplacian(relative, cv2.CV_32F, ksize=1))
+  elif operator == "scharr":  # kernel weights sum to 32 per unit gradient
+    magnitude = np.hypot(cv2.Scharr(relative, cv2.CV_32F, 1, 0),
+                         cv2.Scharr(relative, cv2.CV_32F, 0, 1)) / 32.0
+  else:  # sobel; kernel weights sum to 8 per unit gradient
+    magnitude = np.hypot(cv2.Sobel(relative, cv2.CV_32F, 1, 0, ksize=3),
+                         cv2.Sobel(relative, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+  return (2.0 * np.clip(magnitude / scale, 0.0, 1.0) - 1.0).astype(np.float32)
+
+
+def _crop_reach(crop_size: int, max_rotation: float) -> float:
+  """Distance from a crop's centre to its farthest pixel centre, per axis."""
+  theta = math.radians(min(max_rotation, 45.0))
+  return (crop_size - 1) / 2 * (math.cos(theta) + math.sin(theta))
+
+
+def crop_params(image_shape: Sequence[int], seed: int | Sequence[int],
+                num_crops: int = NUM_CROPS, crop_size: int = CROP_SIZE,
+                max_rotation: float = 180.0) -> np.ndarray:
+  """Spread-out centres and rotations for `num_crops` square crops.
+
+  The centres are stratified: the region where a rotated crop fits is split
+  into a grid of about `num_crops` cells of the image's aspect, and each crop
+  takes a random point of its own cell. Angles are stratified over
+  [-max_rotation, max_rotation] the same way. The same seed gives the same
+  crops.
+
+  Args:
+    image_shape: (H, W) of the image, in pixels.
+    seed: an int, or a sequence of ints (e.g. (dataset seed, material, trial)).
+    num_crops: crops per image (paper: 8 per trial, 64 per material).
+    crop_size: side of each crop, in pixels (paper: 200).
+    max_rotation: largest rotation, in degrees, in [0, 180].
+
+  Returns:
+    (num_crops, 3) float64: centre row, centre column (pixels), rotation
+    angle (degrees).
+  """
+  if len(image_shape) < 2 or min(image_shape[:2]) < 1:
+    raise ValueError(f"image_shape must start with (H, W), got {image_shape}")
+  if num_crops < 1 or crop_size < 1:
+    raise ValueError(f"num_crops and crop_size must be >= 1, got {num_crops} "
+                     f"and {crop_size}")
+  if not 0 <= max_rotation <= 180:
+    raise ValueError(f"max_rotation must be in [0, 180] degrees, got "
+                     f"{max_rotation}")
+  height, width = (int(s) for s in image_shape[:2])
+  reach = _crop_reach(crop_size, max_rotation)
+  span_rows, span_cols = height - 1 - 2 * reach, width - 1 - 2 * reach
+  if span_rows < 0 or span_cols < 0:
+    need = math.ceil(2 * reach + 1)
+    raise ValueError(
+        f"image is {height}x{width} pixels, smaller than a {crop_size}x"
+        f"{crop_size} crop rotated by up to {max_rotation:g} degrees, which "
+        f"needs {need}x{need}; use a larger image, a smaller crop or less "
+        "rotation")
+  rng = np.random.default_rng(seed)
+  rows = max(1, round(math.sqrt(num_crops * (span_rows + 1) / (span_cols + 1))))
+  rows = min(rows, num_crops)
+  cols = math.ceil(num_crops / rows)
+  cells = rng.choice(rows * cols, size=num_crops, replace=False)
+  cell_row, cell_col = np.divmod(cells, cols)
+  centre_row = reach + (cell_row + rng.uniform(size=num_crops)) / rows * span_rows
+  centre_col = reach + (cell_col + rng.uniform(size=num_crops)) / cols * span_cols
+  strata = rng.permutation(num_crops) + rng.uniform(size=num_crops)
+  angle = (strata / num_crops * 2 - 1) * max_rotation
+  return np.stack([centre_row, centre_col, angle], axis=1)
+
+
+def extract_crops(image, params, crop_size: int = CROP_SIZE) -> np.ndarray:
+  """Cuts rotated square crops out of a single-channel image (bilinear).
+
+  Args:
+    image: (H, W) float image, e.g. an `edge_image`.
+    params: (n, 3) centre row, centre column, angle in degrees (`crop_params`).
+    crop_size: side of each crop, in pixels.
+
+  Returns:
+    (n, crop_size, crop_size) float32.
+  """
+  array = _numeric_array(image, "image")
+  if array.ndim != 2:
+    raise ValueError(f"image must be (H, W) single-channel, got shape "
+                     f"{array.shape}")
+  _check_finite(array, "image")
+  params = _numeric_array(params, "crop params")
+  if params.ndim != 2 or params.shape[1] != 3:
+    raise ValueError("crop params must be (n, 3) rows of (centre row, centre "
+                     f"column, angle), got shape {params.shape}")
+  height, width = array.shape
+  source = array.astype(np.float32)
+  middle = (crop_size - 1) / 2
+  crops = np.empty((len(params), crop_size, crop_size), np.float32)
+  for i, (row, col, angle) in enumerate(params):
+    theta = math.radians(angle)
+    cos, sin = math.cos(theta), math.sin(theta)
+    reach = middle * (abs(cos) + abs(sin))
+    if (row - reach < -1e-6 or col - reach < -1e-6
+        or row + reach > height - 1 + 1e-6 or col + reach > width - 1 + 1e-6):
+      raise ValueError(f"crop {i} (centre {row:.1f}, {col:.1f}, angle "
+                       f"{angle:.1f}) does not fit inside the {height}x{width} "
+                       "image")
+    # Maps each output pixel (x, y) to its source pixel: rotate about the
+    # crop's centre, then move the centre to (col, row).
+    to_source = np.array([[cos, -sin, col - cos * middle + sin * middle],
+                          [sin, cos, row - sin * middle - cos * middle]])
+    crops[i] = cv2.warpAffine(source, to_source, (crop_size, crop_size),
+                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REFLECT101)
+  return crops
+
+
+def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
+               crop_size: int = CROP_SIZE, max_rotation: float = 180.0,
+               **edge_options) -> np.ndarray:
+  """An image's training inputs: `edge_image`, then seeded rotated crops.
+
+  Args:
+    image: RGB or grey image, see `brightness`.
+    seed: crop seed, see `crop_params`.
+    num_crops, crop_size, max_rotation: see `crop_params`.
+    **edge_options: passed to `edge_image` (operator, blur_sigma, ...).
+
+  Returns:
+    (num_crops, crop_size, crop_size) float32 edge crops in [-1, 1].
+  """
+  edges = edge_image(image, **edge_options)
+  params = crop_params(edges.shape, seed, num_crops, crop_size, max_rotation)
+  return extract_crops(edges, params, crop_size)
