@@ -1,0 +1,52 @@
+"""The paper's tactile proxies on inputs whose answers are known."""
+
+import numpy as np
+import pytest
+
+from vtl import properties
+
+
+def test_count_peaks_counts_cycles_and_ignores_noise_inside_the_band():
+  t = np.linspace(0, 1, 900, endpoint=False)
+  falling = -np.sin(2 * np.pi * 6 * t)  # each peak follows a trough
+  assert properties.count_peaks(falling, 0.5) == 6
+  # A peak counts once the signal was below -band: a rise from the start
+  # does not.
+  assert properties.count_peaks(-falling, 0.5) == 5
+  noise = np.random.default_rng(0).normal(0, 0.1, 900)
+  assert properties.count_peaks(noise, 0.5) == 0
+  assert properties.count_peaks(falling + noise, 0.5) == 6
+
+
+def test_paper_proxies_of_a_constructed_sequence():
+  t = np.arange(90)
+  sequence = np.zeros((90, 16, 3))
+  sequence[..., 2] = (-40 * np.sin(2 * np.pi * 5 * t / 90)[:, None]
+                      + 2.0 * t[:, None])  # 5 oscillations on a trend
+  sequence[..., 1] = 300 * np.exp(-((t - 5) / 3.0)**2)[:, None] + 100
+  noise = np.full((16, 3), 2.0)
+  roughness, hardness, friction, product = properties.paper_proxies(sequence,
+                                                                    noise)
+  assert roughness == 5  # the trend is removed before counting
+  assert hardness == pytest.approx(np.abs(sequence[..., 2]).max())
+  assert friction == pytest.approx(400, rel=1e-3)
+  assert product == pytest.approx(roughness * hardness)
+  # Oscillations within the noise band do not count.
+  assert properties.paper_proxies(sequence, np.full((16, 3), 30.0))[0] == 0
+
+
+def test_recording_proxies_use_the_calibration_noise():
+  rng = np.random.default_rng(1)
+  raw = 30000 + rng.normal(0, 5, (950, 16, 3))
+  t = np.arange(950)
+  raw[50:, :, 2] -= 500 * np.sin(2 * np.pi * 7 * (t[50:] - 50) / 900)[:, None]
+  values = properties.recording_proxies(raw.astype(np.uint16))
+  assert values[0] == 7
+  np.testing.assert_allclose(
+      properties.sequence_noise(raw.astype(np.uint16)), 5 / np.sqrt(10),
+      rtol=0.3)
+
+
+def test_bad_shapes_raise():
+  with pytest.raises(ValueError, match=r"sequence must be \(time, taxels, 3\)"):
+    properties.paper_proxies(np.zeros((90, 16)), np.zeros((16, 3)))
