@@ -1,45 +1,11 @@
 """Preprocessing of tactile recordings and images."""
 
-import cv2
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from vtl import preprocess as P
-
-
-def raw_recording(seed=0, steps=950, taxels=16):
-  """A raw uSkin-like recording: per-taxel offsets, a drifting stroke, noise."""
-  rng = np.random.default_rng(seed)
-  offsets = rng.uniform(20000, 40000, size=(1, taxels, 3))
-  t = np.arange(steps)[:, None, None]
-  stroke = (t >= 50) * 800 * np.sin(t / rng.uniform(5, 20)) * rng.uniform(
-      0.5, 1.5, size=(1, taxels, 3))
-  noise = rng.normal(0, 30, size=(steps, taxels, 3))
-  return np.clip(offsets + stroke + noise, 0, 65535).astype(np.uint16)
-
-
-def texture(seed=0, shape=(480, 640), blur=3.0, color=(200, 100, 50)):
-  """A coloured random relief: smooth noise shaded into RGB uint8."""
-  rng = np.random.default_rng(seed)
-  height = cv2.GaussianBlur(rng.normal(size=shape).astype(np.float32), (0, 0),
-                            blur)
-  height = (height - height.min()) / np.ptp(height)
-  rgb = np.stack([height * c + 30 for c in color], axis=-1)
-  return np.clip(rgb, 0, 255).astype(np.uint8)
-
-
-def stripes(shape=(480, 640), period=12):
-  cols = np.arange(shape[1])
-  row = 128 + 90 * np.sign(np.sin(2 * np.pi * cols / period))
-  grey = np.broadcast_to(row, shape)
-  return np.repeat(grey[..., None], 3, axis=-1).astype(np.uint8)
-
-
-def rotate_hue(rgb, shift):
-  hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-  hsv[..., 0] = (hsv[..., 0].astype(int) + shift) % 180
-  return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+from fakes import raw_recording, rotate_hue, stripes, texture
 
 
 # --- tactile -----------------------------------------------------------------

@@ -1,0 +1,26 @@
+"""Datasets built once per test session, in temporary folders."""
+
+import pytest
+
+from vtl import data as data_lib
+
+
+@pytest.fixture(scope="session")
+def small_data_dir(tmp_path_factory):
+  """A data_dir holding synthetic_vt/small (6 materials x 4 trials), built."""
+  directory = tmp_path_factory.mktemp("small")
+  data_lib.build({"name": "synthetic_vt/small", "data_dir": str(directory)})
+  return directory
+
+
+@pytest.fixture(scope="session")
+def small_build(small_data_dir):
+  return data_lib.build({"name": "synthetic_vt/small",
+                         "data_dir": str(small_data_dir)})
+
+
+@pytest.fixture(scope="session")
+def default_build(tmp_path_factory):
+  """synthetic_vt (25 materials x 10 trials), built; about 35 s."""
+  directory = tmp_path_factory.mktemp("default")
+  return data_lib.build({"name": "synthetic_vt", "data_dir": str(directory)})

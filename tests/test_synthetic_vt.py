@@ -1,0 +1,161 @@
+"""The simulated dataset: its format, determinism, and that its physics holds up."""
+
+import hashlib
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from vtl import data as data_lib
+from vtl import preprocess as P
+from vtl import properties
+from vtl.data import files
+from vtl.data import materials
+from vtl.data import simulation
+from fakes import rotate_hue
+
+
+def _examples(builder):
+  source = builder.as_data_source("recordings")
+  return [source[i] for i in range(len(source))]
+
+
+def test_small_build_has_the_documented_features(small_build):
+  examples = _examples(small_build)
+  assert len(examples) == 6 * 4
+  keys = {(int(e["material_id"]), int(e["trial"])) for e in examples}
+  assert keys == {(m, t) for m in range(1, 7) for t in range(4)}
+  for e in examples[:3]:
+    image = files.decode_image(e["image"], "test")
+    assert image.shape == (480, 640, 3) and image.dtype == np.uint8
+    assert e["tactile"].shape == (950, 16, 3)
+    assert e["tactile"].dtype == np.uint16
+    assert e["properties"].shape == (len(simulation.PROPERTY_NAMES),)
+    assert np.all(np.isfinite(e["properties"]))
+    name = e["material_name"]
+    name = name.decode() if isinstance(name, bytes) else name
+    assert name == materials.CATALOGUE[int(e["material_id"]) - 1].name
+  metadata = small_build.info.metadata
+  assert metadata["property_names"] == list(simulation.PROPERTY_NAMES)
+  assert set(metadata["property_units"]) == set(simulation.PROPERTY_NAMES)
+  assert [m["id"] for m in metadata["materials"]] == list(range(1, 7))
+  assert metadata["tactile_kind"] == "raw"
+
+
+def test_same_version_builds_identical_bytes(small_build, tmp_path):
+  again = data_lib.build({"name": "synthetic_vt/small",
+                          "data_dir": str(tmp_path)})
+
+  def digests(builder):
+    paths = sorted(builder.data_path.glob("*.array_record*"))
+    assert paths
+    return [hashlib.sha256(p.read_bytes()).hexdigest() for p in paths]
+
+  assert digests(again) == digests(small_build)
+  first, second = _examples(small_build), _examples(again)
+  for a, b in zip(first, second):
+    assert a["image"] == b["image"]
+    np.testing.assert_array_equal(a["tactile"], b["tactile"])
+
+
+def test_recordings_are_plausible(small_build):
+  for e in _examples(small_build)[:6]:
+    raw = e["tactile"]
+    calibrated = P.calibrate_tactile(raw)
+    stroke = P.resample_tactile(calibrated[50:])
+    # The stick-slip peak of y shear comes early in the stroke, then settles.
+    y = stroke[..., 1].mean(axis=1)
+    assert 1 <= int(np.argmax(y)) <= 12
+    assert y[-30:].mean() < y.max()
+    # x is small next to y.
+    assert np.abs(stroke[..., 0]).mean() < np.abs(stroke[..., 1]).mean()
+    # Counts stay inside the sensor's range, away from clipping.
+    assert 1000 < raw.min() and raw.max() < 64000
+
+
+@pytest.fixture(scope="module")
+def default_per_material(default_build):
+  """Per material: mean paper proxies, mean edge energy, ground truth."""
+  per = {}
+  for e in _examples(default_build):
+    image = files.decode_image(e["image"], "test")
+    energy = float(((P.edge_image(image) + 1) / 2).mean())
+    per.setdefault(int(e["material_id"]), []).append(
+        (properties.recording_proxies(e["tactile"]), energy, e["properties"]))
+  ids = sorted(per)
+  proxies = np.array([np.mean([p[0] for p in per[m]], axis=0) for m in ids])
+  energy = np.array([np.mean([p[1] for p in per[m]]) for m in ids])
+  truth = np.array([per[m][0][2] for m in ids])
+  return ids, proxies, energy, truth
+
+
+@pytest.mark.parametrize("name", ["roughness", "hardness", "friction"])
+def test_paper_proxies_rank_materials_like_the_ground_truth(
+    default_per_material, name):
+  ids, proxies, _, truth = default_per_material
+  assert ids == list(range(1, 26))
+  proxy = proxies[:, properties.PROXY_NAMES.index(name)]
+  rho = stats.spearmanr(proxy, truth[:, simulation.PROPERTY_NAMES.index(name)])
+  assert rho.statistic >= 0.8, (name, rho.statistic)
+
+
+def test_deceptive_materials_mislead_like_the_papers(default_per_material):
+  ids, proxies, energy, _ = default_per_material
+  roughness = proxies[:, properties.PROXY_NAMES.index("roughness")]
+  transparent, printed = ids.index(5), ids.index(16)  # bubble wrap, tatami
+  assert energy[transparent] < 0.5 * np.median(energy)
+  assert roughness[transparent] > np.median(roughness)
+  assert energy[printed] > np.median(energy)
+  assert roughness[printed] < np.median(roughness)
+
+
+def test_hue_changes_do_not_change_edge_crops(small_build):
+  example = next(e for e in _examples(small_build)
+                 if int(e["material_id"]) == 1)  # the table cover is green
+  image = files.decode_image(example["image"], "test")
+  crops = P.edge_crops(image, seed=(0, 1, 2))
+  for shift in (45, 90):
+    recoloured = rotate_hue(image, shift)
+    assert np.abs(recoloured.astype(int) - image).max() > 30
+    np.testing.assert_allclose(P.edge_crops(recoloured, seed=(0, 1, 2)),
+                               crops, atol=0.03)
+
+
+def test_appearance_follows_physics_with_spread():
+  catalogue = materials.CATALOGUE
+  gloss = [m.appearance.gloss for m in catalogue]
+  friction = [m.friction_static for m in catalogue]
+  fibres = [m.relief.fibres for m in catalogue]
+  stiffness = [m.stiffness for m in catalogue]
+  assert stats.spearmanr(gloss, friction).statistic < -0.3
+  assert stats.spearmanr(fibres, stiffness).statistic < -0.3
+  # ... with spread: neither is a function of the other.
+  assert stats.spearmanr(gloss, friction).statistic > -0.95
+  assert stats.spearmanr(fibres, stiffness).statistic > -0.95
+
+
+def test_more_materials_than_the_catalogue_are_seeded_random():
+  extra = materials.materials(30, seed=3)
+  assert [m.id for m in extra] == list(range(1, 31))
+  assert extra[:25] == materials.CATALOGUE
+  assert materials.materials(30, seed=3) == extra
+  assert materials.materials(30, seed=4)[25:] != extra[25:]
+  with pytest.raises(ValueError, match="num_materials must be >= 1"):
+    materials.materials(0)
+
+
+def test_ground_truth_roughness_counts_relief_peaks():
+  # Ribs across the stroke: the peak count per cm is the rib frequency.
+  rib = materials.Material(
+      99, "ribs", materials.Relief("ribs", 4.0, 0.5), 5.0, 0.8, 0.6,
+      materials.Appearance((0.0, 0.0, 0.5)))
+  surface = simulation.make_surface(rib, 0)
+  truth = simulation.ground_truth(surface, rib)
+  period = simulation.TILE_MM / round(simulation.TILE_MM / 4.0)
+  assert truth["roughness"] == pytest.approx(10 / period, rel=0.1)
+  assert truth["relief_frequency"] == pytest.approx(1 / period, rel=0.1)
+  flat = materials.Material(
+      98, "flat", materials.Relief("smooth", 8.0, 0.001), 5.0, 0.8, 0.6,
+      materials.Appearance((0.0, 0.0, 0.5)))
+  assert simulation.ground_truth(simulation.make_surface(flat, 0),
+                                 flat)["roughness"] == 0

@@ -1,0 +1,104 @@
+"""Which trials train, validate and test, and which materials are held out.
+
+Two independent choices, as in the paper:
+
+- *trial roles*, per material: the last `test_trials` trials test, the
+  `validation_trials` before them validate, the rest train (PFN-VT: 8/1/1 of
+  10, in recording order);
+- *material splits*: the known materials are trained on, the unknown ones
+  are never used for fitting anything, tactile scale included. ``paper`` is
+  the paper's split (1-15 known, 16-25 unknown); ``random`` draws `count`
+  seeded partitions with `num_known` known materials each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+TRAIN, VALIDATION, TEST = 0, 1, 2
+ROLE_NAMES = ("train", "validation", "test")
+SPLIT_KINDS = ("paper", "random")
+PAPER_KNOWN = tuple(range(1, 16))
+PAPER_UNKNOWN = tuple(range(16, 26))
+
+
+def trial_roles(material: np.ndarray, trial: np.ndarray,
+                validation_trials: int = 1, test_trials: int = 1) -> np.ndarray:
+  """Role of every trial: TRAIN, VALIDATION or TEST.
+
+  Args:
+    material: (N,) material index of each trial.
+    trial: (N,) trial index within its material.
+    validation_trials, test_trials: trials per material in each role, taken
+      from the end of the material's trials in index order.
+
+  Returns:
+    (N,) int8 roles.
+
+  Raises:
+    ValueError: if a material has too few trials to train on.
+  """
+  roles = np.full(len(material), TRAIN, np.int8)
+  for m in np.unique(material):
+    rows = np.flatnonzero(material == m)
+    ordered = rows[np.argsort(trial[rows], kind="stable")]
+    held = validation_trials + test_trials
+    if len(ordered) <= held:
+      raise ValueError(f"material index {m} has {len(ordered)} trial(s), too "
+                       f"few for {validation_trials} validation and "
+                       f"{test_trials} test trial(s) plus one to train on")
+    if test_trials:
+      roles[ordered[-test_trials:]] = TEST
+    if validation_trials:
+      roles[ordered[len(ordered) - held:len(ordered) - test_trials]] = VALIDATION
+  return roles
+
+
+@dataclasses.dataclass(frozen=True)
+class MaterialSplit:
+  """Known and unknown materials, by material id."""
+  name: str
+  known: tuple[int, ...]
+  unknown: tuple[int, ...]
+
+
+def material_splits(material_ids: Sequence[int], kind: str = "paper",
+                    count: int = 1, num_known: int = 15,
+                    seed: int = 0) -> tuple[MaterialSplit, ...]:
+  """The held-out-material splits of a dataset.
+
+  Args:
+    material_ids: ids of the dataset's materials.
+    kind: "paper" (1-15 known, 16-25 unknown; needs those ids) or "random".
+    count: number of random splits (must be 1 for "paper").
+    num_known: known materials per random split.
+    seed: seed of the random splits; split k uses (seed, k).
+  """
+  ids = sorted(int(i) for i in material_ids)
+  if kind == "paper":
+    if count != 1:
+      raise ValueError("there is one paper split; use kind='random' for "
+                       f"count={count}")
+    if ids != list(PAPER_KNOWN + PAPER_UNKNOWN):
+      raise ValueError("the paper split needs materials numbered 1-25 (PFN-VT "
+                       f"or synthetic_vt's default); this dataset has {ids}. "
+                       "Use kind='random'")
+    return (MaterialSplit("paper", PAPER_KNOWN, PAPER_UNKNOWN),)
+  if kind != "random":
+    raise ValueError(f"unknown split kind {kind!r}; choose one of "
+                     f"{list(SPLIT_KINDS)}")
+  if count < 1:
+    raise ValueError(f"count must be >= 1, got {count}")
+  if not 1 <= num_known < len(ids):
+    raise ValueError(f"num_known must be between 1 and {len(ids) - 1} for "
+                     f"{len(ids)} materials, got {num_known}")
+  splits = []
+  for k in range(count):
+    order = np.random.default_rng((seed, k)).permutation(ids)
+    splits.append(MaterialSplit(f"random-{k}",
+                                tuple(sorted(int(i) for i in order[:num_known])),
+                                tuple(sorted(int(i) for i in order[num_known:]))))
+  return tuple(splits)
