@@ -233,3 +233,15 @@ GOOD_RAW = raw_recording()
 def test_bad_input_raises_a_useful_value_error(call, message):
   with pytest.raises(ValueError, match=message):
     call()
+
+
+def test_resized_crops_keep_the_field_of_view():
+  rgb = texture(8, blur=1.5)
+  full = P.edge_crops(rgb, seed=3)
+  small = P.edge_crops(rgb, seed=3, resize=50)
+  assert small.shape == (8, 50, 50) and small.dtype == np.float32
+  # Each small crop is the block mean of the full one.
+  np.testing.assert_allclose(small, full.reshape(8, 50, 4, 50, 4).mean(
+      axis=(2, 4)), atol=1e-5)
+  with pytest.raises(ValueError, match=r"crops must be \(n, S, S\)"):
+    P.resize_crops(np.zeros((8, 10, 12)), 5)

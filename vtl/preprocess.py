@@ -474,20 +474,38 @@ def extract_crops(image, params, crop_size: int = CROP_SIZE) -> np.ndarray:
   return crops
 
 
+def resize_crops(crops, size: int) -> np.ndarray:
+  """Area-resamples (n, S, S) crops to (n, size, size): the same field of view
+  at a coarser resolution (a smaller network input)."""
+  crops = _numeric_array(crops, "crops")
+  if crops.ndim != 3 or crops.shape[1] != crops.shape[2]:
+    raise ValueError(f"crops must be (n, S, S), got shape {crops.shape}")
+  if not 1 <= size:
+    raise ValueError(f"resize size must be >= 1 pixel, got {size}")
+  if size == crops.shape[1]:
+    return crops.astype(np.float32)
+  return np.stack([cv2.resize(c.astype(np.float32), (size, size),
+                              interpolation=cv2.INTER_AREA) for c in crops])
+
+
 def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
                crop_size: int = CROP_SIZE, max_rotation: float = 180.0,
-               **edge_options) -> np.ndarray:
+               resize: int = 0, **edge_options) -> np.ndarray:
   """An image's training inputs: `edge_image`, then seeded rotated crops.
 
   Args:
     image: RGB or grey image, see `brightness`.
     seed: crop seed, see `crop_params`.
     num_crops, crop_size, max_rotation: see `crop_params`.
+    resize: side of the returned crops, area-resampled from `crop_size`
+      (0 keeps `crop_size`).
     **edge_options: passed to `edge_image` (operator, blur_sigma, ...).
 
   Returns:
-    (num_crops, crop_size, crop_size) float32 edge crops in [-1, 1].
+    (num_crops, side, side) float32 edge crops in [-1, 1], side = resize or
+    crop_size.
   """
   edges = edge_image(image, **edge_options)
   params = crop_params(edges.shape, seed, num_crops, crop_size, max_rotation)
-  return extract_crops(edges, params, crop_size)
+  crops = extract_crops(edges, params, crop_size)
+  return resize_crops(crops, resize) if resize else crops

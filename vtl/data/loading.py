@@ -63,9 +63,11 @@ def data_config() -> ml_collections.ConfigDict:
       # Held-out materials: "paper" (1-15 known) or "random" (count seeded
       # partitions with num_known known materials).
       split=dict(kind="paper", count=1, num_known=15, seed=0),
-      # Image augmentation: rotated crops per trial (paper: 8 of 200x200).
+      # Image augmentation: rotated crops per trial (paper: 8 of 200x200),
+      # area-resampled to `resize` pixels if not 0 (a smaller network input
+      # with the same field of view).
       crops=dict(num_crops=preprocess.NUM_CROPS, size=preprocess.CROP_SIZE,
-                 max_rotation=180.0, seed=0),
+                 max_rotation=180.0, resize=0, seed=0),
       # Edge extraction (`preprocess.edge_image`); scale None: the operator's
       # default.
       edges=dict(operator="sobel", blur_sigma=1.0,
@@ -106,7 +108,8 @@ class VisuoTactileData:
   """A whole dataset in memory: N trials of M materials.
 
   Attributes:
-    edges: (N, crops, S, S) uint8 edge crops (`decode_edges` -> [-1, 1]).
+    edges: (N, crops, S, S) uint8 edge crops (`decode_edges` -> [-1, 1]);
+      S is the crop size, or its resize.
     tactile: (N, L, taxels, 3) float32 calibrated, resampled counts (raw
       datasets) or values (already-normalised datasets), not normalised.
     noise: (N, taxels, 3) float32 noise std of each step of `tactile`, from
@@ -233,7 +236,7 @@ def _prepare_trial(example: Mapping, kind: str, config: Mapping,
         image, seed=(crops["seed"], int(example["material_id"]),
                      int(example["trial"])),
         num_crops=crops["num_crops"], crop_size=crops["size"],
-        max_rotation=crops["max_rotation"], **edges)
+        max_rotation=crops["max_rotation"], resize=crops["resize"], **edges)
   except ValueError as e:
     raise ValueError(f"{name}: {e}") from None
   tactile = np.asarray(example["tactile"])
