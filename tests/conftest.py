@@ -1,8 +1,18 @@
-"""Datasets built once per test session, in temporary folders."""
+"""Session-wide test setup: a compilation cache and datasets built once."""
 
+import jax
 import pytest
 
 from vtl import data as data_lib
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compilation_cache(tmp_path_factory):
+  """Tests compile the same small programs many times; compile each once."""
+  jax.config.update("jax_compilation_cache_dir",
+                    str(tmp_path_factory.mktemp("jax_cache")))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+  jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture(scope="session")

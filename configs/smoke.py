@@ -1,0 +1,36 @@
+"""A run end to end in well under a minute, for tests and quick checks.
+
+    python -m vtl.main --config configs/smoke.py --workdir /tmp/smoke
+    python -m vtl.main --config configs/smoke.py:model=classification ...
+
+synthetic_vt/small (6 materials x 4 trials), 2 random splits with 4 known
+materials, one seed each; the network shrunk to 4 channels on 64x64 crops;
+3 epochs. Losses fall but the model learns little: it checks the machinery.
+Arguments: seeds, epochs, model (visuo_tactile or classification).
+"""
+
+from vtl import configuration
+from vtl import models
+
+default = configuration.sibling(__file__, "default")
+
+
+def get_config(arg=None):
+  arg = configuration.parse_arg(arg, seeds=1, epochs=3, model="visuo_tactile")
+  if arg.model not in models.MODELS:
+    raise ValueError(f"model must be one of {sorted(models.MODELS)}, got "
+                     f"{arg.model!r}")
+  config = default.get_config(f"seeds={arg.seeds},splits=2,epochs={arg.epochs}")
+  config.data.name = "synthetic_vt/small"
+  config.data.split.num_known = 4
+  config.data.crops.update(num_crops=4, resize=64)
+  if arg.model == "classification":
+    config.model = models.model_config("classification")
+    config.model.update(num_classes=4, tactile_channels=(4,) * 4,
+                        feature_dim=4)
+  else:
+    config.model.decoder_channels = (4, 4, 4)
+  config.model.update(image_size=64, encoder_channels=(4,) * 4)
+  config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
+                      eval_chunk=16)
+  return config

@@ -1,0 +1,279 @@
+"""Training: the vmapped ensemble, determinism, resume, and failure handling."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from vtl import configuration
+from vtl import ensemble as ensemble_lib
+from vtl import models
+from vtl import train
+
+CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "configs"
+paper = configuration.config_module(CONFIGS / "paper.py")
+default = configuration.config_module(CONFIGS / "default.py")
+smoke = configuration.config_module(CONFIGS / "smoke.py")
+
+
+@pytest.fixture(scope="module")
+def smoke_config(small_data_dir):
+  config = smoke.get_config()
+  config.data.data_dir = str(small_data_dir)
+  return config
+
+
+@pytest.fixture(scope="module")
+def smoke_data(smoke_config):
+  return train.load_data(smoke_config)
+
+
+@pytest.fixture(scope="module")
+def ensemble_parts(smoke_config):
+  # 96 px inputs leave a 3x3 map after the encoder, so batch norm sees more
+  # than the batch; at 1x1, float32 rounding in its statistics can swing a
+  # member's gradients by 1e-3 whichever way it is computed.
+  config = smoke_config.copy_and_resolve_references()
+  config.data.crops.resize = config.model.image_size = 96
+  data = train.load_data(config)
+  model = models.model_from_config(config.model)
+  ensemble = ensemble_lib.Ensemble(model, optax.adam(1e-3), 15, 16)
+  members, evalsets, infos = train.make_members(data, 2, 0, 16)
+  return ensemble, members, evalsets, infos, train.device_dataset(data), data
+
+
+def _member(tree, i):
+  return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def test_vmapped_step_matches_each_member_alone(ensemble_parts):
+  ensemble, members, _, infos, dataset, _ = ensemble_parts
+  # Plain SGD: Adam's first step divides by |gradient|, which turns float
+  # rounding in near-zero gradients into +-learning-rate flips.
+  tx = optax.sgd(0.1)
+  state = jax.vmap(lambda m: ensemble_lib.init_state(m, model=ensemble.model,
+                                              tx=tx))(members)
+  ids = jnp.stack([ensemble_lib.epoch_batches(_member(members, i), 0, 15)[0]
+                   for i in range(len(infos))])
+
+  def step(s, i, m):
+    return ensemble_lib.train_step(s, i, dataset, m, model=ensemble.model,
+                            task=ensemble.task, tx=tx)
+
+  together, losses = jax.jit(jax.vmap(step))(state, ids, members)
+  for i in range(len(infos)):
+    alone, loss = jax.jit(step)(_member(state, i), ids[i], _member(members, i))
+    np.testing.assert_allclose(losses[i], loss, rtol=1e-5, atol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(_member(together, i)),
+                    jax.tree_util.tree_leaves(alone)):
+      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_members_differ_in_weights_and_data_order(ensemble_parts):
+  ensemble, members, _, infos, _, _ = ensemble_parts
+  assert [(i.seed, i.split) for i in infos] == [
+      (0, "random-0"), (1, "random-0"), (0, "random-1"), (1, "random-1")]
+  state = ensemble.init(members)
+  kernel = state.params["encoder"]["conv1"]["kernel"]
+  for i in range(1, len(infos)):
+    assert not np.allclose(kernel[0], kernel[i])
+  # Same split, other seed: the same training samples in another order.
+  a = ensemble_lib.epoch_batches(_member(members, 0), 0, 8)
+  b = ensemble_lib.epoch_batches(_member(members, 1), 0, 8)
+  assert sorted(np.ravel(a)) == sorted(np.ravel(b))
+  assert not np.array_equal(a, b)
+  # The order changes from epoch to epoch.
+  assert not np.array_equal(a, ensemble_lib.epoch_batches(_member(members, 0), 1, 8))
+
+
+def test_members_never_see_their_unknown_materials(ensemble_parts):
+  ensemble, members, evalsets, infos, dataset, smoke_data = ensemble_parts
+  for i, info in enumerate(infos):
+    seen = set()
+    for epoch in range(3):
+      ids = np.ravel(ensemble_lib.epoch_batches(_member(members, i), epoch, 8))
+      trials = ids // dataset.crops
+      seen |= set(smoke_data.material_ids[smoke_data.material[trials]].tolist())
+    assert seen == set(info.known)  # all known materials, nothing else
+    unknown = evalsets["unknown"].ids[i][evalsets["unknown"].mask[i]]
+    unknown_ids = set(smoke_data.material_ids[
+        smoke_data.material[unknown // dataset.crops]].tolist())
+    assert unknown_ids and not unknown_ids & set(info.known)
+
+
+def _metrics(workdir):
+  return [json.loads(line) for line in
+          (workdir / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(smoke_config, smoke_data, tmp_path_factory):
+  workdir = tmp_path_factory.mktemp("run")
+  result = train.train(smoke_config, workdir, smoke_data, progress=False)
+  return workdir, result
+
+
+def test_smoke_run_writes_its_files_and_learns(smoke_run):
+  workdir, result = smoke_run
+  records = _metrics(workdir)
+  assert len(records) == 3 * 2  # epochs x members
+  first = [r for r in records if r["epoch"] == 1]
+  last = [r for r in records if r["epoch"] == 3]
+  for a, b in zip(first, last):
+    assert b["train_loss"] < a["train_loss"]
+    assert b["validation_loss"] < a["validation_loss"]
+    assert set(b) >= {"seed", "split", "test_loss", "unknown_loss",
+                      "validation_mse_z", "best_epoch"}
+  assert json.loads((workdir / "config.json").read_text())["seeds"] == 1
+  assert sorted(p.name for p in (workdir / "checkpoints").iterdir()
+                if p.name.isdigit()) == ["1", "2", "3"]
+  assert list((workdir / "tensorboard").glob("events.out.tfevents.*"))
+  members = json.loads((workdir / "members.json").read_text())
+  assert [m["split"] for m in members] == ["random-0", "random-1"]
+  assert np.all(np.asarray(result.state.best_epoch) >= 1)
+
+
+def test_same_config_gives_identical_metrics(smoke_run, smoke_config,
+                                             smoke_data, tmp_path):
+  workdir, _ = smoke_run
+  train.train(smoke_config, tmp_path, smoke_data, progress=False)
+  assert _metrics(tmp_path) == _metrics(workdir)
+
+
+def test_interrupted_run_resumes_to_the_same_parameters(
+    smoke_run, smoke_config, smoke_data, tmp_path, monkeypatch):
+  _, uninterrupted = smoke_run
+  calls = {"n": 0}
+  original = ensemble_lib.Ensemble.__init__
+
+  def crash_after_two(self, *args, **kwargs):
+    original(self, *args, **kwargs)
+    epoch = self.epoch
+
+    def counted(*a):
+      calls["n"] += 1
+      if calls["n"] == 3:
+        raise KeyboardInterrupt("simulated interruption")
+      return epoch(*a)
+
+    self.epoch = counted
+
+  monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", crash_after_two)
+  with pytest.raises(KeyboardInterrupt):
+    train.train(smoke_config, tmp_path, smoke_data, progress=False)
+  monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", original)
+  assert max(r["epoch"] for r in _metrics(tmp_path)) == 2
+  resumed = train.train(smoke_config, tmp_path, smoke_data, progress=False)
+  for a, b in zip(jax.tree_util.tree_leaves(resumed.state.params),
+                  jax.tree_util.tree_leaves(uninterrupted.state.params)):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+  assert [r["epoch"] for r in _metrics(tmp_path)] == [1, 1, 2, 2, 3, 3]
+
+
+def test_resume_with_a_changed_config_is_refused(smoke_run, smoke_config,
+                                                 smoke_data):
+  workdir, _ = smoke_run
+  changed = smoke_config.copy_and_resolve_references()
+  changed.train.learning_rate = 0.01
+  with pytest.raises(train.ConfigMismatchError,
+                     match=r"train.learning_rate: 0.001 -> 0.01"):
+    train.train(changed, workdir, smoke_data, progress=False)
+
+
+def test_nan_stops_the_run_naming_the_member_and_epoch(smoke_config, smoke_data,
+                                                       tmp_path):
+  import dataclasses
+  split = smoke_data.splits[0]
+  bad = smoke_data.indices(split, "train")[0]
+  tactile = smoke_data.tactile.copy()
+  tactile[bad, 5] = np.nan
+  poisoned = dataclasses.replace(smoke_data, tactile=tactile)
+  # Only split 0's members train on the poisoned trial (its material may also
+  # be known in split 1).
+  in_split_1 = bad in smoke_data.indices(1, "train")
+  with pytest.raises(train.NonFiniteLossError) as error:
+    train.train(smoke_config, tmp_path, poisoned, progress=False)
+  message = str(error.value)
+  assert "epoch 1 for member 0 (seed 0, split random-0)" in message
+  assert ("split random-1" in message) == in_split_1
+
+
+def test_nan_keeps_the_last_good_checkpoint(smoke_config, smoke_data, tmp_path,
+                                            monkeypatch):
+  original = ensemble_lib.Ensemble.__init__
+
+  def nan_at_third(self, *args, **kwargs):
+    original(self, *args, **kwargs)
+    epoch = self.epoch
+
+    def poisoned(state, *a):
+      state, loss = epoch(state, *a)
+      if int(np.asarray(state.epoch)[0]) == 3:
+        loss = loss.at[1].set(jnp.nan)
+      return state, loss
+
+    self.epoch = poisoned
+
+  monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", nan_at_third)
+  with pytest.raises(train.NonFiniteLossError,
+                     match=r"epoch 3 for member 1 \(seed 0, split random-1\)"):
+    train.train(smoke_config, tmp_path, smoke_data, progress=False)
+  steps = sorted(int(p.name) for p in (tmp_path / "checkpoints").iterdir()
+                 if p.name.isdigit())
+  assert steps == [1, 2]
+
+
+def test_classifier_trains_through_the_same_machinery(small_data_dir, tmp_path):
+  config = smoke.get_config("model=classification")
+  config.data.data_dir = str(small_data_dir)
+  result = train.train(config, tmp_path, train.load_data(config),
+                       progress=False)
+  records = _metrics(tmp_path)
+  assert {"validation_accuracy", "test_accuracy"} <= set(records[0])
+  assert "unknown_loss" not in records[0]
+  first, last = records[:2], records[-2:]
+  assert all(b["train_loss"] < a["train_loss"] for a, b in zip(first, last))
+  assert isinstance(result.ensemble.model, models.ClassificationNet)
+
+
+def test_config_arguments_and_unknown_overrides():
+  config = configuration.load_config(f"{CONFIGS / 'paper.py'}:dataset=pfn_vt,"
+                                     "seeds=8")
+  assert config.data.name == "pfn_vt" and config.seeds == 8
+  assert config.model.image_size == 200 and config.train.batch_size == 15
+  assert default.get_config().data.split.count == 2
+  with pytest.raises(ValueError, match="unknown config argument 'seed'"):
+    paper.get_config("seed=3")
+  with pytest.raises(ValueError, match="seeds=.*must be a int"):
+    paper.get_config("seeds=many")
+  assert configuration.differences({"a": {"b": 1}}, {"a": {"b": 2}}) == [
+      "a.b: 1 -> 2"]
+
+
+def test_main_rejects_an_unknown_override(tmp_path):
+  result = subprocess.run(
+      [sys.executable, "-m", "vtl.main", "--config", str(CONFIGS / "smoke.py"),
+       "--workdir", str(tmp_path), "--config.train.epocs=3"],
+      capture_output=True, text=True, timeout=120, cwd=tmp_path)
+  assert result.returncode != 0
+  assert "epocs" in result.stderr
+  assert not (tmp_path / "config.json").exists()
+
+
+@pytest.mark.parametrize("group", [0, 1, 2, 4, 6, 8])
+def test_member_groups_give_the_same_result_as_one_vmap(group):
+  def fn(state, shared, member):
+    return {"w": state["w"] * shared + member}, jnp.sum(state["w"])
+
+  state = {"w": jnp.arange(24.0).reshape(6, 4)}
+  member = jnp.arange(6.0)[:, None] * jnp.ones((6, 4))
+  want = jax.vmap(fn, in_axes=(0, None, 0))(state, 2.0, member)
+  got = jax.jit(ensemble_lib.member_vmap(fn, (0, None, 0), group))(state, 2.0, member)
+  for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+    np.testing.assert_array_equal(a, b)

@@ -1,0 +1,302 @@
+"""The ensemble's pure functions: written for one member, vmapped over many.
+
+- `train_step(state, ids, dataset, member)`: gather a batch of the member's
+  training samples from the resident dataset, normalise its tactile targets
+  with the member's own scale, one optimiser step;
+- `train_epoch`: the member's seeded permutation of its training samples,
+  `lax.scan` over the steps;
+- `evaluate`: mean losses over a set of samples, in eval mode, chunk by chunk.
+
+`Ensemble` applies each once through `jax.vmap` over the member axis (in
+groups of members, `member_vmap`, to bound memory) under `jax.jit`, with the
+state donated. Members differ only by what `Member` holds: init key, data
+key, training samples (their split) and tactile scale. Two tasks share the
+machinery: `Reconstruction` (the paper's network, MSE) and `Classification`
+(its comparison network, cross entropy).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import flax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from vtl import data as data_lib
+from vtl import models
+
+PARTS = ("validation", "test", "unknown")
+
+
+# ----------------------------------------------------------------------------
+# Pytrees: the dataset (shared), a member's traits, a member's state.
+
+
+@flax.struct.dataclass
+class Dataset:
+  """The whole dataset on device, shared by every member.
+
+  Attributes:
+    edges: (N, crops, S, S) uint8 edge crops.
+    tactile: (N, L, taxels, 3) float32 calibrated, resampled counts.
+    material: (N,) int32 material index of each trial.
+  """
+  edges: jax.Array
+  tactile: jax.Array
+  material: jax.Array
+
+  @property
+  def crops(self) -> int:
+    return self.edges.shape[1]
+
+
+@flax.struct.dataclass
+class Member:
+  """What makes one member different; stacked on axis 0 for an ensemble.
+
+  Attributes:
+    init_key: key of the initial weights.
+    data_key: key of the data order (folded with the epoch).
+    train: (n,) int32 training sample ids, trial * crops + crop.
+    center, half_range: (3,) its tactile scale (`preprocess.TactileScale`).
+    classes: (M,) int32 class of each material for the classifier, -1 for
+      the unknown materials.
+  """
+  init_key: jax.Array
+  data_key: jax.Array
+  train: jax.Array
+  center: jax.Array
+  half_range: jax.Array
+  classes: jax.Array
+
+
+@flax.struct.dataclass
+class TrainState:
+  """One member's training state, and its best so far by validation loss."""
+  params: Any
+  batch_stats: Any
+  opt_state: Any
+  epoch: jax.Array  # int32, epochs done
+  best_params: Any
+  best_batch_stats: Any
+  best_loss: jax.Array  # float32, validation loss of the best epoch
+  best_epoch: jax.Array  # int32, 0 before the first evaluation
+
+
+# ----------------------------------------------------------------------------
+# Tasks: what a batch is and what is minimised.
+
+
+@dataclasses.dataclass(frozen=True)
+class Reconstruction:
+  """The paper's task: edge image -> normalised tactile sequence, MSE."""
+  parts: tuple[str, ...] = PARTS
+  loss_names: tuple[str, ...] = ("loss", "mse_x", "mse_y", "mse_z")
+
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+    trial, crop = ids // dataset.crops, ids % dataset.crops
+    images = data_lib.decode_edges(dataset.edges[trial, crop])[..., None]
+    targets = (dataset.tactile[trial] - member.center) / member.half_range
+    return (images,), targets
+
+  def losses(self, outputs, targets, member: Member, ids, dataset):
+    del member, ids, dataset
+    reconstruction, _ = outputs
+    squared = (reconstruction - targets)**2  # (B, L, taxels, 3)
+    per_axis = squared.mean(axis=(1, 2))
+    return {"loss": per_axis.mean(axis=-1), "mse_x": per_axis[:, 0],
+            "mse_y": per_axis[:, 1], "mse_z": per_axis[:, 2]}
+
+
+@dataclasses.dataclass(frozen=True)
+class Classification:
+  """The paper's comparison: image + tactile -> known material, cross entropy."""
+  parts: tuple[str, ...] = ("validation", "test")
+  loss_names: tuple[str, ...] = ("loss", "accuracy")
+
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+    (images,), tactile = Reconstruction().batch(dataset, member, ids)
+    labels = member.classes[dataset.material[ids // dataset.crops]]
+    return (images, tactile), labels
+
+  def losses(self, outputs, labels, member: Member, ids, dataset):
+    del member, ids, dataset
+    logits, _ = outputs
+    safe = jnp.maximum(labels, 0)  # unknown materials never reach a loss
+    loss = optax.softmax_cross_entropy_with_integer_labels(logits, safe)
+    return {"loss": loss,
+            "accuracy": (jnp.argmax(logits, -1) == safe).astype(jnp.float32)}
+
+
+def task_for(model: nn.Module):
+  return (Classification() if isinstance(model, models.ClassificationNet)
+          else Reconstruction())
+
+
+# ----------------------------------------------------------------------------
+# One member.
+
+
+def init_state(member: Member, *, model: nn.Module,
+               tx: optax.GradientTransformation) -> TrainState:
+  variables = model.init(member.init_key, *models.example_inputs(model))
+  params, batch_stats = variables["params"], variables["batch_stats"]
+  return TrainState(params=params, batch_stats=batch_stats,
+                    opt_state=tx.init(params), epoch=jnp.int32(0),
+                    best_params=params, best_batch_stats=batch_stats,
+                    best_loss=jnp.float32(jnp.inf), best_epoch=jnp.int32(0))
+
+
+def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
+               member: Member, *, model: nn.Module, task,
+               tx: optax.GradientTransformation) -> tuple[TrainState, jax.Array]:
+  """One optimiser step of one member on the samples `ids` (B,)."""
+  inputs, targets = task.batch(dataset, member, ids)
+
+  def loss_fn(params):
+    outputs, updates = model.apply(
+        {"params": params, "batch_stats": state.batch_stats}, *inputs,
+        train=True, mutable=["batch_stats"])
+    losses = task.losses(outputs, targets, member, ids, dataset)
+    return losses["loss"].mean(), updates["batch_stats"]
+
+  (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+      state.params)
+  updates, opt_state = tx.update(grads, state.opt_state, state.params)
+  params = optax.apply_updates(state.params, updates)
+  return state.replace(params=params, batch_stats=batch_stats,
+                       opt_state=opt_state), loss
+
+
+def epoch_batches(member: Member, epoch: jax.Array, batch_size: int) -> jax.Array:
+  """The member's batches of an epoch: (steps, batch_size) sample ids."""
+  steps = member.train.shape[0] // batch_size
+  order = jax.random.permutation(jax.random.fold_in(member.data_key, epoch),
+                                 member.train.shape[0])
+  return member.train[order[:steps * batch_size]].reshape(steps, batch_size)
+
+
+def train_epoch(state: TrainState, dataset: Dataset, member: Member, *,
+                model: nn.Module, task, tx: optax.GradientTransformation,
+                batch_size: int) -> tuple[TrainState, jax.Array]:
+  """One epoch of one member: returns the new state and the mean step loss."""
+  step = functools.partial(train_step, dataset=dataset, member=member,
+                           model=model, task=task, tx=tx)
+  state, losses = jax.lax.scan(step, state,
+                               epoch_batches(member, state.epoch, batch_size))
+  return state.replace(epoch=state.epoch + 1), losses.mean()
+
+
+def evaluate(params, batch_stats, dataset: Dataset, member: Member,
+             ids: jax.Array, mask: jax.Array, *, model: nn.Module, task,
+             chunk: int) -> dict[str, jax.Array]:
+  """Mean of each loss over the masked samples `ids` (n,), in eval mode."""
+  variables = {"params": params, "batch_stats": batch_stats}
+
+  def body(totals, chunk_ids_mask):
+    chunk_ids, chunk_mask = chunk_ids_mask
+    inputs, targets = task.batch(dataset, member, chunk_ids)
+    outputs = model.apply(variables, *inputs, train=False)
+    losses = task.losses(outputs, targets, member, chunk_ids, dataset)
+    weight = chunk_mask.astype(jnp.float32)
+    return {k: totals[k] + jnp.sum(v * weight) for k, v in losses.items()}, None
+
+  totals, _ = jax.lax.scan(body, {k: jnp.float32(0) for k in task.loss_names},
+                           (ids.reshape(-1, chunk), mask.reshape(-1, chunk)))
+  count = jnp.maximum(mask.sum(), 1)
+  return {k: v / count for k, v in totals.items()}
+
+
+# ----------------------------------------------------------------------------
+# The ensemble: the functions above, vmapped once and jitted.
+
+
+def member_vmap(fn, in_axes: Sequence[int | None], group: int = 0):
+  """`jax.vmap(fn, in_axes)` over the member axis, `group` members at a time.
+
+  Memory grows with the members computed together (XLA's CPU convolutions
+  over many weight sets keep large buffers), so an ensemble larger than
+  `group` runs as a `lax.map` over groups of `group` vmapped members.
+  Arguments with axis None are shared. The result is the same as one vmap.
+  """
+  vmapped = jax.vmap(fn, in_axes=in_axes)
+  if not group:
+    return vmapped
+
+  def grouped(*args):
+    members = [a for a, axis in zip(args, in_axes) if axis == 0]
+    count = jax.tree_util.tree_leaves(members)[0].shape[0]
+    size = max(d for d in range(1, min(group, count) + 1) if count % d == 0)
+    if size == count:
+      return vmapped(*args)
+    split = lambda x: x.reshape(count // size, size, *x.shape[1:])  # noqa: E731
+    mapped = tuple(jax.tree_util.tree_map(split, a) for a, axis in
+                   zip(args, in_axes) if axis == 0)
+
+    def one_group(group_args):
+      it = iter(group_args)
+      return vmapped(*(next(it) if axis == 0 else a
+                       for a, axis in zip(args, in_axes)))
+
+    out = jax.lax.map(one_group, mapped)
+    return jax.tree_util.tree_map(lambda x: x.reshape(count, *x.shape[2:]), out)
+
+  return grouped
+
+
+class Ensemble:
+  """Jitted, vmapped init, epoch and evaluation for a model and optimiser.
+
+  `member_group` bounds how many members run together (`member_vmap`); 0
+  runs them all at once.
+  """
+
+  def __init__(self, model: nn.Module, tx: optax.GradientTransformation,
+               batch_size: int, eval_chunk: int, member_group: int = 0):
+    self.model, self.tx, self.task = model, tx, task_for(model)
+    self.eval_chunk = eval_chunk
+    kwargs = dict(model=model, task=self.task)
+    self.init = jax.jit(jax.vmap(functools.partial(init_state, model=model,
+                                                   tx=tx)))
+    self.epoch = jax.jit(member_vmap(
+        functools.partial(train_epoch, tx=tx, batch_size=batch_size, **kwargs),
+        (0, None, 0), member_group), donate_argnums=0)
+    self._evaluate = jax.jit(member_vmap(
+        functools.partial(evaluate, chunk=eval_chunk, **kwargs),
+        (0, 0, None, 0, 0, 0), member_group))
+
+  def evaluate(self, params, batch_stats, dataset: Dataset, members: Member,
+               evalsets: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
+    """{part: {loss name: (E,) values}} for every part the task evaluates.
+
+    `evalsets` maps each part to an object with (E, n) `ids` and `mask`.
+    """
+    out = {}
+    for part in self.task.parts:
+      values = self._evaluate(params, batch_stats, dataset, members,
+                              evalsets[part].ids, evalsets[part].mask)
+      out[part] = {k: np.asarray(v) for k, v in values.items()}
+    return out
+
+
+@jax.jit
+def keep_best(state: TrainState, validation_loss: jax.Array) -> TrainState:
+  """Per member: the current parameters become the best if they validate better."""
+  better = validation_loss < state.best_loss
+
+  def pick(new, old):
+    return jnp.where(better.reshape(-1, *([1] * (new.ndim - 1))), new, old)
+
+  return state.replace(
+      best_params=jax.tree_util.tree_map(pick, state.params, state.best_params),
+      best_batch_stats=jax.tree_util.tree_map(pick, state.batch_stats,
+                                              state.best_batch_stats),
+      best_loss=jnp.where(better, validation_loss, state.best_loss),
+      best_epoch=jnp.where(better, state.epoch, state.best_epoch))

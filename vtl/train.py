@@ -1,0 +1,352 @@
+"""Training runs: members from a dataset, the epoch loop, a run's files.
+
+`train_and_evaluate(config, workdir)` is the main job: load the data, build
+the ensemble's members (seeds x held-out-material splits), train it with
+`vtl.ensemble`, evaluate every `eval_every` epochs (keeping each member's best
+parameters by validation loss), checkpoint with orbax every
+`checkpoint_every` epochs, and resume from the last checkpoint when rerun.
+Nothing loops over members in Python.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import pathlib
+import time
+from collections.abc import Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+import tqdm
+
+from vtl import configuration
+from vtl import data as data_lib
+from vtl import models
+from vtl.ensemble import PARTS
+from vtl.ensemble import Dataset
+from vtl.ensemble import Ensemble
+from vtl.ensemble import Member
+from vtl.ensemble import TrainState
+from vtl.ensemble import keep_best
+
+log = logging.getLogger("vtl")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSet:
+  """Per-member sample ids of one evaluation part, padded, with a mask.
+
+  ids and mask are (E, n); n is a multiple of the evaluation chunk.
+  """
+  ids: np.ndarray
+  mask: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class MemberInfo:
+  """Who a member is, for logs and files."""
+  index: int
+  seed: int
+  split: str
+  known: tuple[int, ...]  # material ids trained on
+  scale_center: tuple[float, ...]
+  scale_half_range: tuple[float, ...]
+
+
+# ----------------------------------------------------------------------------
+# Host side: members from a dataset, the run loop, files.
+
+
+class NonFiniteLossError(FloatingPointError):
+  """A member's loss became NaN or infinite; the message names it."""
+
+
+class ConfigMismatchError(ValueError):
+  """The workdir holds a run of another config."""
+
+
+def _sample_ids(trials: np.ndarray, crops: int) -> np.ndarray:
+  return (trials[:, None] * crops + np.arange(crops)).reshape(-1).astype(np.int32)
+
+
+def _pad(rows: Sequence[np.ndarray], multiple: int = 1) -> tuple[np.ndarray, np.ndarray]:
+  """Stacks ragged rows of ids, each repeated to a common length, and a mask
+  of the original entries (an empty row becomes masked zeros)."""
+  length = max(1, max(len(r) for r in rows))
+  length = math.ceil(length / multiple) * multiple
+  ids = np.stack([np.resize(r if len(r) else np.zeros(1), length)
+                  for r in rows]).astype(np.int32)
+  mask = np.stack([np.arange(length) < len(r) for r in rows])
+  return ids, mask
+
+
+def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
+                 eval_chunk: int) -> tuple[Member, dict[str, EvalSet],
+                                           list[MemberInfo]]:
+  """Members for every (split, seed) pair, their evaluation sets and descriptions."""
+  crops = data.edges.shape[1]
+  base = jax.random.key(seed)
+  keys, train, centers, ranges, classes, infos = [], [], [], [], [], []
+  parts = {p: [] for p in PARTS}
+  for k, split in enumerate(data.splits):
+    known_ids = data.material_ids[split.known]
+    class_of = np.full(len(data.material_ids), -1, np.int32)
+    class_of[split.known] = np.arange(split.known.sum())
+    for s in range(seeds):
+      keys.append(jax.random.fold_in(jax.random.fold_in(base, s), k))
+      train.append(_sample_ids(data.indices(split, "train"), crops))
+      for p in PARTS:
+        parts[p].append(_sample_ids(data.indices(split, p), crops))
+      centers.append(split.scale.center)
+      ranges.append(split.scale.half_range)
+      classes.append(class_of)
+      infos.append(MemberInfo(len(infos), s, split.name,
+                              tuple(int(i) for i in known_ids),
+                              tuple(float(c) for c in split.scale.center),
+                              tuple(float(r) for r in split.scale.half_range)))
+  if len({len(t) for t in train}) > 1:
+    log.warning("members have different numbers of training samples %s; "
+                    "shorter ones repeat samples to the longest",
+                    sorted({len(t) for t in train}))
+  init_keys, data_keys = zip(*(jax.random.split(key) for key in keys))
+  members = Member(init_key=jnp.stack(init_keys), data_key=jnp.stack(data_keys),
+                   train=jnp.asarray(_pad(train)[0]),
+                   center=jnp.asarray(np.stack(centers)),
+                   half_range=jnp.asarray(np.stack(ranges)),
+                   classes=jnp.asarray(np.stack(classes)))
+  evalsets = {p: EvalSet(*_pad(parts[p], eval_chunk)) for p in PARTS}
+  return members, evalsets, infos
+
+
+def device_dataset(data: data_lib.VisuoTactileData) -> Dataset:
+  return Dataset(edges=jnp.asarray(data.edges), tactile=jnp.asarray(data.tactile),
+                 material=jnp.asarray(data.material))
+
+
+def check_config(config: ml_collections.ConfigDict,
+                 data: data_lib.VisuoTactileData) -> None:
+  """Config choices that must agree with each other and with the data."""
+  side = data.edges.shape[-1]
+  if config.model.image_size != side:
+    raise ValueError(f"model.image_size={config.model.image_size} but the data's "
+                     f"edge crops are {side} px; set model.image_size={side} or "
+                     "data.crops.resize to the model's input size")
+  taxels = math.prod(config.model.taxel_layout)
+  if data.tactile.shape[2] != taxels:
+    raise ValueError(f"the data has {data.tactile.shape[2]} taxels but "
+                     f"model.taxel_layout {tuple(config.model.taxel_layout)} "
+                     f"has {taxels}")
+  if config.model.name == "classification":
+    known = {int(s.known.sum()) for s in data.splits}
+    if known != {config.model.num_classes}:
+      raise ValueError(f"model.num_classes={config.model.num_classes} but the "
+                       f"splits have {sorted(known)} known materials")
+  samples = min(len(data.indices(s, "train")) for s in data.splits) * data.edges.shape[1]
+  if samples < config.train.batch_size:
+    raise ValueError(f"train.batch_size={config.train.batch_size} exceeds the "
+                     f"{samples} training samples of a split")
+
+
+class Run:
+  """A run's files in its workdir: config, metrics, TensorBoard, checkpoints."""
+
+  def __init__(self, workdir: str | pathlib.Path, config: ml_collections.ConfigDict,
+               allow_config_change: bool = False):
+    self.workdir = pathlib.Path(workdir)
+    self.workdir.mkdir(parents=True, exist_ok=True)
+    self.config_path = self.workdir / "config.json"
+    self.metrics_path = self.workdir / "metrics.jsonl"
+    if self.config_path.exists():
+      old = json.loads(self.config_path.read_text())
+      changed = configuration.differences(old, config)
+      if changed and not allow_config_change:
+        raise ConfigMismatchError(
+            f"{self.workdir} holds a run of another config; differing fields: "
+            + "; ".join(changed) + ". Use another --workdir, or pass "
+            "--allow_config_change to continue this run with the new config")
+    self.config_path.write_text(configuration.to_json(config) + "\n")
+    self.checkpoints = ocp.CheckpointManager(
+        (self.workdir / "checkpoints").absolute(),
+        options=ocp.CheckpointManagerOptions(
+            max_to_keep=config.train.keep_checkpoints,
+            enable_async_checkpointing=False))
+    self._writer = None
+
+  @property
+  def writer(self):
+    if self._writer is None:
+      from tensorboardX import SummaryWriter  # imported on first use
+      self._writer = SummaryWriter(str(self.workdir / "tensorboard"))
+    return self._writer
+
+  def restore(self, abstract_state: TrainState) -> TrainState | None:
+    step = self.checkpoints.latest_step()
+    if step is None:
+      return None
+    state = self.checkpoints.restore(
+        step, args=ocp.args.StandardRestore(abstract_state))
+    self._truncate_metrics(step)
+    return state
+
+  def _truncate_metrics(self, epoch: int) -> None:
+    """Drops records written after the checkpoint a resume starts from."""
+    if not self.metrics_path.exists():
+      return
+    lines = [line for line in self.metrics_path.read_text().splitlines()
+             if line and json.loads(line)["epoch"] <= epoch]
+    self.metrics_path.write_text("".join(line + "\n" for line in lines))
+
+  def save(self, epoch: int, state: TrainState) -> None:
+    self.checkpoints.save(epoch, args=ocp.args.StandardSave(state), force=True)
+
+  def log(self, records: list[dict]) -> None:
+    with open(self.metrics_path, "a") as f:
+      for record in records:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+    for record in records:
+      for key, value in record.items():
+        if key not in ("epoch", "member", "seed", "split"):
+          self.writer.add_scalar(f"{key}/member_{record['member']}", value,
+                                 record["epoch"])
+    self.writer.flush()
+
+  def close(self) -> None:
+    self.checkpoints.wait_until_finished()
+    self.checkpoints.close()
+    if self._writer is not None:
+      self._writer.close()
+
+
+def _records(epoch: int, infos: Sequence[MemberInfo], train_loss: np.ndarray,
+             metrics: Mapping[str, Mapping[str, np.ndarray]],
+             state: TrainState) -> list[dict]:
+  records = []
+  best_epoch, best_loss = np.asarray(state.best_epoch), np.asarray(state.best_loss)
+  for info in infos:
+    i = info.index
+    record = {"epoch": epoch, "member": i, "seed": info.seed,
+              "split": info.split, "train_loss": float(train_loss[i]),
+              "best_epoch": int(best_epoch[i]),
+              "best_validation_loss": float(best_loss[i])}
+    for part, values in metrics.items():
+      for name, value in values.items():
+        record[f"{part}_{name}"] = float(value[i])
+    records.append(record)
+  return records
+
+
+@dataclasses.dataclass
+class TrainResult:
+  """What `train` hands back: the final state and who each member is."""
+  state: TrainState
+  members: list[MemberInfo]
+  metrics: list[dict]  # the last evaluation's records
+  ensemble: Ensemble
+  dataset: Dataset
+  member_data: Member
+  evalsets: dict[str, EvalSet]
+
+
+def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
+          data: data_lib.VisuoTactileData, allow_config_change: bool = False,
+          progress: bool = True) -> TrainResult:
+  """Trains the config's ensemble on `data`, resuming from `workdir` if it can.
+
+  Raises:
+    NonFiniteLossError: naming the member (seed, split) and epoch whose loss
+      is NaN or infinite; checkpoints of earlier epochs stay.
+    ConfigMismatchError: when `workdir` holds a run of another config.
+  """
+  check_config(config, data)
+  run = Run(workdir, config, allow_config_change)
+  model = models.model_from_config(config.model)
+  tx = optax.adam(config.train.learning_rate)
+  ensemble = Ensemble(model, tx, config.train.batch_size,
+                      config.train.eval_chunk, config.train.member_group)
+  members, evalsets, infos = make_members(data, config.seeds, config.seed,
+                                          config.train.eval_chunk)
+  (run.workdir / "members.json").write_text(json.dumps(
+      [dataclasses.asdict(i) for i in infos], indent=2) + "\n")
+  dataset = device_dataset(data)
+  log.info("ensemble of %d members (%d seed(s) x %d split(s)), %s",
+           len(infos), config.seeds, len(data.splits), type(model).__name__)
+
+  abstract = jax.eval_shape(ensemble.init, members)
+  state = run.restore(abstract)
+  if state is None:
+    state = ensemble.init(members)
+  start = int(np.asarray(state.epoch)[0])
+  if start:
+    log.info("resuming from the checkpoint of epoch %d", start)
+  epochs = config.train.epochs
+  records: list[dict] = []
+  bar = tqdm.tqdm(total=epochs, initial=start, disable=not progress,
+                  desc="training", unit="epoch")
+  try:
+    for epoch in range(start + 1, epochs + 1):
+      state, train_loss = ensemble.epoch(state, dataset, members)
+      train_loss = np.asarray(train_loss)
+      bad = np.flatnonzero(~np.isfinite(train_loss))
+      if len(bad):
+        who = ", ".join(f"member {i} (seed {infos[i].seed}, split "
+                        f"{infos[i].split})" for i in bad)
+        raise NonFiniteLossError(
+            f"non-finite training loss at epoch {epoch} for {who}; the run "
+            "stopped, checkpoints of earlier epochs are kept in "
+            f"{run.workdir / 'checkpoints'}")
+      last = epoch == epochs
+      if epoch % config.train.eval_every == 0 or last:
+        metrics = ensemble.evaluate(state.params, state.batch_stats, dataset,
+                                    members, evalsets)
+        state = keep_best(state, jnp.asarray(metrics["validation"]["loss"]))
+        records = _records(epoch, infos, train_loss, metrics, state)
+        run.log(records)
+      if epoch % config.train.checkpoint_every == 0 or last:
+        run.save(epoch, state)
+      bar.update(1)
+      bar.set_postfix(train_loss=f"{train_loss.mean():.4f}",
+                      **({"val_loss": f"{np.mean([r['validation_loss'] for r in records]):.4f}"}
+                         if records else {}))
+  finally:
+    bar.close()
+    run.close()
+  return TrainResult(state, infos, records, ensemble, dataset, members, evalsets)
+
+
+def load_data(config: ml_collections.ConfigDict) -> data_lib.VisuoTactileData:
+  """The config's dataset, in memory."""
+  return data_lib.load(config.data,
+                       num_taxels=math.prod(config.model.taxel_layout))
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict,
+                       workdir: str | pathlib.Path,
+                       allow_config_change: bool = False) -> TrainResult:
+  """The main job: load the data, train the ensemble, evaluate the best members."""
+  start = time.perf_counter()
+  data = load_data(config)
+  log.info("loaded %s: %d trials of %d materials, %.0f MiB, in %.1f s",
+               data.info["dataset"], data.num_trials, len(data.material_ids),
+               data.nbytes / 2**20, time.perf_counter() - start)
+  result = train(config, workdir, data, allow_config_change)
+  best = result.ensemble.evaluate(result.state.best_params,
+                                  result.state.best_batch_stats, result.dataset,
+                                  result.member_data, result.evalsets)
+  summary = {part: {name: {"mean": float(np.mean(v)), "std": float(np.std(v)),
+                           "per_member": [float(x) for x in v]}
+                    for name, v in values.items()}
+             for part, values in best.items()}
+  summary["best_epoch"] = [int(e) for e in np.asarray(result.state.best_epoch)]
+  path = pathlib.Path(workdir) / "best_losses.json"
+  path.write_text(json.dumps(summary, indent=2) + "\n")
+  log.info("best validation loss %.4f +- %.4f over %d members (%s)",
+               summary["validation"]["loss"]["mean"],
+               summary["validation"]["loss"]["std"], len(result.members), path)
+  return result
