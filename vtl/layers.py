@@ -12,18 +12,52 @@ take the paper's numbers literally:
 Arrays are channels-last, ``(batch, *spatial, channels)``; kernels are
 ``(*kernel_size, in_channels, out_channels)``. Any number of spatial axes works
 (2 for the image encoder, 3 for the tactile decoder).
+
+Two implementations compute the same function (`IMPLS`, the ``impl``
+argument):
+
+- ``"reference"``: `lax.conv_general_dilated`, the definition as XLA states it.
+  Clear, but slow on CPU: XLA lowers strided and transposed convolutions, and
+  under `jax.vmap` over an ensemble's weights grouped convolutions, to slow
+  generic loops.
+- ``"gemm"``: every layer rewritten as stride-1 correlations computed with
+  matrix multiplications (`correlate`). A strided convolution becomes
+  space-to-depth of the input and kernel; a transposed convolution becomes
+  one correlation per output phase, interleaved. A vmapped ensemble axis
+  becomes a batch axis of the matmuls. Its gradients are written out as the
+  same kind of correlations (a custom VJP).
+
+``dtype`` is the dtype of the matmul operands (``"float32"`` or
+``"bfloat16"``); products are accumulated and returned in float32, and
+kernels stay float32 parameters.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+import math
+from collections.abc import Iterator, Sequence
 
 import flax.linen as nn
+import numpy as np
 import jax
 import jax.numpy as jnp
 from jax import lax
 
 Shape = tuple[int, ...]
+
+IMPLS = ("reference", "gemm")
+DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
+def check_impl(impl: str, dtype: str) -> None:
+  """Raises ValueError for an unknown layer implementation or compute dtype."""
+  if impl not in IMPLS:
+    raise ValueError(f"unknown convolution impl {impl!r}; choose one of "
+                     f"{list(IMPLS)}")
+  if dtype not in DTYPES:
+    raise ValueError(f"unknown compute dtype {dtype!r}; choose one of "
+                     f"{list(DTYPES)}")
 
 
 def _dimension_numbers(num_spatial: int) -> lax.ConvDimensionNumbers:
@@ -69,7 +103,8 @@ def _check_layer_input(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
 
 
 def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
-         padding: Sequence[int]) -> jax.Array:
+         padding: Sequence[int], *, impl: str = "reference",
+         dtype: str = "float32") -> jax.Array:
   """Strided convolution with symmetric zero padding ``p`` per spatial axis.
 
   Args:
@@ -77,6 +112,8 @@ def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
     kernel: (*kernel_size, in_channels, out_channels).
     strides: one stride per spatial axis.
     padding: zeros added to each side, one per spatial axis.
+    impl: one of `IMPLS`.
+    dtype: matmul operand dtype, a key of `DTYPES`.
 
   Returns:
     (batch, *conv_output_shape(...), out_channels).
@@ -87,14 +124,19 @@ def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
     raise ValueError(
         f"conv: a {kernel.shape[:-2]} kernel with stride {tuple(strides)} does "
         f"not fit the spatial input {tuple(x.shape[1:-1])}; use a larger input")
+  check_impl(impl, dtype)
+  if impl == "gemm":
+    return _gemm_conv(x, kernel, tuple(strides), tuple(padding), out, dtype)
   return lax.conv_general_dilated(
-      x, kernel, window_strides=tuple(strides),
-      padding=[(p, p) for p in padding],
-      dimension_numbers=_dimension_numbers(num_spatial))
+      x.astype(DTYPES[dtype]), kernel.astype(DTYPES[dtype]),
+      window_strides=tuple(strides), padding=[(p, p) for p in padding],
+      dimension_numbers=_dimension_numbers(num_spatial),
+      preferred_element_type=jnp.float32)
 
 
 def conv_transpose(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
-                   padding: Sequence[int]) -> jax.Array:
+                   padding: Sequence[int], *, impl: str = "reference",
+                   dtype: str = "float32") -> jax.Array:
   """Transposed convolution as Chainer's Deconvolution and PyTorch's ConvTranspose.
 
   By definition, ``full[s*i + j] += x[i] @ kernel[j]`` for every input position
@@ -108,6 +150,8 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
     kernel: (*kernel_size, in_channels, out_channels).
     strides: one stride per spatial axis.
     padding: elements cropped from each side of the full output, per axis.
+    impl: one of `IMPLS`.
+    dtype: matmul operand dtype, a key of `DTYPES`.
 
   Returns:
     (batch, *conv_transpose_output_shape(...), out_channels).
@@ -121,12 +165,219 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
     raise ValueError(
         f"conv_transpose: cropping {tuple(padding)} from the full output of "
         f"input {tuple(x.shape[1:-1])} leaves {out}; reduce the padding")
+  check_impl(impl, dtype)
+  if impl == "gemm":
+    return _gemm_conv_transpose(x, kernel, tuple(strides), tuple(padding),
+                                dtype)
   flipped = jnp.flip(kernel, axis=tuple(range(num_spatial)))
   return lax.conv_general_dilated(
-      x, flipped, window_strides=(1,) * num_spatial,
+      x.astype(DTYPES[dtype]), flipped.astype(DTYPES[dtype]),
+      window_strides=(1,) * num_spatial,
       padding=[(k - 1 - p, k - 1 - p) for k, p in zip(kernel_size, padding)],
       lhs_dilation=tuple(strides),
-      dimension_numbers=_dimension_numbers(num_spatial))
+      dimension_numbers=_dimension_numbers(num_spatial),
+      preferred_element_type=jnp.float32)
+
+
+# ----------------------------------------------------------------------------
+# The "gemm" implementation: stride-1 correlations as matrix multiplications.
+#
+# `correlate(x, w)` computes ``y[m] = sum_j x[m + j] @ w[j]`` over the valid
+# positions m (no padding, stride 1), for any number of spatial axes. XLA's
+# CPU backend copies data slowly next to its matmuls, so each correlation
+# gathers shifted copies of an array once (`_windows`, `_shifted`) and does
+# everything else as matmuls and fused sums of slices:
+# - in_channels <= out_channels ("input side"): the forward pass stacks the
+#   K shifted windows of x into (..., K, C) columns, one (K * C, O) matmul;
+#   the columns are kept for the kernel gradient; the input gradient is one
+#   (O, K * C) matmul of dy whose K slices are overlap-added.
+# - in_channels > out_channels ("output side"): the forward pass is one
+#   (C, K * O) matmul of x whose K slices are summed; the backward pass stacks
+#   dy shifted onto x's positions once, and both gradients are one matmul
+#   of that stack each.
+
+
+def _offsets(kernel_size: Shape) -> list[Shape]:
+  return list(np.ndindex(*kernel_size))
+
+
+def _windows(x: jax.Array, kernel_size: Shape) -> jax.Array:
+  """(B, *S, C) -> (B, *(S - K + 1), K, C): ``[.., m, j, :] = x[m + j]``."""
+  out = [s - k + 1 for s, k in zip(x.shape[1:-1], kernel_size)]
+  return jnp.stack([x[(slice(None), *(slice(j, j + o) for j, o in
+                                      zip(offset, out)))]
+                    for offset in _offsets(kernel_size)], axis=-2)
+
+
+def _shifted(dy: jax.Array, kernel_size: Shape) -> jax.Array:
+  """(B, *M, O) -> (B, *(M + K - 1), K, O): ``[.., n, j, :] = dy[n - j]``
+  (zero outside dy)."""
+  return jnp.stack([
+      jnp.pad(dy, [(0, 0)] + [(j, k - 1 - j) for j, k in
+                              zip(offset, kernel_size)] + [(0, 0)])
+      for offset in _offsets(kernel_size)], axis=-2)
+
+
+def _sum_windows(per_offset: jax.Array, kernel_size: Shape) -> jax.Array:
+  """(B, *S, K, O) -> (B, *(S - K + 1), O): ``sum_j per_offset[m + j, j]``."""
+  out = [s - k + 1 for s, k in zip(per_offset.shape[1:-2], kernel_size)]
+  total = None
+  for index, offset in enumerate(_offsets(kernel_size)):
+    piece = per_offset[(slice(None), *(slice(j, j + o) for j, o in
+                                       zip(offset, out)), index)]
+    total = piece if total is None else total + piece
+  return total
+
+
+def _overlap_add(per_offset: jax.Array, kernel_size: Shape) -> jax.Array:
+  """(B, *M, K, C) -> (B, *(M + K - 1), C): ``sum_j per_offset[n - j, j]``."""
+  total = None
+  for index, offset in enumerate(_offsets(kernel_size)):
+    piece = jnp.pad(per_offset[..., index, :],
+                    [(0, 0)] + [(j, k - 1 - j) for j, k in
+                                zip(offset, kernel_size)] + [(0, 0)])
+    total = piece if total is None else total + piece
+  return total
+
+
+def _matmul(a: jax.Array, b: jax.Array, dtype: str) -> jax.Array:
+  """``a @ b`` with operands cast to `dtype`, accumulated in float32."""
+  return jnp.matmul(a.astype(DTYPES[dtype]), b.astype(DTYPES[dtype]),
+                    preferred_element_type=jnp.float32)
+
+
+def _flat(a: jax.Array, trailing: int) -> jax.Array:
+  """Merges all axes but the last `trailing` into one, then those into one."""
+  return a.reshape(math.prod(a.shape[:a.ndim - trailing]), -1)
+
+
+def _input_side(x, w, dtype):
+  kernel_size, o = w.shape[:-2], w.shape[-1]
+  columns = _windows(x.astype(DTYPES[dtype]), kernel_size)
+  y = _matmul(columns.reshape(*columns.shape[:-2], -1), w.reshape(-1, o), dtype)
+  return y, columns
+
+
+def _output_side(x, w, dtype):
+  kernel_size, (c, o) = w.shape[:-2], w.shape[-2:]
+  per_offset = _matmul(x, jnp.moveaxis(w, -2, 0).reshape(c, -1), dtype)
+  return _sum_windows(per_offset.reshape(*x.shape[:-1], -1, o), kernel_size)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def correlate(x: jax.Array, w: jax.Array, dtype: str = "float32") -> jax.Array:
+  """Valid stride-1 correlation ``y[m] = sum_j x[m + j] @ w[j]`` with matmuls.
+
+  Args:
+    x: (batch, *spatial, C).
+    w: (*kernel_size, C, O).
+    dtype: matmul operand dtype, a key of `DTYPES`.
+
+  Returns:
+    (batch, *(spatial - kernel_size + 1), O), float32.
+  """
+  return _correlate_fwd(x, w, dtype)[0]
+
+
+def _correlate_fwd(x, w, dtype):
+  c, o = w.shape[-2:]
+  if c <= o:
+    y, columns = _input_side(x, w, dtype)
+    return y, (columns, w)
+  return _output_side(x, w, dtype), (x, w)
+
+
+def _correlate_bwd(dtype, residuals, dy):
+  first, w = residuals
+  kernel_size, (c, o) = w.shape[:-2], w.shape[-2:]
+  k = math.prod(kernel_size)
+  if c <= o:
+    columns = first  # (B, *M, K, C)
+    dw = _matmul(_flat(columns, 2).T, _flat(dy, 1), dtype)
+    # dx[n] = sum_j dy[n - j] @ w[j]^T
+    per_offset = _matmul(dy, jnp.moveaxis(w, -1, 0).reshape(o, -1), dtype)
+    dx = _overlap_add(per_offset.reshape(*dy.shape[:-1], k, c), kernel_size)
+    x_dtype = jnp.float32
+  else:
+    x = first
+    shifted = _shifted(dy.astype(DTYPES[dtype]), kernel_size)  # (B, *S, K, O)
+    flat = _flat(shifted, 2)
+    dw = _matmul(_flat(x, 1).T, flat, dtype)
+    dw = jnp.moveaxis(dw.reshape(c, k, o), 0, 1)
+    # dx[n] = sum_j dy[n - j] @ w[j]^T
+    dx = _matmul(flat, jnp.swapaxes(w.reshape(k, c, o), -1, -2).reshape(-1, c),
+                 dtype)
+    dx = dx.reshape(*x.shape[:-1], c)
+    x_dtype = x.dtype
+  return dx.astype(x_dtype), dw.reshape(w.shape).astype(w.dtype)
+
+
+correlate.defvjp(_correlate_fwd, _correlate_bwd)
+
+
+def space_to_depth(x: jax.Array, block: Sequence[int]) -> jax.Array:
+  """(B, *S, C) -> (B, *(S / block), prod(block) * C); S divisible by block."""
+  b, *spatial, c = x.shape
+  n = len(spatial)
+  x = x.reshape(b, *[d for s, k in zip(spatial, block) for d in (s // k, k)], c)
+  order = [0, *range(1, 2 * n, 2), *range(2, 2 * n + 1, 2), 2 * n + 1]
+  return x.transpose(order).reshape(
+      b, *[s // k for s, k in zip(spatial, block)], math.prod(block) * c)
+
+
+def kernel_to_depth(w: jax.Array, block: Sequence[int]) -> jax.Array:
+  """The kernel of a stride-`block` conv as the kernel of a stride-1 conv on
+  `space_to_depth` input: (*K, C, O) -> (*ceil(K / block), prod(block) * C, O)."""
+  n = len(block)
+  w = jnp.pad(w, [(0, -k % s) for k, s in zip(w.shape[:n], block)]
+              + [(0, 0), (0, 0)])
+  *kernel_size, c, o = w.shape
+  w = w.reshape(*[d for k, s in zip(kernel_size, block) for d in (k // s, s)],
+                c, o)
+  order = [*range(0, 2 * n, 2), *range(1, 2 * n, 2), 2 * n, 2 * n + 1]
+  return w.transpose(order).reshape(
+      *[k // s for k, s in zip(kernel_size, block)], math.prod(block) * c, o)
+
+
+def _gemm_conv(x, kernel, strides, padding, out, dtype):
+  x = jnp.pad(x, [(0, 0)] + [(p, p) for p in padding] + [(0, 0)])
+  if any(s > 1 for s in strides):
+    x = jnp.pad(x, [(0, 0)] + [(0, -n % s) for n, s in
+                               zip(x.shape[1:-1], strides)] + [(0, 0)])
+    x, kernel = space_to_depth(x, strides), kernel_to_depth(kernel, strides)
+  y = correlate(x, kernel, dtype)
+  return y[(slice(None), *(slice(0, o) for o in out))]
+
+
+def _gemm_conv_transpose(x, kernel, strides, padding, dtype):
+  """Output phase r (per axis, r < s) gets the taps ``j = s * q + r``:
+  ``full[s * m + r] = sum_q x[m - q] @ kernel[s * q + r]``, a full
+  correlation of x with that sub-kernel, flipped."""
+  n = len(strides)
+  spatial_axes = tuple(range(n))
+  batch, out_channels = x.shape[0], kernel.shape[-1]
+  full = conv_transpose_output_shape(x.shape[1:-1], kernel.shape[:n], strides,
+                                     (0,) * n)
+  phase_len = [-(-f // s) for f, s in zip(full, strides)]
+  phases = []
+  for phase in np.ndindex(*strides):
+    taps = kernel[tuple(slice(r, None, s) for r, s in zip(phase, strides))]
+    if min(taps.shape[:n]) == 0:  # a stride larger than the kernel
+      phases.append(jnp.zeros((batch, *phase_len, out_channels), jnp.float32))
+      continue
+    padded = jnp.pad(x, [(0, 0)] + [(q - 1, q - 1) for q in taps.shape[:n]]
+                     + [(0, 0)])
+    y = correlate(padded, jnp.flip(taps, axis=spatial_axes), dtype)
+    phases.append(jnp.pad(y, [(0, 0)] + [(0, p - d) for p, d in
+                                         zip(phase_len, y.shape[1:-1])]
+                          + [(0, 0)]))
+  # Interleave: full[s * m + r] = phase_r[m].
+  y = jnp.stack(phases, axis=-2).reshape(batch, *phase_len, *strides,
+                                         out_channels)
+  order = [0, *[a for i in range(n) for a in (1 + i, 1 + n + i)], 1 + 2 * n]
+  y = y.transpose(order).reshape(
+      batch, *[p * s for p, s in zip(phase_len, strides)], out_channels)
+  return y[(slice(None), *(slice(p, f - p) for f, p in zip(full, padding)))]
 
 
 class _ConvBase(nn.Module):
@@ -135,6 +386,8 @@ class _ConvBase(nn.Module):
   strides: Shape
   padding: Shape
   use_bias: bool = True
+  impl: str = "reference"
+  dtype: str = "float32"
   kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
   bias_init: nn.initializers.Initializer = nn.initializers.zeros
 
@@ -152,7 +405,8 @@ class Conv(_ConvBase):
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
-    y = conv(x, kernel, self.strides, self.padding)
+    y = conv(x, kernel, self.strides, self.padding, impl=self.impl,
+             dtype=self.dtype)
     return y if bias is None else y + bias
 
 
@@ -162,5 +416,6 @@ class ConvTranspose(_ConvBase):
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
-    y = conv_transpose(x, kernel, self.strides, self.padding)
+    y = conv_transpose(x, kernel, self.strides, self.padding, impl=self.impl,
+                       dtype=self.dtype)
     return y if bias is None else y + bias

@@ -1,0 +1,195 @@
+"""The "gemm" layers against the "reference" layers: same function, same gradients.
+
+Every layer configuration of both networks is checked at its real geometry
+(spatial size, kernel, stride, padding), with small channel counts where the
+channels do not change which code path runs.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vtl import layers
+from vtl import models
+
+
+def _layer_configs():
+  """(name, transpose, input shape, kernel spec, in and out channels) for
+  every layer, with the networks' channel pattern at width 4."""
+  configs = []
+  shape, width = (200, 200), 4
+  for i, spec in enumerate(models.IMAGE_ENCODER, 1):
+    configs.append((f"image_encoder{i}", False, shape, spec,
+                    1 if i == 1 else width, width))
+    shape = layers.conv_output_shape(shape, spec.kernel, spec.stride,
+                                     spec.padding)
+  shape = (4, 4, models.DECODER_SEED_STEPS)
+  last = len(models.TACTILE_DECODER)
+  for i, spec in enumerate(models.TACTILE_DECODER, 1):
+    configs.append((f"decoder{i}", True, shape, spec, 1 if i == 1 else width,
+                    models.NUM_AXES if i == last else width))
+    shape = layers.conv_transpose_output_shape(shape, spec.kernel, spec.stride,
+                                               spec.padding)
+  for layout in ((4, 4), (1, 16)):
+    shape = (*layout, 90)
+    for i, spec in enumerate(models._fit_kernels(models.TACTILE_ENCODER, shape),
+                             1):
+      configs.append((f"tactile_encoder{i}_{layout[0]}x{layout[1]}", False,
+                      shape, spec, models.NUM_AXES if i == 1 else width, width))
+      shape = layers.conv_output_shape(shape, spec.kernel, spec.stride,
+                                       spec.padding)
+  return configs
+
+
+# Between them these cover both sides of `correlate` (in <= out channels and
+# in > out, after space-to-depth) in the forward and backward passes.
+LAYER_CONFIGS = _layer_configs()
+
+
+def _normal(seed, shape):
+  """Random inputs from numpy: no threefry program to compile per shape."""
+  return jnp.asarray(np.random.default_rng(seed).normal(size=shape),
+                     jnp.float32)
+
+
+def _apply(transpose, x, kernel, spec, impl, dtype="float32"):
+  fn = layers.conv_transpose if transpose else layers.conv
+  return fn(x, kernel, spec.stride, spec.padding, impl=impl, dtype=dtype)
+
+
+def _compare(transpose, x, kernel, spec, dtype="float32"):
+  """Outputs and VJPs (for a random cotangent) of both implementations."""
+
+  f = lambda x, k, impl: _apply(transpose, x, k, spec, impl, dtype)  # noqa: E731
+  out = jax.eval_shape(lambda x, k: f(x, k, "gemm"), x, kernel)
+  cotangent = _normal(7, out.shape)
+
+  @jax.jit
+  def both(x, kernel, cotangent):
+    results = {}
+    for impl in ("reference", "gemm"):
+      y, vjp = jax.vjp(lambda x, k, impl=impl: f(x, k, impl), x, kernel)
+      results[impl] = (y, *vjp(cotangent))
+    return results
+
+  return both(x, kernel, cotangent)
+
+
+def _assert_close(results, rtol):
+  for name, a, b in zip(("output", "input gradient", "kernel gradient"),
+                        results["reference"], results["gemm"]):
+    assert a.shape == b.shape, name
+    assert a.dtype == b.dtype == jnp.float32, name
+    scale = float(jnp.max(jnp.abs(a)))
+    assert scale > 0, name
+    error = float(jnp.max(jnp.abs(a - b))) / scale
+    assert error < rtol, f"{name}: relative error {error:.2e}"
+
+
+@pytest.mark.parametrize("name,transpose,shape,spec,c_in,c_out", LAYER_CONFIGS,
+                         ids=[c[0] for c in LAYER_CONFIGS])
+def test_gemm_matches_reference_for_every_layer(name, transpose, shape, spec,
+                                                c_in, c_out):
+  x = _normal(0, (2, *shape, c_in))
+  kernel = _normal(1, (*spec.kernel, c_in, c_out))
+  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
+
+
+@pytest.mark.parametrize("index", [1, 4], ids=["encoder2", "decoder3"])
+def test_gemm_matches_reference_at_the_paper_channel_count(index):
+  name, transpose, shape, spec, _, _ = LAYER_CONFIGS[index]
+  x = _normal(0, (2, *shape, 32))
+  kernel = _normal(1, (*spec.kernel, 32, 32)) * 0.1
+  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
+
+
+def test_gemm_under_vmap_matches_reference_per_member():
+  """The ensemble axis: vmapped weights, each member its own kernel."""
+  _, _, shape, spec, _, _ = LAYER_CONFIGS[1]
+  x = _normal(0, (3, 2, *shape, 4))
+  kernel = _normal(1, (3, *spec.kernel, 4, 5))
+
+  def loss(impl):
+    f = lambda x, k: jnp.sum(jnp.sin(_apply(False, x, k, spec, impl)))  # noqa: E731
+    return jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1))))(x, kernel)
+
+  (ref_value, ref_grads), (value, grads) = loss("reference"), loss("gemm")
+  np.testing.assert_allclose(value, ref_value, rtol=1e-5, atol=1e-3)
+  for a, b in zip(ref_grads, grads):
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-4 * float(jnp.abs(a).max()))
+
+
+@pytest.mark.parametrize("index", [0, 1, 6], ids=["encoder1", "encoder2", "decoder3"])
+def test_bfloat16_compute_stays_close_to_float32(index):
+  name, transpose, shape, spec, c_in, c_out = LAYER_CONFIGS[index]
+  x = _normal(0, (2, *shape, c_in))
+  kernel = _normal(1, (*spec.kernel, c_in, c_out))
+  exact = _compare(transpose, x, kernel, spec)["reference"]
+  for impl in ("reference", "gemm"):
+    y = jax.jit(lambda x, k, impl=impl: _apply(transpose, x, k, spec, impl,
+                                               "bfloat16"))(x, kernel)
+    assert y.dtype == jnp.float32
+    error = float(jnp.max(jnp.abs(y - exact[0])) / jnp.max(jnp.abs(exact[0])))
+    # bfloat16 keeps 8 bits of mantissa: ~0.4% per operand.
+    assert 1e-5 < error < 2e-2, f"{impl}: {error:.2e}"
+
+
+def test_stride_larger_than_kernel_leaves_zero_phases():
+  x = _normal(0, (2, 5, 3))
+  kernel = _normal(1, (2, 3, 4))
+  spec = models.LayerSpec((2,), (3,), (0,), "linear")
+  results = _compare(True, x, kernel, spec)
+  _assert_close(results, rtol=2e-5)
+  assert float(jnp.abs(results["gemm"][0][:, 2::3]).max()) == 0.0
+
+
+def test_space_to_depth_round_trips_a_strided_conv():
+  x = _normal(0, (1, 6, 6, 2))
+  blocks = layers.space_to_depth(x, (2, 3))
+  assert blocks.shape == (1, 3, 2, 12)
+  # Block (1, 0) holds x[2:4, 0:3], channels ordered (row, col, channel).
+  np.testing.assert_array_equal(blocks[0, 1, 0].reshape(2, 3, 2), x[0, 2:4, 0:3])
+
+
+@pytest.mark.parametrize("net", ["visuo_tactile", "classification"])
+def test_networks_agree_across_implementations(net):
+  config = models.model_config(net)
+  config.update(image_size=96, encoder_channels=(4,) * 4)
+  if net == "classification":
+    config.tactile_channels = (4,) * 4
+  fast = models.model_from_config(config)
+  config.conv_impl = "reference"
+  reference = models.model_from_config(config)
+  inputs = [jnp.tanh(_normal(i, x.shape))
+            for i, x in enumerate(models.example_inputs(fast, 4))]
+  variables = jax.jit(fast.init)(jax.random.key(3), *inputs)
+
+  def loss(model, params):
+    (out, z), _ = model.apply({"params": params,
+                               "batch_stats": variables["batch_stats"]},
+                              *inputs, train=True, mutable=["batch_stats"])
+    return jnp.mean(out**2) + jnp.mean(z**2)
+
+  grad = jax.jit(jax.value_and_grad(loss, argnums=1), static_argnums=0)
+  ref_loss, ref_grads = grad(reference, variables["params"])
+  fast_loss, fast_grads = grad(fast, variables["params"])
+  np.testing.assert_allclose(fast_loss, ref_loss, rtol=1e-5)
+  # Relative to the largest gradient: biases before batch norm have
+  # gradients that are zero up to rounding.
+  scale = max(float(jnp.abs(g).max()) for g in jax.tree_util.tree_leaves(ref_grads))
+  fast_by_path = dict(jax.tree_util.tree_leaves_with_path(fast_grads))
+  for path, a in jax.tree_util.tree_leaves_with_path(ref_grads):
+    np.testing.assert_allclose(fast_by_path[path], a, rtol=1e-3,
+                               atol=1e-5 * scale,
+                               err_msg=jax.tree_util.keystr(path))
+
+
+def test_unknown_impl_and_dtype_are_refused():
+  with pytest.raises(ValueError, match="unknown convolution impl 'fast'.*gemm"):
+    models.VisuoTactileNet(conv_impl="fast")
+  with pytest.raises(ValueError, match="unknown compute dtype 'float16'.*bfloat16"):
+    models.ClassificationNet(compute_dtype="float16")
+  x, kernel = jnp.zeros((1, 8, 8, 1)), jnp.zeros((2, 2, 1, 1))
+  with pytest.raises(ValueError, match="unknown convolution impl"):
+    layers.conv(x, kernel, (1, 1), (0, 0), impl="cudnn")
