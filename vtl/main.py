@@ -4,17 +4,22 @@ Loads (and on first use builds) the config's dataset, trains its ensemble of
 seeds x held-out-material splits, and writes everything to DIR: the resolved
 config, metrics.jsonl, TensorBoard events, orbax checkpoints, the members'
 splits and scales, and their best losses. Rerunning on DIR resumes from its
-last checkpoint. Config arguments and overrides::
+last checkpoint. Compiled programs are cached on disk (``VTL_COMPILATION_CACHE``,
+default ``~/.cache/vtl/jax``; empty to disable), so a second run of the same
+config skips compilation. Config arguments and overrides::
 
     python -m vtl.main --config configs/paper.py:dataset=synthetic_vt,seeds=8 \\
         --config.train.epochs=50 --workdir runs/paper
 """
 
 import logging
+import os
+import pathlib
 
 from absl import app
 from absl import flags
 from absl import logging as absl_logging
+import jax
 from ml_collections import config_flags
 
 from vtl import train
@@ -29,6 +34,17 @@ _ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
 flags.mark_flags_as_required(["config", "workdir"])
 
 
+def enable_compilation_cache() -> str | None:
+  """Caches compiled XLA programs in ``$VTL_COMPILATION_CACHE``; returns the path."""
+  path = os.environ.get("VTL_COMPILATION_CACHE",
+                        str(pathlib.Path.home() / ".cache" / "vtl" / "jax"))
+  if not path:
+    return None
+  jax.config.update("jax_compilation_cache_dir", path)
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+  return path
+
+
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
@@ -40,6 +56,7 @@ def main(argv):
   log.addHandler(handler)
   log.setLevel(logging.INFO)
   log.propagate = False
+  enable_compilation_cache()
   train.train_and_evaluate(_CONFIG.value, _WORKDIR.value,
                            allow_config_change=_ALLOW_CONFIG_CHANGE.value)
 

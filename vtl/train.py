@@ -252,6 +252,9 @@ class TrainResult:
   dataset: Dataset
   member_data: Member
   evalsets: dict[str, EvalSet]
+  # Wall seconds of each epoch's training call (the first includes
+  # compilation) and of each evaluation.
+  timings: dict[str, list[float]]
 
 
 def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
@@ -289,10 +292,13 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   records: list[dict] = []
   bar = tqdm.tqdm(total=epochs, initial=start, disable=not progress,
                   desc="training", unit="epoch")
+  timings = {"epochs_s": [], "evaluations_s": []}
   try:
     for epoch in range(start + 1, epochs + 1):
+      tick = time.perf_counter()
       state, train_loss = ensemble.epoch(state, dataset, members)
       train_loss = np.asarray(train_loss)
+      timings["epochs_s"].append(time.perf_counter() - tick)
       bad = np.flatnonzero(~np.isfinite(train_loss))
       if len(bad):
         who = ", ".join(f"member {i} (seed {infos[i].seed}, split "
@@ -303,9 +309,11 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
             f"{run.workdir / 'checkpoints'}")
       last = epoch == epochs
       if epoch % config.train.eval_every == 0 or last:
+        tick = time.perf_counter()
         metrics = ensemble.evaluate(state.params, state.batch_stats, dataset,
                                     members, evalsets)
         state = keep_best(state, jnp.asarray(metrics["validation"]["loss"]))
+        timings["evaluations_s"].append(time.perf_counter() - tick)
         records = _records(epoch, infos, train_loss, metrics, state)
         run.log(records)
       if epoch % config.train.checkpoint_every == 0 or last:
@@ -317,7 +325,8 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   finally:
     bar.close()
     run.close()
-  return TrainResult(state, infos, records, ensemble, dataset, members, evalsets)
+  return TrainResult(state, infos, records, ensemble, dataset, members, evalsets,
+                     timings)
 
 
 def load_data(config: ml_collections.ConfigDict) -> data_lib.VisuoTactileData:
@@ -332,10 +341,12 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   """The main job: load the data, train the ensemble, evaluate the best members."""
   start = time.perf_counter()
   data = load_data(config)
+  data_s = time.perf_counter() - start
   log.info("loaded %s: %d trials of %d materials, %.0f MiB, in %.1f s",
                data.info["dataset"], data.num_trials, len(data.material_ids),
-               data.nbytes / 2**20, time.perf_counter() - start)
+               data.nbytes / 2**20, data_s)
   result = train(config, workdir, data, allow_config_change)
+  tick = time.perf_counter()
   best = result.ensemble.evaluate(result.state.best_params,
                                   result.state.best_batch_stats, result.dataset,
                                   result.member_data, result.evalsets)
@@ -346,6 +357,11 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   summary["best_epoch"] = [int(e) for e in np.asarray(result.state.best_epoch)]
   path = pathlib.Path(workdir) / "best_losses.json"
   path.write_text(json.dumps(summary, indent=2) + "\n")
+  timings = {"data_s": data_s, **result.timings,
+             "final_evaluation_s": time.perf_counter() - tick,
+             "total_s": time.perf_counter() - start}
+  (pathlib.Path(workdir) / "timings.json").write_text(
+      json.dumps(timings, indent=2) + "\n")
   log.info("best validation loss %.4f +- %.4f over %d members (%s)",
                summary["validation"]["loss"]["mean"],
                summary["validation"]["loss"]["std"], len(result.members), path)
