@@ -1,0 +1,46 @@
+"""The benchmark's arithmetic and its command line (the timings are not tested)."""
+
+import re
+
+import pytest
+
+from vtl import bench
+
+
+def test_forward_macs_of_the_paper_network_by_hand():
+  encoder = (97**2 * 64 * 32 + 45**2 * 64 * 32 * 32 + 21**2 * 16 * 32 * 32
+             + 9**2 * 16 * 32 * 32)
+  dense = 9 * 9 * 32 * 4 + 4 * 160
+  # Transposed: input positions x kernel taps x in x out channels.
+  decoder = (160 * 3 * 1 * 32 + 4 * 4 * 12 * 3 * 32 * 32
+             + 4 * 4 * 25 * 16 * 32 * 32 + 5 * 5 * 46 * 16 * 32 * 3)
+  assert bench.forward_macs() == encoder + dense + decoder
+  assert 1.0e9 < bench.training_flops() < 1.05e9
+
+
+def test_table_gives_ratios_against_torch_and_the_gemm_bound():
+  def record(impl, members, rate):
+    return {"impl": impl, "members": members, "samples_per_s": rate,
+            "samples_per_s_min": rate - 1, "samples_per_s_max": rate + 1,
+            "samples_per_s_per_member": rate / members, "peak_rss_mb": 100.0}
+
+  gemm = 100 * bench.training_flops()  # a bound of 100 samples/s
+  table = bench.format_table([record("torch", 8, 40.0), record("vtl", 8, 60.0),
+                              record("vtl", 1, 30.0)], gemm)
+  vtl8 = next(line for line in table.splitlines() if line.split()[:2] == ["vtl", "8"])
+  assert vtl8.split()[5:7] == ["1.50x", "60%"]
+  vtl1 = next(line for line in table.splitlines() if line.split()[:2] == ["vtl", "1"])
+  assert vtl1.split()[5] == "-"  # no torch record at E = 1
+  assert "= 100 samples/s" in table
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--impl", "vtl,jax"], "unknown implementation.*'jax'"),
+    (["--members", "1,0"], "ensemble sizes must be >= 1"),
+    (["--members", "eight"], "comma-separated integers"),
+    (["--steps", "0"], "at least 1"),
+])
+def test_bad_arguments_are_refused(args, message, capsys):
+  with pytest.raises(SystemExit):
+    bench.main(args)
+  assert re.search(message, capsys.readouterr().err)

@@ -1,0 +1,371 @@
+"""Training throughput of the paper's network: vtl vs reference layers vs PyTorch.
+
+    python -m vtl.bench                                  # the README's table
+    python -m vtl.bench --impl vtl,reference,torch --members 1,8 --json FILE
+    python -m vtl.bench --main configs/default.py        # the main job's phases
+
+Implementations (``--impl``), all training `VisuoTactileNet` (paper defaults:
+200x200 input, Table I) with Adam and the MSE loss on batches of 15:
+
+- ``vtl``: vtl's training epoch (`ensemble.Ensemble`), the "gemm" layers in
+  float32; ``vtl_bf16``: the same with bfloat16 matmul operands;
+- ``reference``: the same epoch with the "reference" layers
+  (`lax.conv_general_dilated`);
+- ``torch``: the same network in PyTorch (eager, CPU; the ``bench`` extra),
+  the E models trained one after another.
+
+For each implementation and ensemble size E, one fresh subprocess (so peak RSS
+is that record's own) compiles and warms up, then times ``--repeats`` calls of
+``--steps`` steps for every member. Throughput is aggregate samples per second
+over the ensemble; the record holds its median, min and max. The GEMM bound is
+the model's training FLOPs (3x the forward multiply-adds, x2) at the float32
+matmul rate measured in the same run. ``--json`` writes the list of records;
+with ``--main`` the last one (``"impl": "main_job"``) holds the main job's
+wall time and phases (data build/load, compile estimate, training,
+evaluation), from a cold compile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+IMPLS = ("vtl", "vtl_bf16", "reference", "torch")
+BATCH_SIZE = 15
+LEARNING_RATE = 1e-3
+
+
+def forward_macs(image_size: int = 200, encoder_channels=(32,) * 4,
+                 latent_dim: int = 4, decoder_channels=(32,) * 3,
+                 taxel_layout=(4, 4)) -> int:
+  """Multiply-adds of one sample's forward pass through `VisuoTactileNet`."""
+  from vtl import layers, models
+  macs, shape, channels = 0, (image_size, image_size), 1
+  for spec, out in zip(models.IMAGE_ENCODER, encoder_channels):
+    shape = layers.conv_output_shape(shape, spec.kernel, spec.stride,
+                                     spec.padding)
+    macs += math.prod(shape) * math.prod(spec.kernel) * channels * out
+    channels = out
+  seed = math.prod(taxel_layout) * models.DECODER_SEED_STEPS
+  macs += math.prod(shape) * channels * latent_dim + latent_dim * seed
+  shape, channels = (*taxel_layout, models.DECODER_SEED_STEPS), 1
+  for spec, out in zip(models.TACTILE_DECODER,
+                       (*decoder_channels, models.NUM_AXES)):
+    # Every input element meets every kernel tap once.
+    macs += math.prod(shape) * math.prod(spec.kernel) * channels * out
+    shape = layers.conv_transpose_output_shape(shape, spec.kernel, spec.stride,
+                                               spec.padding)
+    channels = out
+  return macs
+
+
+def training_flops() -> float:
+  """FLOPs of one training sample: forward, input and weight gradients."""
+  return 3 * 2 * forward_macs()
+
+
+def _peak_rss_mb() -> float:
+  return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict:
+  rates = [members * steps * BATCH_SIZE / t for t in times]
+  return {"impl": impl, "members": members,
+          "samples_per_s": statistics.median(rates),
+          "samples_per_s_min": min(rates), "samples_per_s_max": max(rates),
+          "samples_per_s_per_member": statistics.median(rates) / members,
+          "repeats": len(times), "steps": steps, "batch_size": BATCH_SIZE,
+          "peak_rss_mb": _peak_rss_mb()}
+
+
+def bench_jax(impl: str, members: int, steps: int, repeats: int,
+              warmup: int = 1) -> dict:
+  """Times vtl's vmapped, jitted training epoch on random data."""
+  import jax
+  import jax.numpy as jnp
+  import optax
+
+  from vtl import ensemble, models
+
+  conv_impl = "reference" if impl == "reference" else "gemm"
+  dtype = "bfloat16" if impl == "vtl_bf16" else "float32"
+  model = models.VisuoTactileNet(conv_impl=conv_impl, compute_dtype=dtype)
+  rng = np.random.default_rng(0)
+  n = steps * BATCH_SIZE
+  crops = 4
+  trials = max(32, -(-n // crops))
+  dataset = ensemble.Dataset(
+      edges=jnp.asarray(rng.integers(0, 256, (trials, crops, 200, 200),
+                                     dtype=np.uint8)),
+      tactile=jnp.asarray(rng.normal(size=(trials, 90, 16, 3)), jnp.float32),
+      material=jnp.asarray(np.arange(trials) % 8, jnp.int32))
+  keys = jax.random.split(jax.random.key(0), 2 * members)
+  member = ensemble.Member(
+      init_key=keys[:members], data_key=keys[members:],
+      train=jnp.asarray(np.stack([rng.permutation(trials * crops)[:n]
+                                  for _ in range(members)]), jnp.int32),
+      center=jnp.zeros((members, 3)), half_range=jnp.ones((members, 3)),
+      classes=jnp.zeros((members, 8), jnp.int32))
+  runner = ensemble.Ensemble(model, optax.adam(LEARNING_RATE), BATCH_SIZE,
+                             eval_chunk=BATCH_SIZE, member_group=8)
+  state = runner.init(member)
+  times = []
+  for i in range(warmup + repeats):
+    tick = time.perf_counter()
+    state, loss = runner.epoch(state, dataset, member)
+    jax.block_until_ready(loss)
+    if i >= warmup:
+      times.append(time.perf_counter() - tick)
+  if not np.all(np.isfinite(np.asarray(loss))):
+    raise RuntimeError(f"{impl}: non-finite loss in the benchmark")
+  return _record(impl, members, steps, times)
+
+
+def torch_model():
+  """`VisuoTactileNet` with paper defaults in PyTorch (NCHW / NCDHW layouts)."""
+  import torch
+  from torch import nn
+
+  from vtl import models
+
+  def norm(cls, c):
+    return cls(c, eps=models.BATCH_NORM_EPSILON,
+               momentum=1 - models.BATCH_NORM_MOMENTUM)
+
+  act = {"relu": nn.ReLU, "tanh": nn.Tanh}
+  encoder, channels = [], 1
+  for spec in models.IMAGE_ENCODER:
+    encoder += [nn.Conv2d(channels, 32, spec.kernel, spec.stride, spec.padding),
+                norm(nn.BatchNorm2d, 32), act[spec.activation]()]
+    channels = 32
+  decoder, channels = [], 1
+  outs = (32, 32, 32, models.NUM_AXES)
+  for i, (spec, out) in enumerate(zip(models.TACTILE_DECODER, outs)):
+    decoder.append(nn.ConvTranspose3d(channels, out, spec.kernel, spec.stride,
+                                      spec.padding))
+    if i < len(outs) - 1:
+      decoder.append(norm(nn.BatchNorm3d, out))
+    decoder.append(act[spec.activation]())
+    channels = out
+  seed = 16 * models.DECODER_SEED_STEPS
+
+  class Net(nn.Module):
+
+    def __init__(self):
+      super().__init__()
+      self.encoder = nn.Sequential(*encoder)
+      self.latent = nn.Sequential(nn.Linear(9 * 9 * 32, 4),
+                                  norm(nn.BatchNorm1d, 4), nn.ReLU())
+      self.expand = nn.Sequential(nn.Linear(4, seed),
+                                  norm(nn.BatchNorm1d, seed), nn.ReLU())
+      self.decoder = nn.Sequential(*decoder)
+
+    def forward(self, x):
+      z = self.latent(self.encoder(x).flatten(1))
+      grid = self.expand(z).view(-1, 1, 4, 4, models.DECODER_SEED_STEPS)
+      return self.decoder(grid)
+
+  return Net()
+
+
+def bench_torch(members: int, steps: int, repeats: int, warmup: int = 1) -> dict:
+  """Times PyTorch training `members` models one after another."""
+  import torch
+
+  torch.manual_seed(0)
+  generator = torch.Generator().manual_seed(0)
+  images = torch.rand(steps, BATCH_SIZE, 1, 200, 200, generator=generator) * 2 - 1
+  targets = torch.randn(steps, BATCH_SIZE, 3, 4, 4, 90, generator=generator)
+  nets = [torch_model() for _ in range(members)]
+  optimizers = [torch.optim.Adam(n.parameters(), LEARNING_RATE) for n in nets]
+
+  def epoch():
+    for net, optimizer in zip(nets, optimizers):
+      for x, y in zip(images, targets):
+        optimizer.zero_grad(set_to_none=True)
+        loss = torch.mean((net(x) - y)**2)
+        loss.backward()
+        optimizer.step()
+    return float(loss)
+
+  times = []
+  for i in range(warmup + repeats):
+    tick = time.perf_counter()
+    loss = epoch()
+    if i >= warmup:
+      times.append(time.perf_counter() - tick)
+  if not math.isfinite(loss):
+    raise RuntimeError("torch: non-finite loss in the benchmark")
+  record = _record("torch", members, steps, times)
+  record["torch_threads"] = torch.get_num_threads()
+  return record
+
+
+def gemm_rate(size: int = 2048, repeats: int = 5) -> float:
+  """XLA's float32 matmul rate on this machine, FLOP/s (median)."""
+  import jax
+  import jax.numpy as jnp
+  a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
+  b = jax.random.normal(jax.random.key(1), (size, size), jnp.float32)
+  matmul = jax.jit(jnp.matmul)
+  matmul(a, b).block_until_ready()
+  times = []
+  for _ in range(repeats):
+    tick = time.perf_counter()
+    matmul(a, b).block_until_ready()
+    times.append(time.perf_counter() - tick)
+  return 2 * size**3 / statistics.median(times)
+
+
+def _worker(args) -> None:
+  if args.worker == "gemm":
+    record = {"gemm_flops_per_s": gemm_rate()}
+  elif args.worker == "torch":
+    record = bench_torch(args.worker_members, args.steps, args.repeats)
+  else:
+    record = bench_jax(args.worker, args.worker_members, args.steps,
+                       args.repeats)
+  print("RECORD " + json.dumps(record), flush=True)
+
+
+def _run_worker(argv: Sequence[str]) -> dict:
+  result = subprocess.run([sys.executable, "-m", "vtl.bench", *argv],
+                          capture_output=True, text=True, check=False)
+  for line in result.stdout.splitlines():
+    if line.startswith("RECORD "):
+      return json.loads(line[len("RECORD "):])
+  raise RuntimeError(f"benchmark worker {' '.join(argv)} failed:\n"
+                     f"{result.stderr[-3000:]}")
+
+
+def main_job_phases(config: str) -> dict:
+  """Runs ``python -m vtl.main --config CONFIG`` in a fresh workdir and
+  returns its phase timings (timings.json) and wall time."""
+  with tempfile.TemporaryDirectory() as workdir:
+    env = {**os.environ, "VTL_COMPILATION_CACHE": ""}  # a cold compile
+    tick = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "vtl.main", "--config", config,
+                    "--workdir", workdir], check=True, env=env)
+    wall = time.perf_counter() - tick
+    timings = json.loads((pathlib.Path(workdir) / "timings.json").read_text())
+  epochs = timings["epochs_s"]
+  steady = statistics.median(epochs[1:]) if len(epochs) > 1 else 0.0
+  evals = timings["evaluations_s"]
+  return {"config": config, "wall_s": wall, "data_s": timings["data_s"],
+          "compile_s_estimate": epochs[0] - steady if len(epochs) > 1 else None,
+          "training_s": sum(epochs), "epoch_s_median": steady,
+          "evaluation_s": sum(evals) + timings["final_evaluation_s"],
+          "epochs": len(epochs)}
+
+
+def format_table(records: Sequence[dict], gemm: float) -> str:
+  """The records as a text table with ratios vs PyTorch and the GEMM bound."""
+  torch_rate = {r["members"]: r["samples_per_s"] for r in records
+                if r["impl"] == "torch"}
+  bound = gemm / training_flops()
+  header = ("impl", "E", "samples/s", "min-max", "per model", "vs torch",
+            "of GEMM bound", "peak RSS MB")
+  rows = []
+  for r in records:
+    ratio = (f"{r['samples_per_s'] / torch_rate[r['members']]:.2f}x"
+             if r["members"] in torch_rate else "-")
+    rows.append((r["impl"], str(r["members"]), f"{r['samples_per_s']:.1f}",
+                 f"{r['samples_per_s_min']:.1f}-{r['samples_per_s_max']:.1f}",
+                 f"{r['samples_per_s_per_member']:.1f}", ratio,
+                 f"{r['samples_per_s'] / bound:.0%}",
+                 f"{r['peak_rss_mb']:.0f}"))
+  widths = [max(len(c) for c in col) for col in zip(header, *rows)]
+  line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
+  return "\n".join([line(header), "-" * len(line(header)),
+                    *(line(r) for r in rows),
+                    f"GEMM bound: {gemm / 1e9:.0f} GFLOP/s float32 matmul x "
+                    f"{training_flops() / 1e9:.2f} GFLOP per training sample = "
+                    f"{bound:.0f} samples/s"])
+
+
+def _int_list(text: str) -> list[int]:
+  try:
+    values = [int(v) for v in text.split(",")]
+  except ValueError:
+    raise argparse.ArgumentTypeError(
+        f"expected comma-separated integers, got {text!r}") from None
+  if any(v < 1 for v in values):
+    raise argparse.ArgumentTypeError(f"ensemble sizes must be >= 1: {text!r}")
+  return values
+
+
+def _impl_list(text: str) -> list[str]:
+  impls = text.split(",")
+  unknown = [i for i in impls if i not in IMPLS]
+  if unknown:
+    raise argparse.ArgumentTypeError(
+        f"unknown implementation(s) {unknown}; choose from {list(IMPLS)}")
+  return impls
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+  parser = argparse.ArgumentParser(
+      prog="python -m vtl.bench",
+      description="Training throughput of the paper's network.")
+  parser.add_argument("--impl", type=_impl_list, default=list(IMPLS),
+                      help="comma-separated, from %s (default: all)" % (IMPLS,))
+  parser.add_argument("--members", type=_int_list, default=[1, 2, 4, 8, 16],
+                      help="ensemble sizes E (default: 1,2,4,8,16)")
+  parser.add_argument("--steps", type=int, default=4,
+                      help="training steps per member per timed call")
+  parser.add_argument("--repeats", type=int, default=3,
+                      help="timed calls after one warm-up call")
+  parser.add_argument("--json", type=pathlib.Path, default=None,
+                      help="write the records to this JSON file")
+  parser.add_argument("--main", metavar="CONFIG", default=None,
+                      help="also time the phases of the main job with CONFIG")
+  parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+  parser.add_argument("--worker-members", type=int, default=1,
+                      help=argparse.SUPPRESS)
+  args = parser.parse_args(argv)
+  if args.steps < 1 or args.repeats < 1:
+    parser.error("--steps and --repeats must be at least 1")
+  if args.worker:
+    return _worker(args)
+  if "torch" in args.impl:
+    try:
+      import torch  # noqa: F401
+    except ImportError:
+      parser.error("--impl torch needs PyTorch: pip install -e '.[bench]'")
+
+  common = ["--steps", str(args.steps), "--repeats", str(args.repeats)]
+  gemm = _run_worker(["--worker", "gemm"])["gemm_flops_per_s"]
+  records = []
+  for impl in args.impl:
+    for members in args.members:
+      record = _run_worker(["--worker", impl, "--worker-members", str(members),
+                            *common])
+      record["gemm_bound_fraction"] = (record["samples_per_s"] *
+                                       training_flops() / gemm)
+      record["gemm_flops_per_s"] = gemm
+      records.append(record)
+      print(f"{impl} E={members}: {record['samples_per_s']:.1f} samples/s",
+            file=sys.stderr, flush=True)
+  print(format_table(records, gemm))
+  if args.main:
+    phases = main_job_phases(args.main)
+    print("main job: " + json.dumps(phases, indent=2))
+    records.append({"impl": "main_job", **phases})
+  if args.json:
+    args.json.write_text(json.dumps(records, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+  main()
