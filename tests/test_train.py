@@ -277,3 +277,38 @@ def test_member_groups_give_the_same_result_as_one_vmap(group):
   got = jax.jit(ensemble_lib.member_vmap(fn, (0, None, 0), group))(state, 2.0, member)
   for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
     np.testing.assert_array_equal(a, b)
+
+
+def test_gemm_and_reference_layers_give_the_same_loss_curves(smoke_data,
+                                                             smoke_config,
+                                                             tmp_path):
+  """The same run with each layer implementation: 3 epochs x 2 members."""
+  config = smoke_config.copy_and_resolve_references()
+  config.data.crops.resize = config.model.image_size = 96  # see ensemble_parts
+  data = train.load_data(config)
+  curves = {}
+  for impl in ("gemm", "reference"):
+    config.model.conv_impl = impl
+    train.train(config, tmp_path / impl, data, progress=False)
+    curves[impl] = np.array([[r["train_loss"], r["validation_loss"],
+                              r["unknown_loss"]] for r in _metrics(tmp_path / impl)])
+  assert curves["gemm"].shape == (6, 3)
+  # The first epoch's losses agree to float32 rounding; Adam then amplifies
+  # rounding differences (measured: at most 0.2% after 3 epochs).
+  np.testing.assert_allclose(curves["gemm"][:2, 0], curves["reference"][:2, 0],
+                             rtol=1e-5)
+  np.testing.assert_allclose(curves["gemm"], curves["reference"], rtol=1e-2)
+  assert not np.array_equal(curves["gemm"][:2], curves["gemm"][-2:])
+
+
+def test_the_main_job_records_its_phase_timings(small_data_dir, tmp_path):
+  config = smoke.get_config("epochs=2")
+  config.data.data_dir = str(small_data_dir)
+  train.train_and_evaluate(config, tmp_path)
+  timings = json.loads((tmp_path / "timings.json").read_text())
+  assert len(timings["epochs_s"]) == len(timings["evaluations_s"]) == 2
+  parts = (timings["data_s"] + sum(timings["epochs_s"]) +
+           sum(timings["evaluations_s"]) + timings["final_evaluation_s"])
+  assert 0 < parts <= timings["total_s"]
+  best = json.loads((tmp_path / "best_losses.json").read_text())
+  assert len(best["best_epoch"]) == 2
