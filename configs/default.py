@@ -1,13 +1,12 @@
-"""The default run: simulated data, an ensemble of 1 seed x 2 random splits.
+"""The default run: the paper's network on simulated data, 2 seeds x 2 splits.
 
     python -m vtl.main --config configs/default.py --workdir runs/default
 
-Table I's architecture at a size today's CPU trains in minutes: the 200x200
-crops are area-resampled to 96x96 (same field of view, a 3x3 map after the
-encoder) and every layer has 8 channels; 10 epochs, each evaluated.
-2 members (1 seed x 2 seeded random 15/10 material splits); more seeds with
-`:seeds=2`. Builds synthetic_vt on first use. The README's "Default run"
-gives the measured time and losses on a 2-core laptop.
+Table I's network itself (200x200 edge crops, 32 channels), trained as in
+the paper (Adam 1e-3, batch 15, MSE) for 4 epochs, each evaluated; 4 members:
+2 seeds x 2 seeded random 15/10 material splits. Builds synthetic_vt on first
+use. Arguments: seeds, splits, epochs. The README's "Default run" gives the
+measured time and losses on a 2-core laptop.
 """
 
 from vtl import configuration
@@ -16,13 +15,9 @@ paper = configuration.sibling(__file__, "paper")
 
 
 def get_config(arg=None):
-  arg = configuration.parse_arg(arg, seeds=1, splits=2, epochs=10)
+  arg = configuration.parse_arg(arg, seeds=2, splits=2, epochs=4)
   config = paper.get_config(f"dataset=synthetic_vt,seeds={arg.seeds},"
                             f"epochs={arg.epochs}")
   config.data.split.update(kind="random", count=arg.splits, num_known=15)
-  config.data.crops.resize = 96
-  config.model.image_size = 96
-  config.model.encoder_channels = (8, 8, 8, 8)
-  config.model.decoder_channels = (8, 8, 8)
-  config.train.checkpoint_every = 2
+  config.train.checkpoint_every = 1
   return config

@@ -7,9 +7,9 @@ Table I's network on 200x200 edge crops (8 per trial, rotated), batch norm,
 MSE, Adam 1e-3, batch 15; 8/1/1 trials per material; materials 1-15 known,
 16-25 unknown; one model. Arguments: dataset (synthetic_vt, pfn_vt or
 vt_folder), seeds (models per split), epochs. The paper gives no epoch count
-(about 1.5 h on a GPU); 100 epochs of 960 samples take many hours on a
-laptop CPU at today's speed. Expect a validation MSE well below the 0.1-0.2
-of predicting a constant.
+(about 1.5 h on a GPU); 100 epochs of 960 samples take about 40 minutes
+per model on a 2-core laptop CPU (README, "Performance"). Expect a
+validation MSE well below the 0.1-0.2 of predicting a constant.
 """
 
 import ml_collections
