@@ -1,0 +1,111 @@
+"""Metric functions on constructed inputs with known answers."""
+
+import numpy as np
+import pytest
+
+from vtl import metrics
+
+
+def _properties(n=40, seed=0):
+  return np.random.default_rng(seed).uniform(size=(n, 3))
+
+
+def test_a_latent_equal_to_a_property_has_rho_one():
+  props = _properties()
+  latents = np.stack([props[:, 1], np.exp(props[:, 0]), -props[:, 2],
+                      np.zeros(len(props))], axis=1)
+  rho = metrics.unit_correlations(latents, props)
+  assert rho.shape == (4, 3)
+  np.testing.assert_allclose(rho[[1, 0, 2], [0, 1, 2]], [1, 1, -1])
+  np.testing.assert_array_equal(rho[3], 0)  # a dead unit correlates with nothing
+  units, best = metrics.best_unit(rho)
+  np.testing.assert_array_equal(units, [1, 0, 2])
+  np.testing.assert_allclose(best, 1)
+
+
+def test_a_shuffled_latent_has_rho_near_zero():
+  props = _properties(n=2000)
+  shuffled = np.random.default_rng(1).permutation(props[:, 0])
+  rho = metrics.unit_correlations(shuffled, props[:, :1])
+  assert abs(rho[0, 0]) < 0.06  # ~ 1 / sqrt(2000) = 0.022
+
+
+def test_a_probe_on_a_linear_relation_scores_r2_one():
+  rng = np.random.default_rng(2)
+  latents = rng.normal(size=(60, 4))
+  props = latents @ rng.normal(size=(4, 3)) + [1.0, -2.0, 0.5]
+  scores = metrics.probe_scores(latents[:40], props[:40], latents[40:],
+                                props[40:], alpha=1e-6)
+  np.testing.assert_allclose(scores["r2"], 1, atol=1e-6)
+  np.testing.assert_allclose(scores["spearman"], 1)
+  noise = metrics.probe_scores(latents[:40], rng.normal(size=(40, 3)),
+                               latents[40:], props[40:])
+  assert np.all(noise["r2"] < 0.3)
+
+
+def test_the_probe_never_sees_the_rows_it_is_scored_on():
+  rng = np.random.default_rng(3)
+  latents = rng.normal(size=(30, 4))
+  props = latents[:, :3] + 0.1 * rng.normal(size=(30, 3))
+  a = metrics.probe_scores(latents[:20], props[:20], latents[20:], props[20:])
+  b = metrics.probe_scores(latents[:20], props[:20], latents[20:] + 5.0,
+                           props[20:] * -3.0)
+  np.testing.assert_array_equal(a["probe"].coef, b["probe"].coef)
+  np.testing.assert_array_equal(a["probe"].intercept, b["probe"].intercept)
+  assert not np.allclose(a["r2"], b["r2"])
+
+
+def test_r2_of_the_mean_is_zero_and_of_worse_is_negative():
+  truth = np.arange(10.0)
+  np.testing.assert_allclose(metrics.r2_score(truth, np.full(10, 4.5)), 0)
+  assert metrics.r2_score(truth, truth[::-1])[0] < -1
+
+
+def test_retrieval_in_identical_spaces_always_hits():
+  props = _properties(n=25)
+  hits = metrics.retrieval_hits(props[:15], props[:15], props[15:], props[15:],
+                                k=1)
+  assert hits.shape == (10,) and hits.all()
+  rng = np.random.default_rng(4)
+  random_hits = [metrics.retrieval_hits(rng.normal(size=(15, 4)), props[:15],
+                                        rng.normal(size=(10, 4)), props[15:],
+                                        k=3).mean() for _ in range(200)]
+  assert abs(np.mean(random_hits) - 3 / 15) < 0.04  # chance: k / known
+
+
+def test_dead_units_are_the_constant_ones():
+  latents = np.random.default_rng(5).normal(size=(50, 4))
+  latents[:, 2] = 0.7
+  np.testing.assert_array_equal(metrics.dead_units(latents),
+                                [False, False, True, False])
+  assert metrics.dead_units(np.zeros((5, 2))).all()
+
+
+def test_interval_of_known_values():
+  result = metrics.interval([1.0, 2.0, 3.0, 4.0])
+  assert result.mean == 2.5 and result.n == 4
+  assert result.std == pytest.approx(np.std([1, 2, 3, 4], ddof=1))
+  # t(0.975, 3) = 3.182
+  assert result.high - result.mean == pytest.approx(3.182 * result.std / 2,
+                                                    rel=1e-3)
+  single = metrics.interval([0.3])
+  assert (single.low, single.high, single.std) == (0.3, 0.3, 0.0)
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda: metrics.unit_correlations(np.zeros((5, 2)), np.zeros((4, 1))),
+     "5 rows against 4"),
+    (lambda: metrics.unit_correlations(np.full((5, 2), np.nan), np.zeros((5, 1))),
+     "NaN or infinite"),
+    (lambda: metrics.fit_probe(np.zeros((2, 2)), np.zeros((2, 1))),
+     "at least 3 items"),
+    (lambda: metrics.retrieval_hits(np.zeros((4, 2)), np.zeros((4, 1)),
+                                    np.zeros((2, 2)), np.zeros((2, 1)), k=5),
+     "k must be between 1 and 4"),
+    (lambda: metrics.fit_probe(np.ones((5, 2)), np.ones((5, 1))).predict(
+        np.ones((3, 3))), "fitted on 2 latent units, got 3"),
+    (lambda: metrics.interval([]), "finite values"),
+])
+def test_bad_inputs_say_what_is_wrong(call, message):
+  with pytest.raises(ValueError, match=message):
+    call()

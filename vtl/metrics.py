@@ -1,0 +1,201 @@
+"""What a latent space knows about tactile properties: pure metric functions.
+
+Arrays in, numbers out, no I/O. Rows are materials (or any items), columns
+latent units or properties:
+
+- `unit_correlations`: Spearman's rho of every latent unit with every
+  property; `best_unit` picks, per property, the unit with the largest |rho|;
+- `fit_probe` / `probe_scores`: a ridge regression from latents to a property,
+  fitted on one set of materials (the known ones) and scored on another (the
+  unknown ones) by R^2 and Spearman's rho; the fit sees only what it is given;
+- `retrieval_hits`: whether each query's nearest neighbour in latent space is
+  among its nearest in property space;
+- `dead_units`: latent units that do not vary over the inputs;
+- `interval`: mean, std and a 95% interval of a metric over ensemble members.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import stats
+
+
+def _as_2d(x: np.ndarray, what: str) -> np.ndarray:
+  x = np.asarray(x, np.float64)
+  if x.ndim == 1:
+    x = x[:, None]
+  if x.ndim != 2:
+    raise ValueError(f"{what} must be (items, columns), got shape {x.shape}")
+  if not np.all(np.isfinite(x)):
+    raise ValueError(f"{what} holds NaN or infinite values; metrics need "
+                     "finite inputs")
+  return x
+
+
+def _check_rows(a: np.ndarray, b: np.ndarray, what: str) -> None:
+  if a.shape[0] != b.shape[0]:
+    raise ValueError(f"{what}: {a.shape[0]} rows against {b.shape[0]}; they "
+                     "must describe the same items")
+  if a.shape[0] < 3:
+    raise ValueError(f"{what}: at least 3 items are needed, got {a.shape[0]}")
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+  """Spearman's rank correlation of two 1D arrays; 0 when either is constant."""
+  a, b = np.ravel(a), np.ravel(b)
+  if np.ptp(a) == 0 or np.ptp(b) == 0:
+    return 0.0
+  return float(stats.spearmanr(a, b).statistic)
+
+
+def unit_correlations(latents: np.ndarray, properties: np.ndarray) -> np.ndarray:
+  """Spearman's rho of each latent unit with each property, (units, properties).
+
+  A constant (dead) unit correlates 0 with everything.
+  """
+  latents = _as_2d(latents, "latents")
+  properties = _as_2d(properties, "properties")
+  _check_rows(latents, properties, "unit_correlations")
+  return np.array([[spearman(latents[:, u], properties[:, p])
+                    for p in range(properties.shape[1])]
+                   for u in range(latents.shape[1])])
+
+
+def best_unit(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """Per property (column of `rho`): the unit with the largest |rho|, and |rho|."""
+  magnitude = np.abs(np.asarray(rho))
+  units = np.argmax(magnitude, axis=0)
+  return units, magnitude[units, np.arange(magnitude.shape[1])]
+
+
+@dataclasses.dataclass(frozen=True)
+class Probe:
+  """A ridge regression on standardised inputs: ``y = ((x - mean) / std) @ coef + intercept``."""
+  mean: np.ndarray  # (units,)
+  std: np.ndarray  # (units,), 1 where a unit is constant
+  coef: np.ndarray  # (units, properties)
+  intercept: np.ndarray  # (properties,)
+
+  def predict(self, latents: np.ndarray) -> np.ndarray:
+    x = _as_2d(latents, "latents")
+    if x.shape[1] != self.mean.shape[0]:
+      raise ValueError(f"the probe was fitted on {self.mean.shape[0]} latent "
+                       f"units, got {x.shape[1]}")
+    return ((x - self.mean) / self.std) @ self.coef + self.intercept
+
+
+def fit_probe(latents: np.ndarray, properties: np.ndarray,
+              alpha: float = 1.0) -> Probe:
+  """Ridge regression from latents to properties, fitted on these rows only.
+
+  Inputs are standardised with their own mean and std (constant units get
+  std 1, so they contribute nothing); `alpha` is the L2 penalty on the
+  standardised coefficients.
+  """
+  if alpha < 0:
+    raise ValueError(f"alpha must be >= 0, got {alpha}")
+  x = _as_2d(latents, "latents")
+  y = _as_2d(properties, "properties")
+  _check_rows(x, y, "fit_probe")
+  mean, std = x.mean(axis=0), x.std(axis=0)
+  std = np.where(std > 0, std, 1.0)
+  z = (x - mean) / std
+  y_mean = y.mean(axis=0)
+  gram = z.T @ z + alpha * np.eye(z.shape[1])
+  coef = np.linalg.solve(gram, z.T @ (y - y_mean))
+  return Probe(mean, std, coef, y_mean)
+
+
+def r2_score(truth: np.ndarray, prediction: np.ndarray) -> np.ndarray:
+  """Coefficient of determination per column; 1 is perfect, 0 the mean, < 0 worse."""
+  truth = _as_2d(truth, "truth")
+  prediction = _as_2d(prediction, "prediction")
+  residual = ((truth - prediction)**2).sum(axis=0)
+  total = ((truth - truth.mean(axis=0))**2).sum(axis=0)
+  with np.errstate(divide="ignore", invalid="ignore"):
+    return np.where(total > 0, 1 - residual / np.where(total > 0, total, 1),
+                    0.0)
+
+
+def probe_scores(train_latents: np.ndarray, train_properties: np.ndarray,
+                 test_latents: np.ndarray, test_properties: np.ndarray,
+                 alpha: float = 1.0) -> dict[str, np.ndarray]:
+  """Fits a probe on the train rows, scores it on the test rows.
+
+  Returns {"r2": (properties,), "spearman": (properties,), "probe": Probe}.
+  """
+  probe = fit_probe(train_latents, train_properties, alpha)
+  truth = _as_2d(test_properties, "test_properties")
+  prediction = probe.predict(test_latents)
+  _check_rows(prediction, truth, "probe_scores")
+  return {"r2": r2_score(truth, prediction),
+          "spearman": np.array([spearman(prediction[:, p], truth[:, p])
+                                for p in range(truth.shape[1])]),
+          "probe": probe}
+
+
+def _standardise(reference: np.ndarray, *others: np.ndarray):
+  mean, std = reference.mean(axis=0), reference.std(axis=0)
+  std = np.where(std > 0, std, 1.0)
+  return [(x - mean) / std for x in (reference, *others)]
+
+
+def retrieval_hits(known_latents: np.ndarray, known_properties: np.ndarray,
+                   query_latents: np.ndarray, query_properties: np.ndarray,
+                   k: int = 3) -> np.ndarray:
+  """For each query item: is its nearest known item in latent space among
+  its `k` nearest known items in property space? (queries,) bool.
+
+  Both spaces are standardised with the known items' mean and std, so no
+  unit or property dominates by scale. Chance is about k / known items.
+  """
+  known_latents = _as_2d(known_latents, "known_latents")
+  known_properties = _as_2d(known_properties, "known_properties")
+  query_latents = _as_2d(query_latents, "query_latents")
+  query_properties = _as_2d(query_properties, "query_properties")
+  _check_rows(known_latents, known_properties, "retrieval_hits (known)")
+  if not 1 <= k <= known_latents.shape[0]:
+    raise ValueError(f"k must be between 1 and {known_latents.shape[0]} known "
+                     f"items, got {k}")
+  kl, ql = _standardise(known_latents, query_latents)
+  kp, qp = _standardise(known_properties, query_properties)
+  latent_distance = np.linalg.norm(ql[:, None] - kl[None], axis=-1)
+  property_distance = np.linalg.norm(qp[:, None] - kp[None], axis=-1)
+  nearest = np.argmin(latent_distance, axis=1)
+  closest = np.argsort(property_distance, axis=1, kind="stable")[:, :k]
+  return np.any(closest == nearest[:, None], axis=1)
+
+
+def dead_units(latents: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
+  """(units,) True where a unit's std over all rows is below `tolerance`
+  times the largest unit's std (or exactly zero)."""
+  latents = _as_2d(latents, "latents")
+  std = latents.std(axis=0)
+  return std <= tolerance * max(float(std.max()), np.finfo(np.float64).tiny)
+
+
+@dataclasses.dataclass(frozen=True)
+class Interval:
+  """A metric over ensemble members: mean, std (ddof 1) and a 95% interval
+  of the mean (Student's t); n members."""
+  mean: float
+  std: float
+  low: float
+  high: float
+  n: int
+
+
+def interval(values: np.ndarray, confidence: float = 0.95) -> Interval:
+  """Mean, std and `confidence` interval of the mean of per-member values."""
+  values = np.ravel(np.asarray(values, np.float64))
+  if values.size == 0 or not np.all(np.isfinite(values)):
+    raise ValueError(f"interval needs finite values, got {values}")
+  mean = float(values.mean())
+  if values.size == 1:
+    return Interval(mean, 0.0, mean, mean, 1)
+  std = float(values.std(ddof=1))
+  half = float(stats.t.ppf(0.5 + confidence / 2, values.size - 1)
+               * std / np.sqrt(values.size))
+  return Interval(mean, std, mean - half, mean + half, int(values.size))
