@@ -193,3 +193,15 @@ def test_unknown_impl_and_dtype_are_refused():
   x, kernel = jnp.zeros((1, 8, 8, 1)), jnp.zeros((2, 2, 1, 1))
   with pytest.raises(ValueError, match="unknown convolution impl"):
     layers.conv(x, kernel, (1, 1), (0, 0), impl="cudnn")
+
+
+@pytest.mark.parametrize("channels", [(2, 4), (4, 2)], ids=["input_side", "output_side"])
+def test_correlate_gradients_keep_the_input_dtypes(channels):
+  c_in, c_out = channels
+  x = jnp.ones((1, 9, 9, c_in), jnp.bfloat16)
+  kernel = jnp.ones((2, 2, c_in, c_out))
+  dx, dw = jax.jit(jax.grad(
+      lambda x, k: jnp.sum(layers.correlate(x, k, "bfloat16")), (0, 1)))(x, kernel)
+  assert (dx.dtype, dw.dtype) == (jnp.bfloat16, jnp.float32)
+  # An interior input meets every kernel tap once per output channel.
+  assert float(dx[0, 4, 4, 0]) == 4 * c_out

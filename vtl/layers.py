@@ -281,14 +281,16 @@ def correlate(x: jax.Array, w: jax.Array, dtype: str = "float32") -> jax.Array:
 
 def _correlate_fwd(x, w, dtype):
   c, o = w.shape[-2:]
+  # The residual `like` only carries x's dtype (and shape) to the backward pass.
+  like = jnp.zeros((0,), x.dtype)
   if c <= o:
     y, columns = _input_side(x, w, dtype)
-    return y, (columns, w)
-  return _output_side(x, w, dtype), (x, w)
+    return y, (columns, w, like)
+  return _output_side(x, w, dtype), (x, w, like)
 
 
 def _correlate_bwd(dtype, residuals, dy):
-  first, w = residuals
+  first, w, like = residuals
   kernel_size, (c, o) = w.shape[:-2], w.shape[-2:]
   k = math.prod(kernel_size)
   if c <= o:
@@ -297,7 +299,6 @@ def _correlate_bwd(dtype, residuals, dy):
     # dx[n] = sum_j dy[n - j] @ w[j]^T
     per_offset = _matmul(dy, jnp.moveaxis(w, -1, 0).reshape(o, -1), dtype)
     dx = _overlap_add(per_offset.reshape(*dy.shape[:-1], k, c), kernel_size)
-    x_dtype = jnp.float32
   else:
     x = first
     shifted = _shifted(dy.astype(DTYPES[dtype]), kernel_size)  # (B, *S, K, O)
@@ -308,8 +309,7 @@ def _correlate_bwd(dtype, residuals, dy):
     dx = _matmul(flat, jnp.swapaxes(w.reshape(k, c, o), -1, -2).reshape(-1, c),
                  dtype)
     dx = dx.reshape(*x.shape[:-1], c)
-    x_dtype = x.dtype
-  return dx.astype(x_dtype), dw.reshape(w.shape).astype(w.dtype)
+  return dx.astype(like.dtype), dw.reshape(w.shape).astype(w.dtype)
 
 
 correlate.defvjp(_correlate_fwd, _correlate_bwd)
