@@ -201,43 +201,42 @@ def _offsets(kernel_size: Shape) -> list[Shape]:
   return list(np.ndindex(*kernel_size))
 
 
+def _window(offset: Shape, out: Sequence[int]) -> tuple[slice, ...]:
+  """Index of the `out`-sized window at kernel `offset`, batch axis first."""
+  return (slice(None), *(slice(j, j + o) for j, o in zip(offset, out)))
+
+
+def _shift(a: jax.Array, offset: Shape, kernel_size: Shape) -> jax.Array:
+  """(B, *M, C) -> (B, *(M + K - 1), C): `a` moved by `offset`, zeros around."""
+  return jnp.pad(a, [(0, 0)] + [(j, k - 1 - j) for j, k in
+                                zip(offset, kernel_size)] + [(0, 0)])
+
+
 def _windows(x: jax.Array, kernel_size: Shape) -> jax.Array:
   """(B, *S, C) -> (B, *(S - K + 1), K, C): ``[.., m, j, :] = x[m + j]``."""
   out = [s - k + 1 for s, k in zip(x.shape[1:-1], kernel_size)]
-  return jnp.stack([x[(slice(None), *(slice(j, j + o) for j, o in
-                                      zip(offset, out)))]
+  return jnp.stack([x[_window(offset, out)]
                     for offset in _offsets(kernel_size)], axis=-2)
 
 
 def _shifted(dy: jax.Array, kernel_size: Shape) -> jax.Array:
   """(B, *M, O) -> (B, *(M + K - 1), K, O): ``[.., n, j, :] = dy[n - j]``
   (zero outside dy)."""
-  return jnp.stack([
-      jnp.pad(dy, [(0, 0)] + [(j, k - 1 - j) for j, k in
-                              zip(offset, kernel_size)] + [(0, 0)])
-      for offset in _offsets(kernel_size)], axis=-2)
+  return jnp.stack([_shift(dy, offset, kernel_size)
+                    for offset in _offsets(kernel_size)], axis=-2)
 
 
 def _sum_windows(per_offset: jax.Array, kernel_size: Shape) -> jax.Array:
   """(B, *S, K, O) -> (B, *(S - K + 1), O): ``sum_j per_offset[m + j, j]``."""
   out = [s - k + 1 for s, k in zip(per_offset.shape[1:-2], kernel_size)]
-  total = None
-  for index, offset in enumerate(_offsets(kernel_size)):
-    piece = per_offset[(slice(None), *(slice(j, j + o) for j, o in
-                                       zip(offset, out)), index)]
-    total = piece if total is None else total + piece
-  return total
+  return sum(per_offset[(*_window(offset, out), index)]
+             for index, offset in enumerate(_offsets(kernel_size)))
 
 
 def _overlap_add(per_offset: jax.Array, kernel_size: Shape) -> jax.Array:
   """(B, *M, K, C) -> (B, *(M + K - 1), C): ``sum_j per_offset[n - j, j]``."""
-  total = None
-  for index, offset in enumerate(_offsets(kernel_size)):
-    piece = jnp.pad(per_offset[..., index, :],
-                    [(0, 0)] + [(j, k - 1 - j) for j, k in
-                                zip(offset, kernel_size)] + [(0, 0)])
-    total = piece if total is None else total + piece
-  return total
+  return sum(_shift(per_offset[..., index, :], offset, kernel_size)
+             for index, offset in enumerate(_offsets(kernel_size)))
 
 
 def _matmul(a: jax.Array, b: jax.Array, dtype: str) -> jax.Array:
