@@ -44,3 +44,12 @@ def test_bad_arguments_are_refused(args, message, capsys):
   with pytest.raises(SystemExit):
     bench.main(args)
   assert re.search(message, capsys.readouterr().err)
+
+
+def test_one_vtl_record_on_the_paper_network():
+  record = bench.bench_jax("vtl", members=2, steps=1, repeats=1, warmup=0)
+  assert {"impl", "members", "samples_per_s", "samples_per_s_min",
+          "samples_per_s_max", "peak_rss_mb"} <= set(record)
+  assert (record["impl"], record["members"], record["batch_size"]) == ("vtl", 2, 15)
+  assert record["samples_per_s"] > 0 and record["peak_rss_mb"] > 0
+  assert record["samples_per_s_per_member"] == record["samples_per_s"] / 2

@@ -47,22 +47,28 @@ BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 
 
-def forward_macs(image_size: int = 200, encoder_channels=(32,) * 4,
-                 latent_dim: int = 4, decoder_channels=(32,) * 3,
-                 taxel_layout=(4, 4)) -> int:
-  """Multiply-adds of one sample's forward pass through `VisuoTactileNet`."""
+def paper_network():
+  """The network every implementation trains: `VisuoTactileNet`, paper defaults."""
+  from vtl import models
+  return models.VisuoTactileNet()
+
+
+def forward_macs(net=None) -> int:
+  """Multiply-adds of one sample's forward pass through `net` (a
+  `VisuoTactileNet`, the paper's by default)."""
   from vtl import layers, models
-  macs, shape, channels = 0, (image_size, image_size), 1
-  for spec, out in zip(models.IMAGE_ENCODER, encoder_channels):
+  net = net or paper_network()
+  macs, shape, channels = 0, (net.image_size, net.image_size), 1
+  for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
     shape = layers.conv_output_shape(shape, spec.kernel, spec.stride,
                                      spec.padding)
     macs += math.prod(shape) * math.prod(spec.kernel) * channels * out
     channels = out
-  seed = math.prod(taxel_layout) * models.DECODER_SEED_STEPS
-  macs += math.prod(shape) * channels * latent_dim + latent_dim * seed
-  shape, channels = (*taxel_layout, models.DECODER_SEED_STEPS), 1
+  seed = net.num_taxels * models.DECODER_SEED_STEPS
+  macs += math.prod(shape) * channels * net.latent_dim + net.latent_dim * seed
+  shape, channels = (*net.taxel_layout, models.DECODER_SEED_STEPS), 1
   for spec, out in zip(models.TACTILE_DECODER,
-                       (*decoder_channels, models.NUM_AXES)):
+                       (*net.decoder_channels, models.NUM_AXES)):
     # Every input element meets every kernel tap once.
     macs += math.prod(shape) * math.prod(spec.kernel) * channels * out
     shape = layers.conv_transpose_output_shape(shape, spec.kernel, spec.stride,
@@ -74,6 +80,11 @@ def forward_macs(image_size: int = 200, encoder_channels=(32,) * 4,
 def training_flops() -> float:
   """FLOPs of one training sample: forward, input and weight gradients."""
   return 3 * 2 * forward_macs()
+
+
+def gemm_bound_fraction(samples_per_s: float, gemm_flops_per_s: float) -> float:
+  """Achieved training FLOP rate as a fraction of the matmul rate."""
+  return samples_per_s * training_flops() / gemm_flops_per_s
 
 
 def _peak_rss_mb() -> float:
@@ -101,15 +112,18 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
 
   conv_impl = "reference" if impl == "reference" else "gemm"
   dtype = "bfloat16" if impl == "vtl_bf16" else "float32"
-  model = models.VisuoTactileNet(conv_impl=conv_impl, compute_dtype=dtype)
+  model = paper_network().clone(conv_impl=conv_impl, compute_dtype=dtype)
+  size = model.image_size
   rng = np.random.default_rng(0)
   n = steps * BATCH_SIZE
   crops = 4
   trials = max(32, -(-n // crops))
   dataset = ensemble.Dataset(
-      edges=jnp.asarray(rng.integers(0, 256, (trials, crops, 200, 200),
+      edges=jnp.asarray(rng.integers(0, 256, (trials, crops, size, size),
                                      dtype=np.uint8)),
-      tactile=jnp.asarray(rng.normal(size=(trials, 90, 16, 3)), jnp.float32),
+      tactile=jnp.asarray(rng.normal(size=(trials, model.sequence_length,
+                                           model.num_taxels, models.NUM_AXES)),
+                          jnp.float32),
       material=jnp.asarray(np.arange(trials) % 8, jnp.int32))
   keys = jax.random.split(jax.random.key(0), 2 * members)
   member = ensemble.Member(
@@ -133,25 +147,29 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
   return _record(impl, members, steps, times)
 
 
-def torch_model():
-  """`VisuoTactileNet` with paper defaults in PyTorch (NCHW / NCDHW layouts)."""
-  import torch
+def torch_model(net=None):
+  """`net` (a `VisuoTactileNet`, the paper's by default) in PyTorch, with
+  NCHW / NCDHW layouts: the same layers, sizes and batch-norm settings."""
   from torch import nn
 
   from vtl import models
+  net = net or paper_network()
 
   def norm(cls, c):
     return cls(c, eps=models.BATCH_NORM_EPSILON,
                momentum=1 - models.BATCH_NORM_MOMENTUM)
 
-  act = {"relu": nn.ReLU, "tanh": nn.Tanh}
+  act = {"relu": nn.ReLU, "tanh": nn.Tanh, "sigmoid": nn.Sigmoid,
+         "linear": nn.Identity}
   encoder, channels = [], 1
-  for spec in models.IMAGE_ENCODER:
-    encoder += [nn.Conv2d(channels, 32, spec.kernel, spec.stride, spec.padding),
-                norm(nn.BatchNorm2d, 32), act[spec.activation]()]
-    channels = 32
+  for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
+    encoder += [nn.Conv2d(channels, out, spec.kernel, spec.stride, spec.padding),
+                norm(nn.BatchNorm2d, out), act[spec.activation]()]
+    channels = out
+  features = channels * math.prod(models.image_encoder_output_shape(
+      net.image_size))
   decoder, channels = [], 1
-  outs = (32, 32, 32, models.NUM_AXES)
+  outs = (*net.decoder_channels, models.NUM_AXES)
   for i, (spec, out) in enumerate(zip(models.TACTILE_DECODER, outs)):
     decoder.append(nn.ConvTranspose3d(channels, out, spec.kernel, spec.stride,
                                       spec.padding))
@@ -159,22 +177,24 @@ def torch_model():
       decoder.append(norm(nn.BatchNorm3d, out))
     decoder.append(act[spec.activation]())
     channels = out
-  seed = 16 * models.DECODER_SEED_STEPS
+  seed = net.num_taxels * models.DECODER_SEED_STEPS
 
   class Net(nn.Module):
 
     def __init__(self):
       super().__init__()
       self.encoder = nn.Sequential(*encoder)
-      self.latent = nn.Sequential(nn.Linear(9 * 9 * 32, 4),
-                                  norm(nn.BatchNorm1d, 4), nn.ReLU())
-      self.expand = nn.Sequential(nn.Linear(4, seed),
+      self.latent = nn.Sequential(nn.Linear(features, net.latent_dim),
+                                  norm(nn.BatchNorm1d, net.latent_dim),
+                                  act[net.latent_activation]())
+      self.expand = nn.Sequential(nn.Linear(net.latent_dim, seed),
                                   norm(nn.BatchNorm1d, seed), nn.ReLU())
       self.decoder = nn.Sequential(*decoder)
 
     def forward(self, x):
       z = self.latent(self.encoder(x).flatten(1))
-      grid = self.expand(z).view(-1, 1, 4, 4, models.DECODER_SEED_STEPS)
+      grid = self.expand(z).view(-1, 1, *net.taxel_layout,
+                                 models.DECODER_SEED_STEPS)
       return self.decoder(grid)
 
   return Net()
@@ -184,11 +204,15 @@ def bench_torch(members: int, steps: int, repeats: int, warmup: int = 1) -> dict
   """Times PyTorch training `members` models one after another."""
   import torch
 
+  from vtl import models
+  net = paper_network()
   torch.manual_seed(0)
   generator = torch.Generator().manual_seed(0)
-  images = torch.rand(steps, BATCH_SIZE, 1, 200, 200, generator=generator) * 2 - 1
-  targets = torch.randn(steps, BATCH_SIZE, 3, 4, 4, 90, generator=generator)
-  nets = [torch_model() for _ in range(members)]
+  images = torch.rand(steps, BATCH_SIZE, 1, net.image_size, net.image_size,
+                      generator=generator) * 2 - 1
+  targets = torch.randn(steps, BATCH_SIZE, models.NUM_AXES, *net.taxel_layout,
+                        net.sequence_length, generator=generator)
+  nets = [torch_model(net) for _ in range(members)]
   optimizers = [torch.optim.Adam(n.parameters(), LEARNING_RATE) for n in nets]
 
   def epoch():
@@ -274,7 +298,7 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
   """The records as a text table with ratios vs PyTorch and the GEMM bound."""
   torch_rate = {r["members"]: r["samples_per_s"] for r in records
                 if r["impl"] == "torch"}
-  bound = gemm / training_flops()
+  bound = gemm / training_flops()  # samples/s
   header = ("impl", "E", "samples/s", "min-max", "per model", "vs torch",
             "of GEMM bound", "peak RSS MB")
   rows = []
@@ -284,7 +308,7 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
     rows.append((r["impl"], str(r["members"]), f"{r['samples_per_s']:.1f}",
                  f"{r['samples_per_s_min']:.1f}-{r['samples_per_s_max']:.1f}",
                  f"{r['samples_per_s_per_member']:.1f}", ratio,
-                 f"{r['samples_per_s'] / bound:.0%}",
+                 f"{gemm_bound_fraction(r['samples_per_s'], gemm):.0%}",
                  f"{r['peak_rss_mb']:.0f}"))
   widths = [max(len(c) for c in col) for col in zip(header, *rows)]
   line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
@@ -352,8 +376,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     for members in args.members:
       record = _run_worker(["--worker", impl, "--worker-members", str(members),
                             *common])
-      record["gemm_bound_fraction"] = (record["samples_per_s"] *
-                                       training_flops() / gemm)
+      record["gemm_bound_fraction"] = gemm_bound_fraction(
+          record["samples_per_s"], gemm)
       record["gemm_flops_per_s"] = gemm
       records.append(record)
       print(f"{impl} E={members}: {record['samples_per_s']:.1f} samples/s",
