@@ -16,6 +16,7 @@ import ml_collections
 
 from vtl import configuration
 from vtl import data
+from vtl import evaluate
 from vtl import models
 
 
@@ -44,4 +45,6 @@ def get_config(arg=None):
       eval_chunk=15,
       member_group=8,
   ))
+  # After training: the latent space against the baselines (vtl.evaluate).
+  config.evaluation = evaluate.evaluation_config()
   return config

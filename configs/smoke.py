@@ -3,7 +3,7 @@
     python -m vtl.main --config configs/smoke.py --workdir /tmp/smoke
     python -m vtl.main --config configs/smoke.py:model=classification ...
 
-synthetic_vt/small (6 materials x 4 trials), 2 random splits with 4 known
+synthetic_vt/small (6 materials x 4 trials), 2 random splits with 3 known
 materials, one seed each; the network shrunk to 4 channels on 64x64 crops;
 3 epochs. Losses fall but the model learns little: it checks the machinery.
 Arguments: seeds, epochs, model (visuo_tactile or classification).
@@ -22,15 +22,17 @@ def get_config(arg=None):
                      f"{arg.model!r}")
   config = default.get_config(f"seeds={arg.seeds},splits=2,epochs={arg.epochs}")
   config.data.name = "synthetic_vt/small"
-  config.data.split.num_known = 4
+  config.data.split.num_known = 3
   config.data.crops.update(num_crops=4, resize=64)
   if arg.model == "classification":
     config.model = models.model_config("classification")
-    config.model.update(num_classes=4, tactile_channels=(4,) * 4,
+    config.model.update(num_classes=3, tactile_channels=(4,) * 4,
                         feature_dim=4)
+    config.evaluation.baselines = ()
   else:
     config.model.decoder_channels = (4, 4, 4)
   config.model.update(image_size=64, encoder_channels=(4,) * 4)
   config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
                       eval_chunk=16)
+  config.evaluation.classification_batch_size = 8
   return config

@@ -299,16 +299,3 @@ def test_gemm_and_reference_layers_give_the_same_loss_curves(smoke_data,
                              rtol=1e-3)
   np.testing.assert_allclose(curves["gemm"], curves["reference"], rtol=1e-2)
   assert not np.array_equal(curves["gemm"][:2], curves["gemm"][-2:])
-
-
-def test_the_main_job_records_its_phase_timings(small_data_dir, tmp_path):
-  config = smoke.get_config("epochs=2")
-  config.data.data_dir = str(small_data_dir)
-  train.train_and_evaluate(config, tmp_path)
-  timings = json.loads((tmp_path / "timings.json").read_text())
-  assert len(timings["epochs_s"]) == len(timings["evaluations_s"]) == 2
-  parts = (timings["data_s"] + sum(timings["epochs_s"]) +
-           sum(timings["evaluations_s"]) + timings["final_evaluation_s"])
-  assert 0 < parts <= timings["total_s"]
-  best = json.loads((tmp_path / "best_losses.json").read_text())
-  assert len(best["best_epoch"]) == 2

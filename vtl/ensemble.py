@@ -214,6 +214,28 @@ def evaluate(params, batch_stats, dataset: Dataset, member: Member,
   return {k: v / count for k, v in totals.items()}
 
 
+def infer(params, batch_stats, dataset: Dataset, member: Member, ids: jax.Array,
+          *, model: nn.Module, task, chunk: int, output: str) -> jax.Array:
+  """Per-sample outputs of samples `ids` (n,), in eval mode, `chunk` at a time.
+
+  output: ``"latent"`` -> z, (n, latent_dim); ``"prediction"`` -> the model's
+  first output, e.g. the normalised tactile sequence (n, L, taxels, 3).
+  n must be a multiple of `chunk`.
+  """
+  variables = {"params": params, "batch_stats": batch_stats}
+
+  def body(carry, chunk_ids):
+    inputs, _ = task.batch(dataset, member, chunk_ids)
+    if output == "latent":
+      out = model.apply(variables, *inputs, train=False, method="encode")
+    else:
+      out = model.apply(variables, *inputs, train=False)[0]
+    return carry, out
+
+  _, out = jax.lax.scan(body, None, ids.reshape(-1, chunk))
+  return out.reshape(-1, *out.shape[2:])
+
+
 # ----------------------------------------------------------------------------
 # The ensemble: the functions above, vmapped once and jitted.
 
@@ -271,6 +293,11 @@ class Ensemble:
     self._evaluate = jax.jit(member_vmap(
         functools.partial(evaluate, chunk=eval_chunk, **kwargs),
         (0, 0, None, 0, 0, 0), member_group))
+    self._infer = {
+        output: jax.jit(member_vmap(
+            functools.partial(infer, chunk=eval_chunk, output=output, **kwargs),
+            (0, 0, None, 0, None), member_group))
+        for output in ("latent", "prediction")}
 
   def evaluate(self, params, batch_stats, dataset: Dataset, members: Member,
                evalsets: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
@@ -284,6 +311,23 @@ class Ensemble:
                               evalsets[part].ids, evalsets[part].mask)
       out[part] = {k: np.asarray(v) for k, v in values.items()}
     return out
+
+
+  def infer(self, params, batch_stats, dataset: Dataset, members: Member,
+            ids: np.ndarray, output: str = "latent") -> np.ndarray:
+    """(E, n, ...) outputs of every member for the same samples `ids` (n,).
+
+    See `infer` for `output`; ids are padded to the evaluation chunk and the
+    padding dropped.
+    """
+    if output not in self._infer:
+      raise ValueError(f"output must be one of {sorted(self._infer)}, got "
+                       f"{output!r}")
+    ids = np.asarray(ids, np.int32)
+    padded = np.resize(ids, -(-len(ids) // self.eval_chunk) * self.eval_chunk)
+    out = self._infer[output](params, batch_stats, dataset, members,
+                              jnp.asarray(padded))
+    return np.asarray(out)[:, :len(ids)]
 
 
 @jax.jit

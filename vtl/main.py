@@ -12,16 +12,11 @@ config skips compilation. Config arguments and overrides::
         --config.train.epochs=50 --workdir runs/paper
 """
 
-import logging
-import os
-import pathlib
-
 from absl import app
 from absl import flags
-from absl import logging as absl_logging
-import jax
 from ml_collections import config_flags
 
+from vtl import runtime
 from vtl import train
 
 _CONFIG = config_flags.DEFINE_config_file(
@@ -34,29 +29,11 @@ _ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
 flags.mark_flags_as_required(["config", "workdir"])
 
 
-def enable_compilation_cache() -> str | None:
-  """Caches compiled XLA programs in ``$VTL_COMPILATION_CACHE``; returns the path."""
-  path = os.environ.get("VTL_COMPILATION_CACHE",
-                        str(pathlib.Path.home() / ".cache" / "vtl" / "jax"))
-  if not path:
-    return None
-  jax.config.update("jax_compilation_cache_dir", path)
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-  return path
-
-
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  # vtl's own messages, concise; the libraries' INFO chatter stays off.
-  absl_logging.set_verbosity(absl_logging.WARNING)
-  log = logging.getLogger("vtl")
-  handler = logging.StreamHandler()
-  handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
-  log.addHandler(handler)
-  log.setLevel(logging.INFO)
-  log.propagate = False
-  enable_compilation_cache()
+  runtime.configure_logging()
+  runtime.enable_compilation_cache()
   train.train_and_evaluate(_CONFIG.value, _WORKDIR.value,
                            allow_config_change=_ALLOW_CONFIG_CHANGE.value)
 

@@ -154,6 +154,15 @@ def check_config(config: ml_collections.ConfigDict,
                      f"{samples} training samples of a split")
 
 
+def restore_latest(checkpoints: ocp.CheckpointManager,
+                   abstract_state: TrainState) -> TrainState | None:
+  """The latest checkpoint's state, shaped like `abstract_state`; None if none."""
+  step = checkpoints.latest_step()
+  if step is None:
+    return None
+  return checkpoints.restore(step, args=ocp.args.StandardRestore(abstract_state))
+
+
 class Run:
   """A run's files in its workdir: config, metrics, TensorBoard, checkpoints."""
 
@@ -187,12 +196,9 @@ class Run:
     return self._writer
 
   def restore(self, abstract_state: TrainState) -> TrainState | None:
-    step = self.checkpoints.latest_step()
-    if step is None:
-      return None
-    state = self.checkpoints.restore(
-        step, args=ocp.args.StandardRestore(abstract_state))
-    self._truncate_metrics(step)
+    state = restore_latest(self.checkpoints, abstract_state)
+    if state is not None:
+      self._truncate_metrics(int(np.asarray(state.epoch)[0]))
     return state
 
   def _truncate_metrics(self, epoch: int) -> None:
@@ -269,17 +275,13 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   """
   check_config(config, data)
   run = Run(workdir, config, allow_config_change)
-  model = models.model_from_config(config.model)
-  tx = optax.adam(config.train.learning_rate)
-  ensemble = Ensemble(model, tx, config.train.batch_size,
-                      config.train.eval_chunk, config.train.member_group)
-  members, evalsets, infos = make_members(data, config.seeds, config.seed,
-                                          config.train.eval_chunk)
+  ensemble, members, evalsets, infos = build_ensemble(config, data)
   (run.workdir / "members.json").write_text(json.dumps(
       [dataclasses.asdict(i) for i in infos], indent=2) + "\n")
   dataset = device_dataset(data)
   log.info("ensemble of %d members (%d seed(s) x %d split(s)), %s",
-           len(infos), config.seeds, len(data.splits), type(model).__name__)
+           len(infos), config.seeds, len(data.splits),
+           type(ensemble.model).__name__)
 
   abstract = jax.eval_shape(ensemble.init, members)
   state = run.restore(abstract)
@@ -329,6 +331,76 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
                      timings)
 
 
+def build_ensemble(config: ml_collections.ConfigDict,
+                   data: data_lib.VisuoTactileData
+                   ) -> tuple[Ensemble, Member, dict[str, EvalSet], list[MemberInfo]]:
+  """The config's jitted ensemble and its members on `data` (no state yet)."""
+  model = models.model_from_config(config.model)
+  tx = optax.adam(config.train.learning_rate)
+  ensemble = Ensemble(model, tx, config.train.batch_size,
+                      config.train.eval_chunk, config.train.member_group)
+  members, evalsets, infos = make_members(data, config.seeds, config.seed,
+                                          config.train.eval_chunk)
+  return ensemble, members, evalsets, infos
+
+
+class RunNotFoundError(FileNotFoundError):
+  """A workdir without a run (no config.json or no checkpoint)."""
+
+
+@dataclasses.dataclass
+class FinishedRun:
+  """A run read back from its workdir: what evaluation and prediction need."""
+  config: ml_collections.ConfigDict
+  state: TrainState
+  members: list[MemberInfo]
+  ensemble: Ensemble
+  dataset: Dataset
+  member_data: Member
+  evalsets: dict[str, EvalSet]
+  epochs_done: int
+
+
+def read_config(workdir: str | pathlib.Path) -> ml_collections.ConfigDict:
+  """The config a workdir's run was trained with (its config.json)."""
+  path = pathlib.Path(workdir) / "config.json"
+  if not path.is_file():
+    raise RunNotFoundError(
+        f"{path} does not exist: {workdir} holds no vtl run. Train one with "
+        "python -m vtl.main --config CONFIG --workdir DIR")
+  return ml_collections.ConfigDict(json.loads(path.read_text()))
+
+
+def load_run(workdir: str | pathlib.Path,
+             data: data_lib.VisuoTactileData | None = None,
+             config: ml_collections.ConfigDict | None = None) -> FinishedRun:
+  """Reads a run's config and latest checkpoint from `workdir`, writing nothing.
+
+  Raises:
+    RunNotFoundError: without config.json or without a checkpoint.
+  """
+  workdir = pathlib.Path(workdir)
+  config = read_config(workdir) if config is None else config
+  data = load_data(config) if data is None else data
+  check_config(config, data)
+  ensemble, members, evalsets, infos = build_ensemble(config, data)
+  directory = (workdir / "checkpoints").absolute()
+  state = None
+  if directory.is_dir():
+    manager = ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(
+        read_only=True, create=False, save_interval_steps=0,
+        enable_async_checkpointing=False))
+    state = restore_latest(manager, jax.eval_shape(ensemble.init, members))
+    manager.close()
+  if state is None:
+    raise RunNotFoundError(
+        f"{workdir} has no checkpoint: its training has not finished an epoch. "
+        f"Run python -m vtl.main --config CONFIG --workdir {workdir} to train it")
+  epochs_done = int(np.asarray(state.epoch)[0])
+  return FinishedRun(config, state, infos, ensemble, device_dataset(data),
+                     members, evalsets, epochs_done)
+
+
 def load_data(config: ml_collections.ConfigDict) -> data_lib.VisuoTactileData:
   """The config's dataset, in memory."""
   return data_lib.load(config.data,
@@ -338,7 +410,12 @@ def load_data(config: ml_collections.ConfigDict) -> data_lib.VisuoTactileData:
 def train_and_evaluate(config: ml_collections.ConfigDict,
                        workdir: str | pathlib.Path,
                        allow_config_change: bool = False) -> TrainResult:
-  """The main job: load the data, train the ensemble, evaluate the best members."""
+  """The main job: load the data, train the ensemble, evaluate the best members.
+
+  Writes best_losses.json, then (``config.evaluation.run``) the latent-space
+  evaluation (`vtl.evaluate`), and last timings.json: a workdir with
+  timings.json holds a finished run.
+  """
   start = time.perf_counter()
   data = load_data(config)
   data_s = time.perf_counter() - start
@@ -360,9 +437,18 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   timings = {"data_s": data_s, **result.timings,
              "final_evaluation_s": time.perf_counter() - tick,
              "total_s": time.perf_counter() - start}
-  (pathlib.Path(workdir) / "timings.json").write_text(
-      json.dumps(timings, indent=2) + "\n")
   log.info("best validation loss %.4f +- %.4f over %d members (%s)",
                summary["validation"]["loss"]["mean"],
                summary["validation"]["loss"]["std"], len(result.members), path)
+  if config.get("evaluation", {}).get("run", False):
+    # Imported here: evaluation builds on this module's runs.
+    from vtl import evaluate  # noqa: PLC0415
+    tick = time.perf_counter()
+    evaluate.evaluate_run(workdir, data, FinishedRun(
+        config, result.state, result.members, result.ensemble, result.dataset,
+        result.member_data, result.evalsets, config.train.epochs), best)
+    timings["latent_evaluation_s"] = time.perf_counter() - tick
+    timings["total_s"] = time.perf_counter() - start
+  (pathlib.Path(workdir) / "timings.json").write_text(
+      json.dumps(timings, indent=2) + "\n")
   return result

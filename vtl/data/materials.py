@@ -26,6 +26,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+# The paper's failure cases, by catalogue number: (name, the property the
+# looks mislead about, why).
+DECEPTIVE = {
+    5: ("bubble wrap", "roughness",
+        "transparent: rough to the touch, little visible texture"),
+    16: ("printed tatami", "roughness",
+         "a print: strong visible texture, flat to the touch"),
+}
+
 # Relief families, each a generator in `vtl.data.simulation`.
 FAMILIES = (
     "loops",  # pile of yarn loops: carpets, towels, mops

@@ -1,0 +1,257 @@
+"""Evaluation of a run's latent space: references, metrics, baselines, files."""
+
+import dataclasses
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+from vtl import configuration
+from vtl import evaluate
+from vtl import report
+from vtl import train
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
+smoke = configuration.config_module(CONFIGS / "smoke.py")
+
+PLOTS = ("fig7_roughness.png", "fig7_hardness.png", "fig7_friction.png",
+         "fig7_roughness_x_hardness.png", "latent_pairs.png",
+         "tactile_reconstruction.png", "training_curves.png",
+         "headline_metrics.png")
+
+
+@pytest.fixture(scope="module")
+def main_job(small_data_dir, tmp_path_factory):
+  """The main job on the smoke config, 2 epochs: training, then evaluation."""
+  config = smoke.get_config("epochs=2")
+  config.data.data_dir = str(small_data_dir)
+  workdir = tmp_path_factory.mktemp("main_job")
+  result = train.train_and_evaluate(config, workdir)
+  return workdir, config, result
+
+
+@pytest.fixture(scope="module")
+def smoke_data(main_job):
+  return train.load_data(main_job[1])
+
+
+def test_the_main_job_records_its_phase_timings(main_job):
+  workdir, _, _ = main_job
+  timings = json.loads((workdir / "timings.json").read_text())
+  assert len(timings["epochs_s"]) == len(timings["evaluations_s"]) == 2
+  parts = (timings["data_s"] + sum(timings["epochs_s"]) +
+           sum(timings["evaluations_s"]) + timings["final_evaluation_s"] +
+           timings["latent_evaluation_s"])
+  assert 0 < parts <= timings["total_s"]
+  best = json.loads((workdir / "best_losses.json").read_text())
+  assert len(best["best_epoch"]) == 2
+
+
+def test_the_summary_matches_its_schema_and_the_run(main_job):
+  workdir, config, _ = main_job
+  summary = json.loads((workdir / "summary.json").read_text())
+  assert report.schema_errors(summary, report.SUMMARY_SCHEMA) == []
+  assert set(summary["models"]) == {"proposed", "classification", "pca",
+                                    "untrained"}
+  assert summary["headline"]["reference"] == "ground_truth"
+  assert summary["run"]["epochs_done"] == config.train.epochs
+  assert len(summary["run"]["members"]) == 2
+  for model in summary["models"].values():
+    stat = model["properties"]["unknown"]["ground_truth"]["roughness"][
+        "best_abs_rho"]
+    assert stat["n"] == 2 and len(stat["per_member"]) == 2
+    assert 0 <= stat["mean"] <= 1
+    assert stat["ci95"][0] <= stat["mean"] <= stat["ci95"][1]
+  # 3 headline properties x 2 metrics x 3 baselines.
+  assert len(summary["comparisons"]) == 18
+  best = json.loads((workdir / "best_losses.json").read_text())
+  assert (summary["reconstruction"]["unknown"]["mse_z"]["per_member"] ==
+          pytest.approx(best["unknown"]["mse_z"]["per_member"]))
+
+
+def test_the_schema_catches_what_is_wrong(main_job):
+  summary = json.loads((main_job[0] / "summary.json").read_text())
+  broken = json.loads(json.dumps(summary))
+  del broken["models"]["pca"]["dead_units"]
+  broken["models"]["proposed"]["latent_dim"] = "four"
+  broken["run"]["members"][0]["known"] = [1.5]
+  broken["extra"] = 1
+  errors = report.schema_errors(broken, report.SUMMARY_SCHEMA)
+  assert "$.models.pca: missing 'dead_units'" in errors
+  assert any(e.startswith("$.models.proposed.latent_dim: expected integer")
+             for e in errors)
+  assert any(e.startswith("$.run.members[0].known[0]: expected integer")
+             for e in errors)
+  assert "$: unexpected 'extra'" in errors
+  stat = broken["models"]["proposed"]["dead_units"]
+  stat["mean"] = float("nan")
+  with pytest.raises(ValueError, match=r"dead_units.mean: expected number"):
+    report.validate(broken)
+
+
+def test_every_plot_is_written_and_is_an_image(main_job):
+  plots = main_job[0] / "plots"
+  for name in PLOTS:
+    image = cv2.imread(str(plots / name))
+    assert image is not None, name
+    assert image.shape[0] >= 300 and image.shape[1] >= 400, name
+    # Not a blank canvas: a figure has many distinct colours.
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50, name
+
+
+def test_the_report_leads_with_the_headline_table(main_job):
+  text = (main_job[0] / "report.md").read_text()
+  summary = json.loads((main_job[0] / "summary.json").read_text())
+  headline = report.headline_table(summary)
+  assert text.index("## Headline") < text.index(headline.splitlines()[0])
+  proposed = summary["models"]["proposed"]["properties"]["unknown"][
+      "ground_truth"]["hardness"]["best_abs_rho"]
+  row = next(line for line in headline.splitlines()
+             if line.startswith("| proposed"))
+  assert f"{proposed['mean']:.2f} ± {proposed['std']:.2f}" in row
+  for title in report.MODEL_TITLES.values():
+    assert f"| {title} |" in text
+  assert "## Does the proposed model beat the baselines?" in text
+
+
+def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
+                                                       capsys):
+  workdir, _, _ = main_job
+  copy = tmp_path / "run"
+  import shutil
+  shutil.copytree(workdir, copy)
+  (copy / "summary.json").unlink()
+  evaluate.main(["--workdir", str(copy), "--no_plots"])
+  assert "| proposed (encoder-decoder) |" in capsys.readouterr().out
+  again = json.loads((copy / "summary.json").read_text())
+  first = json.loads((workdir / "summary.json").read_text())
+  assert again["models"] == first["models"]
+  assert again["reconstruction"] == pytest.approx(first["reconstruction"])
+
+
+def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
+                                                   tmp_path):
+  with pytest.raises(train.RunNotFoundError, match="holds no vtl run"):
+    evaluate.main(["--workdir", str(tmp_path)])
+  (tmp_path / "config.json").write_text(configuration.to_json(main_job[1]))
+  with pytest.raises(train.RunNotFoundError, match="has no checkpoint"):
+    train.load_run(tmp_path, smoke_data)
+
+
+def test_an_unknown_baseline_is_refused(main_job, smoke_data, tmp_path):
+  workdir, config, _ = main_job
+  run = train.load_run(workdir, smoke_data)
+  run.config = config.copy_and_resolve_references()
+  run.config.evaluation.baselines = ("pca", "knn")
+  with pytest.raises(ValueError, match=r"unknown \['knn'\]; choose from"):
+    evaluate.evaluate_run(tmp_path, smoke_data, run)
+
+
+# ----------------------------------------------------------------------------
+# Pure functions on constructed inputs.
+
+
+def _reference(values, names=("roughness", "hardness", "friction")):
+  return evaluate.Reference("ground_truth", names, {n: "" for n in names},
+                            np.asarray(values, np.float64))
+
+
+def test_a_latent_that_is_the_property_scores_perfectly():
+  rng = np.random.default_rng(0)
+  props = rng.normal(size=(12, 3))
+  latents = np.concatenate([props, rng.normal(size=(12, 1))], axis=1)
+  known = np.arange(12) < 7
+  out = evaluate.member_metrics(latents, known, _reference(props), alpha=1e-6)
+  np.testing.assert_allclose(out["unknown"]["best_abs_rho"], 1.0)
+  np.testing.assert_array_equal(out["unknown"]["best_unit"], [0, 1, 2])
+  np.testing.assert_allclose(out["unknown"]["probe_r2"], 1.0, atol=1e-6)
+  assert out["retrieval"] == 1.0
+  assert out["unknown"]["prediction"].shape == (5, 3)
+
+
+def test_nothing_of_the_unknown_materials_enters_a_fit():
+  rng = np.random.default_rng(1)
+  props = rng.normal(size=(10, 3))
+  latents = props @ rng.normal(size=(3, 4)) + 0.1 * rng.normal(size=(10, 4))
+  known = np.arange(10) % 3 != 0
+  perturbed = props.copy()
+  perturbed[~known] = rng.normal(size=((~known).sum(), 3)) * 100
+  a = evaluate.member_metrics(latents, known, _reference(props))
+  b = evaluate.member_metrics(latents, known, _reference(perturbed))
+  for field in ("mean", "std", "coef", "intercept"):
+    np.testing.assert_array_equal(getattr(a["probe"], field),
+                                  getattr(b["probe"], field))
+  np.testing.assert_array_equal(a["unknown"]["prediction"],
+                                b["unknown"]["prediction"])
+  assert not np.allclose(a["unknown"]["probe_r2"], b["unknown"]["probe_r2"])
+
+
+def test_perturbing_unknown_recordings_leaves_every_fit_unchanged(
+    main_job, smoke_data):
+  """The whole pipeline: scale the unknown materials' tactile data and edges;
+  the probes, the PCA axes and the known materials' references stay."""
+  data = smoke_data
+  info = json.loads((main_job[0] / "members.json").read_text())[0]
+  known = np.isin(data.material_ids, info["known"])
+  unknown_trials = ~known[data.material]
+  tactile = data.tactile.copy()
+  tactile[unknown_trials] *= 3.0
+  edges = data.edges.copy()
+  edges[unknown_trials] = 255 - edges[unknown_trials]
+  changed = dataclasses.replace(data, tactile=tactile, edges=edges)
+  split = [s.name for s in data.splits].index(info["split"])
+  pca = evaluate.pca_latents(data, split, 4)
+  pca_changed = evaluate.pca_latents(changed, split, 4)
+  np.testing.assert_allclose(pca_changed[~unknown_trials],
+                             pca[~unknown_trials], atol=1e-9)
+  assert not np.allclose(pca_changed[unknown_trials], pca[unknown_trials])
+  latents = evaluate.material_latents(pca, data.material, len(known))
+  probes = []
+  for d in (data, changed):
+    ref = evaluate.references(d)["proxies"]
+    probes.append(evaluate.member_metrics(latents, known, ref)["probe"])
+    if d is data:
+      original = ref.values
+  np.testing.assert_array_equal(ref.values[known], original[known])
+  assert not np.allclose(ref.values[~known], original[~known])
+  np.testing.assert_array_equal(probes[0].coef, probes[1].coef)
+  np.testing.assert_array_equal(probes[0].intercept, probes[1].intercept)
+
+
+def test_pca_finds_the_directions_of_largest_variance():
+  rng = np.random.default_rng(2)
+  axes = np.linalg.qr(rng.normal(size=(50, 2)))[0].T  # orthonormal rows
+  x = rng.normal(size=(200, 2)) * [10.0, 3.0] @ axes + 0.01 * rng.normal(
+      size=(200, 50)) + 5.0
+  mean, found = evaluate.fit_pca(x, 2)
+  np.testing.assert_allclose(mean, x.mean(axis=0))
+  np.testing.assert_allclose(np.abs(np.sum(found * axes, axis=1)), 1.0,
+                             atol=1e-3)
+  assert np.all(found[np.arange(2), np.argmax(np.abs(found), axis=1)] > 0)
+
+
+def test_material_latents_average_trials_and_crops():
+  sample = np.arange(2 * 4 * 3 * 2, dtype=float).reshape(2, 4, 3, 2)
+  material = np.array([1, 0, 1, 0])
+  out = evaluate.material_latents(sample, material, 2)
+  assert out.shape == (2, 2, 2)
+  np.testing.assert_allclose(out[0, 0], sample[0, [1, 3]].mean(axis=(0, 1)))
+  np.testing.assert_allclose(out[1, 1], sample[1, [0, 2]].mean(axis=(0, 1)))
+
+
+def test_comparisons_subtract_member_by_member():
+  def model(values):
+    stat = report.stat(values)
+    return {"properties": {"unknown": {"ground_truth": {
+        p: {"best_abs_rho": stat, "probe_r2": stat} for p in report.HEADLINE}}}}
+  out = report.comparisons({"proposed": model([0.9, 0.7]),
+                            "pca": model([0.7, 0.65])}, "proposed",
+                           "ground_truth")
+  assert len(out) == 6
+  rho = out[0]
+  assert rho["baseline"] == "pca" and rho["metric"] == "best_abs_rho"
+  np.testing.assert_allclose(rho["difference"]["per_member"], [0.2, 0.05])
+  assert rho["difference"]["mean"] == pytest.approx(0.125)
+  assert rho["ahead"] is True

@@ -1,0 +1,497 @@
+"""An evaluation's summary.json (its schema), report.md and plots.
+
+`vtl.evaluate` computes the numbers; this module checks their shape against
+`SUMMARY_SCHEMA`, writes them in words and draws them. summary.json, schema
+version 1::
+
+    run          workdir, dataset, model, epochs, epochs_done,
+                 members: [{index, seed, split, known: [material ids]}]
+    headline     part ("unknown"), reference, properties, model: what the
+                 headline table shows
+    references   {name: {properties, units, material_ids, values (M x P)}}
+    models       {model: {latent_dim, dead_units: STAT,
+                          retrieval: {reference: STAT},
+                          properties: {part: {reference: {property:
+                              {best_abs_rho, probe_r2, probe_rho: STAT,
+                               best_unit: [per member]}}}}}}
+    reconstruction  {part: {loss, mse_x, mse_y, mse_z: STAT}} (the proposed
+                 model's best parameters; normalised units)
+    comparisons  [{baseline, reference, property, metric, difference: STAT,
+                   ahead}]: the proposed model minus a baseline, member by
+                 member; ahead when the mean difference is >= `MARGIN`
+    deceptive    [{material_id, name, why, property, reference,
+                   members_unknown, abs_error_std, median_other_abs_error_std:
+                   STAT or null}]: the paper's failure cases, the probe's
+                 |error| in units of the known materials' std
+
+where STAT is {mean, std (ddof 1), ci95: [low, high] (Student's t), n,
+per_member: [values]} over the ensemble's members. Models: "proposed", and the
+baselines "classification", "pca", "untrained". Parts: "unknown" (materials
+no member trained on; the probe is fitted on the known ones and scored here)
+and "known" (in-sample).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from vtl import metrics
+from vtl import plots
+from vtl import preprocess
+
+SCHEMA_VERSION = 1
+MARGIN = 0.1  # |rho| by which the proposed model should lead a baseline
+GOALS = {"best_abs_rho": 0.8, "probe_r2": 0.6}
+HEADLINE = ("roughness", "hardness", "friction")
+MODEL_TITLES = {
+    "proposed": "proposed (encoder-decoder)",
+    "classification": "classification network",
+    "pca": "PCA of edge crops",
+    "untrained": "untrained encoder",
+}
+
+_NUMBER = {"type": "number"}
+_STAT = {"type": "object", "required": ["mean", "std", "ci95", "n", "per_member"],
+         "additionalProperties": False,
+         "properties": {"mean": _NUMBER, "std": _NUMBER,
+                        "ci95": {"type": "array", "items": _NUMBER,
+                                 "minItems": 2, "maxItems": 2},
+                        "n": {"type": "integer"},
+                        "per_member": {"type": "array", "items": _NUMBER,
+                                       "minItems": 1}}}
+_STAT_OR_NULL = {"type": ["object", "null"], "$ref": "#/$defs/stat"}
+_STRINGS = {"type": "array", "items": {"type": "string"}}
+_INTEGERS = {"type": "array", "items": {"type": "integer"}}
+SUMMARY_SCHEMA = {
+    "$defs": {"stat": _STAT},
+    "type": "object",
+    "required": ["schema_version", "run", "headline", "references", "models",
+                 "reconstruction", "comparisons", "deceptive"],
+    "additionalProperties": False,
+    "properties": {
+        "schema_version": {"type": "integer", "enum": [SCHEMA_VERSION]},
+        "run": {"type": "object",
+                "required": ["workdir", "dataset", "model", "epochs",
+                             "epochs_done", "members"],
+                "properties": {
+                    "workdir": {"type": "string"}, "dataset": {"type": "string"},
+                    "model": {"type": "string"},
+                    "epochs": {"type": "integer"},
+                    "epochs_done": {"type": "integer"},
+                    "members": {"type": "array", "minItems": 1, "items": {
+                        "type": "object",
+                        "required": ["index", "seed", "split", "known"],
+                        "properties": {"index": {"type": "integer"},
+                                       "seed": {"type": "integer"},
+                                       "split": {"type": "string"},
+                                       "known": _INTEGERS}}}}},
+        "headline": {"type": "object",
+                     "required": ["part", "reference", "properties", "model"],
+                     "properties": {"part": {"enum": ["unknown"]},
+                                    "reference": {"type": "string"},
+                                    "properties": _STRINGS,
+                                    "model": {"type": "string"}}},
+        "references": {"type": "object", "additionalProperties": {
+            "type": "object",
+            "required": ["properties", "units", "material_ids", "values"],
+            "properties": {"properties": _STRINGS,
+                           "units": {"type": "object",
+                                     "additionalProperties": {"type": "string"}},
+                           "material_ids": _INTEGERS,
+                           "values": {"type": "array", "items": {
+                               "type": "array", "items": _NUMBER}}}}},
+        "models": {"type": "object", "minProperties": 1, "additionalProperties": {
+            "type": "object",
+            "required": ["latent_dim", "dead_units", "retrieval", "properties"],
+            "additionalProperties": False,
+            "properties": {
+                "latent_dim": {"type": "integer"},
+                "dead_units": {"$ref": "#/$defs/stat"},
+                "retrieval": {"type": "object",
+                              "additionalProperties": {"$ref": "#/$defs/stat"}},
+                "properties": {
+                    "type": "object", "required": ["unknown", "known"],
+                    "additionalProperties": {  # part
+                        "type": "object", "additionalProperties": {  # reference
+                            "type": "object", "additionalProperties": {
+                                "type": "object",
+                                "required": ["best_abs_rho", "probe_r2",
+                                             "probe_rho", "best_unit"],
+                                "additionalProperties": False,
+                                "properties": {
+                                    "best_abs_rho": {"$ref": "#/$defs/stat"},
+                                    "probe_r2": {"$ref": "#/$defs/stat"},
+                                    "probe_rho": {"$ref": "#/$defs/stat"},
+                                    "best_unit": _INTEGERS}}}}}}}},
+        "reconstruction": {"type": "object", "additionalProperties": {
+            "type": "object", "additionalProperties": {"$ref": "#/$defs/stat"}}},
+        "comparisons": {"type": "array", "items": {
+            "type": "object",
+            "required": ["baseline", "reference", "property", "metric",
+                         "difference", "ahead"],
+            "properties": {"baseline": {"type": "string"},
+                           "reference": {"type": "string"},
+                           "property": {"type": "string"},
+                           "metric": {"enum": list(GOALS)},
+                           "difference": {"$ref": "#/$defs/stat"},
+                           "ahead": {"type": "boolean"}}}},
+        "deceptive": {"type": "array", "items": {
+            "type": "object",
+            "required": ["material_id", "name", "why", "property", "reference",
+                         "members_unknown", "abs_error_std",
+                         "median_other_abs_error_std"],
+            "properties": {"material_id": {"type": "integer"},
+                           "name": {"type": "string"},
+                           "why": {"type": "string"},
+                           "property": {"type": "string"},
+                           "reference": {"type": "string"},
+                           "members_unknown": {"type": "integer"},
+                           "abs_error_std": _STAT_OR_NULL,
+                           "median_other_abs_error_std": _STAT_OR_NULL}}},
+    },
+}
+
+_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool,
+          "null": type(None)}
+
+
+def _type_ok(value, name: str) -> bool:
+  if name == "integer":
+    return isinstance(value, int) and not isinstance(value, bool)
+  if name == "number":
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and np.isfinite(value))
+  return isinstance(value, _TYPES[name])
+
+
+def schema_errors(value, schema: Mapping, root: Mapping | None = None,
+                  path: str = "$") -> list[str]:
+  """Where `value` breaks `schema` (the JSON Schema keywords used above:
+  type, enum, required, properties, additionalProperties, minProperties,
+  items, minItems, maxItems, $ref to #/$defs); [] when it conforms.
+
+  Numbers must be finite: JSON has no NaN.
+  """
+  root = schema if root is None else root
+  errors = []
+  types = schema.get("type")
+  if types is not None:
+    types = [types] if isinstance(types, str) else types
+    if not any(_type_ok(value, t) for t in types):
+      return [f"{path}: expected {' or '.join(types)}, got {value!r:.60}"]
+    if value is None:
+      return []
+  if "$ref" in schema:
+    name = schema["$ref"].removeprefix("#/$defs/")
+    errors += schema_errors(value, root["$defs"][name], root, path)
+  if "enum" in schema and value not in schema["enum"]:
+    errors.append(f"{path}: {value!r} is not one of {schema['enum']}")
+  if isinstance(value, dict):
+    for key in schema.get("required", ()):
+      if key not in value:
+        errors.append(f"{path}: missing {key!r}")
+    if len(value) < schema.get("minProperties", 0):
+      errors.append(f"{path}: needs at least {schema['minProperties']} entries")
+    named = schema.get("properties", {})
+    extra = schema.get("additionalProperties", True)
+    for key, item in value.items():
+      if key in named:
+        errors += schema_errors(item, named[key], root, f"{path}.{key}")
+      elif extra is False:
+        errors.append(f"{path}: unexpected {key!r}")
+      elif isinstance(extra, Mapping):
+        errors += schema_errors(item, extra, root, f"{path}.{key}")
+  if isinstance(value, list):
+    if len(value) < schema.get("minItems", 0):
+      errors.append(f"{path}: needs at least {schema['minItems']} items")
+    if len(value) > schema.get("maxItems", len(value)):
+      errors.append(f"{path}: at most {schema['maxItems']} items")
+    if "items" in schema:
+      for i, item in enumerate(value):
+        errors += schema_errors(item, schema["items"], root, f"{path}[{i}]")
+  return errors
+
+
+def validate(summary: Mapping) -> None:
+  """Raises ValueError listing where `summary` breaks `SUMMARY_SCHEMA`."""
+  errors = schema_errors(json.loads(json.dumps(summary)), SUMMARY_SCHEMA)
+  if errors:
+    raise ValueError("summary does not match its schema:\n  " +
+                     "\n  ".join(errors[:20]))
+
+
+# ----------------------------------------------------------------------------
+# Comparisons and tables.
+
+
+def stat(values: Sequence[float]) -> dict:
+  """A metric over members: mean, std, 95% interval and the values (STAT)."""
+  i = metrics.interval(np.asarray(values, np.float64))
+  return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n,
+          "per_member": [float(v) for v in values]}
+
+
+def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
+  """The proposed model minus each baseline on the unknown materials, member
+  by member, for each headline property's best-unit |rho| and probe R^2."""
+  out = []
+  if proposed not in models:
+    return out
+  mine = models[proposed]["properties"]["unknown"][reference]
+  for baseline, summary in models.items():
+    if baseline == proposed:
+      continue
+    theirs = summary["properties"]["unknown"][reference]
+    for prop in HEADLINE:
+      for metric in GOALS:
+        diff = np.subtract(mine[prop][metric]["per_member"],
+                           theirs[prop][metric]["per_member"])
+        stat_ = stat(diff)
+        out.append({"baseline": baseline, "reference": reference,
+                    "property": prop, "metric": metric, "difference": stat_,
+                    "ahead": bool(stat_["mean"] >= MARGIN)})
+  return out
+
+
+def _pm(stat: Mapping | None, digits: int = 2) -> str:
+  if stat is None:
+    return "-"
+  return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def _title(model: str) -> str:
+  return MODEL_TITLES.get(model, model)
+
+
+def property_table(summary: Mapping, part: str, reference: str,
+                   names: Sequence[str]) -> str:
+  """A markdown table: models x (best-unit |rho|, probe R^2) per property."""
+  head = ("| model | " + " | ".join(f"{p} \\|ρ\\|" for p in names) + " | "
+          + " | ".join(f"{p} R²" for p in names) + " |")
+  lines = [head, "|---" * (1 + 2 * len(names)) + "|"]
+  for model, s in summary["models"].items():
+    values = s["properties"][part].get(reference)
+    if values is None:
+      continue
+    cells = ([_pm(values[p]["best_abs_rho"]) for p in names]
+             + [_pm(values[p]["probe_r2"]) for p in names])
+    lines.append(f"| {_title(model)} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
+
+
+def headline_table(summary: Mapping) -> str:
+  h = summary["headline"]
+  return property_table(summary, h["part"], h["reference"], h["properties"])
+
+
+def markdown(summary: Mapping) -> str:
+  """report.md: the headline, the comparisons, then every other table."""
+  run, h = summary["run"], summary["headline"]
+  members = run["members"]
+  splits = sorted({m["split"] for m in members})
+  ref = h["reference"]
+  unknown = len(summary["references"][ref]["material_ids"]) - len(
+      members[0]["known"])
+  out = [f"# Evaluation of `{run['workdir']}`", "",
+         f"{run['model']} trained on {run['dataset']} for {run['epochs_done']} "
+         f"of {run['epochs']} epochs; {len(members)} members "
+         f"({len(members) // max(len(splits), 1)} seed(s) x {len(splits)} "
+         f"split(s)), each scored on its own unknown materials "
+         f"({unknown} per member). Every number is the mean ± std over the "
+         "members (summary.json adds 95% intervals and per-member values).",
+         "", f"## Headline: unknown materials, against the {ref.replace('_', ' ')}",
+         "",
+         "How well each model's latent space orders materials it never saw by "
+         "how they feel. **|ρ|**: the best single latent unit's Spearman "
+         "correlation with the property over the unknown materials (1: a unit "
+         "orders them perfectly, 0: no relation). **R²**: a ridge probe "
+         "fitted on the known materials' latents, predicting the unknown "
+         "materials' property (1: exact, 0: no better than the mean, < 0: "
+         "worse). Goals: |ρ| ≥ 0.8, R² ≥ 0.6.", "",
+         headline_table(summary), ""]
+  if summary["comparisons"]:
+    out += ["## Does the proposed model beat the baselines?", "",
+            f"Proposed minus baseline, member by member (ahead: by ≥ {MARGIN} "
+            "on average).", "",
+            "| baseline | property | Δ\\|ρ\\| | ahead | ΔR² |", "|---|---|---|---|---|"]
+    rows = {}
+    for c in summary["comparisons"]:
+      rows.setdefault((c["baseline"], c["property"]), {})[c["metric"]] = c
+    for (baseline, prop), c in rows.items():
+      rho, r2 = c["best_abs_rho"], c["probe_r2"]
+      out.append(f"| {_title(baseline)} | {prop} | "
+                 f"{rho['difference']['mean']:+.2f} ± {rho['difference']['std']:.2f}"
+                 f" | {'yes' if rho['ahead'] else 'no'} | "
+                 f"{r2['difference']['mean']:+.2f} ± {r2['difference']['std']:.2f} |")
+    out.append("")
+  for name, reference in summary["references"].items():
+    props = reference["properties"]
+    for part in ("unknown", "known"):
+      if name == ref and part == "unknown":
+        continue
+      note = (" (the probe scored on the materials it was fitted on)"
+              if part == "known" else "")
+      out += [f"## {part.capitalize()} materials, against the "
+              f"{name.replace('_', ' ')}{note}", "",
+              property_table(summary, part, name, props), ""]
+  out += ["## Retrieval and dead units", "",
+          "Retrieval: the fraction of unknown materials whose nearest known "
+          "material in latent space is among their 3 nearest known materials "
+          "in (roughness, hardness, friction) space; chance is about 3 / "
+          "known materials. Dead units: latent units constant over every "
+          "input.", "",
+          "| model | " + " | ".join(f"retrieval ({r.replace('_', ' ')})"
+                                    for r in summary["references"])
+          + " | dead units |",
+          "|---" * (2 + len(summary["references"])) + "|"]
+  for model, s in summary["models"].items():
+    out.append(f"| {_title(model)} | " + " | ".join(
+        _pm(s["retrieval"][r]) for r in summary["references"])
+               + f" | {_pm(s['dead_units'], 1)} of {s['latent_dim']} |")
+  out.append("")
+  if summary["reconstruction"]:
+    out += ["## Reconstruction (proposed model, best parameters)", "",
+            "Mean squared error of the normalised tactile sequence (each "
+            "axis scaled to [-1, 1] by the member's known materials).", "",
+            "| part | all axes | x | y | z |", "|---|---|---|---|---|"]
+    for part, losses in summary["reconstruction"].items():
+      out.append(f"| {part} | " + " | ".join(
+          _pm(losses.get(k), 4) for k in ("loss", "mse_x", "mse_y", "mse_z"))
+                 + " |")
+    out.append("")
+  if summary["deceptive"]:
+    out += ["## The paper's failure cases", "",
+            "Materials whose looks mislead about their feel. For each member "
+            "that did not train on one, the probe's error on it, in units of "
+            "the known materials' spread, against the median error on the "
+            "member's other unknown materials: a failure case shows up as an "
+            "error well above the median.", "",
+            "| material | why | property | members unknown | its error | "
+            "median other |", "|---|---|---|---|---|---|"]
+    for d in summary["deceptive"]:
+      out.append(f"| {d['material_id']} {d['name']} | {d['why']} | "
+                 f"{d['property']} | {d['members_unknown']} | "
+                 f"{_pm(d['abs_error_std'])} | "
+                 f"{_pm(d['median_other_abs_error_std'])} |")
+    out.append("")
+  out += ["## Definitions", "",
+          "- Material latent: the mean of the latent z over all of a "
+          "material's trials and crops, from each member's best parameters "
+          "(lowest validation loss).",
+          "- Proxies: the paper's, from each material's recordings "
+          "(`vtl.properties`): roughness = z-axis oscillations per stroke, "
+          "hardness = largest |z|, friction = largest |y|.",
+          "- Baselines: the paper's classification network (image + tactile "
+          "-> known material, trained on the same seeds and splits); PCA: "
+          "the first principal components of the edge crops, fitted on the "
+          "known materials' training crops; untrained: the members' initial "
+          "weights.", ""]
+  return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------
+# Plots.
+
+
+def _top_units(latents: np.ndarray, values: np.ndarray) -> tuple[int, int]:
+  """The two units most correlated (|rho|) with `values`, by position."""
+  if latents.shape[1] < 2:
+    return 0, 0
+  rho = np.abs(metrics.unit_correlations(latents, values))[:, 0]
+  first, second = np.argsort(-rho, kind="stable")[:2]
+  return tuple(sorted((int(first), int(second))))
+
+
+def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
+                known: np.ndarray, refs: Mapping, data, run,
+                model_key: str) -> list[pathlib.Path]:
+  """Every figure of the evaluation into workdir/plots; returns the paths."""
+  out_dir = pathlib.Path(workdir) / "plots"
+  out_dir.mkdir(exist_ok=True)
+  written = []
+  ids = [int(m) for m in data.material_ids]
+  lat = latents[model_key].material[0]
+  member = summary["run"]["members"][0]
+  who = f"member 0 (seed {member['seed']}, split {member['split']})"
+  k0 = known[0]
+  shading = [(summary["headline"]["reference"], p) for p in HEADLINE]
+  if "roughness_x_hardness" in refs["proxies"].property_names:
+    shading.append(("proxies", "roughness_x_hardness"))
+  for ref_name, prop in shading:
+    ref = refs[ref_name]
+    values = ref.column(prop)
+    # Units chosen on the known materials only, as a reader of the plot would.
+    units = _top_units(lat[k0], values[k0])
+    label = f"{prop.replace('_', ' ')} ({ref.units.get(prop, '')})".replace(
+        " ()", "")
+    written.append(plots.latent_scatter(
+        lat, units, values, k0, ids, out_dir / f"fig7_{prop}.png", label,
+        title=f"{_title(model_key)}, {who}: the materials in the plane of the "
+        f"two units most correlated with {prop.replace('_', ' ')} on the known "
+        f"materials; shading: {ref_name.replace('_', ' ')}"))
+  written.append(plots.latent_pairs(
+      lat, k0, ids, out_dir / "latent_pairs.png",
+      title=f"{_title(model_key)}, {who}: every pair of latent units "
+      "(red known, blue unknown)"))
+  if model_key == "proposed":
+    written.append(_tactile_plot(out_dir / "tactile_reconstruction.png", data,
+                                 run, who))
+  records = [json.loads(line) for line in
+             (pathlib.Path(workdir) / "metrics.jsonl").read_text().splitlines()
+             if line] if (pathlib.Path(workdir) / "metrics.jsonl").exists() else []
+  if records:
+    written.append(plots.training_curves(
+        records, out_dir / "training_curves.png",
+        keys=[k for k in ("train_loss", "validation_loss", "unknown_loss")
+              if k in records[0]],
+        title="training curves per member (best parameters: lowest "
+        "validation loss)"))
+  ref = summary["headline"]["reference"]
+  panels, targets = {}, {}
+  for metric, label in (("best_abs_rho", "|rho|"), ("probe_r2", "probe R²")):
+    for prop in HEADLINE:
+      title = f"{prop} {label}"
+      panels[title] = {_title(m).split(" (")[0]: s["properties"]["unknown"][ref]
+                       [prop][metric]["per_member"]
+                       for m, s in summary["models"].items()}
+      targets[title] = GOALS[metric]
+  limits = {title: ((0.0, 1.0) if "rho" in title else (-2.0, 1.0))
+            for title in panels}
+  written.append(plots.metric_distributions(
+      panels, out_dir / "headline_metrics.png", targets, limits,
+      title=f"Unknown materials against the {ref.replace('_', ' ')}: each "
+      "member (grey; triangles: below the axis) and the mean with its 95% "
+      "interval (black)"))
+  return written
+
+
+def _tactile_plot(path: pathlib.Path, data, run, who: str) -> pathlib.Path:
+  """True vs reconstructed sequences of a known material's first test trial
+  and an unknown material's first trial, member 0, normalised units."""
+  split = [s.name for s in data.splits].index(run.members[0].split)
+  test = data.indices(split, "test")
+  unknown = data.indices(split, "unknown")
+  trials = [int(test[0]) if len(test) else int(data.indices(split, "train")[0]),
+            int(unknown[0])]
+  crops = data.edges.shape[1]
+  predicted = run.ensemble.infer(run.state.best_params,
+                                 run.state.best_batch_stats, run.dataset,
+                                 run.member_data,
+                                 np.array(trials) * crops, "prediction")[0]
+  scale = preprocess.TactileScale(np.asarray(run.member_data.center[0]),
+                                  np.asarray(run.member_data.half_range[0]))
+  sequences, labels = [], []
+  names = dict(zip(range(len(data.material_ids)), data.material_names))
+  for k, (trial, kind) in enumerate(zip(trials, ("known", "unknown"))):
+    material = int(data.material[trial])
+    title = f"{kind} {data.material_ids[material]} {names[material]}"
+    sequences += [preprocess.normalize_tactile(data.tactile[trial], scale),
+                  predicted[k]]
+    labels += [f"{title}, true", f"{title}, reconstructed"]
+  return plots.plot_tactile(sequences, path, labels,
+                            title=f"true vs reconstructed tactile sequences, "
+                            f"{who}, crop 0 (16 taxels each)", ylim=None)
