@@ -140,13 +140,14 @@ def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
     train.load_run(tmp_path, smoke_data)
 
 
-def test_an_unknown_baseline_is_refused(main_job, smoke_data, tmp_path):
-  workdir, config, _ = main_job
-  run = train.load_run(workdir, smoke_data)
-  run.config = config.copy_and_resolve_references()
-  run.config.evaluation.baselines = ("pca", "knn")
+def test_an_unknown_baseline_is_refused_before_training(small_data_dir,
+                                                        tmp_path):
+  config = smoke.get_config()
+  config.data.data_dir = str(small_data_dir)
+  config.evaluation.baselines = ("pca", "knn")
   with pytest.raises(ValueError, match=r"unknown \['knn'\]; choose from"):
-    evaluate.evaluate_run(tmp_path, smoke_data, run)
+    train.train_and_evaluate(config, tmp_path)
+  assert list(tmp_path.iterdir()) == []
 
 
 # ----------------------------------------------------------------------------

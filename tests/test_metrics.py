@@ -109,3 +109,14 @@ def test_interval_of_known_values():
 def test_bad_inputs_say_what_is_wrong(call, message):
   with pytest.raises(ValueError, match=message):
     call()
+
+
+def test_effective_dimension_counts_independent_directions():
+  rng = np.random.default_rng(3)
+  one = rng.normal(size=(200, 1))
+  copies = np.concatenate([one, 2 * one + 1, -one, 0.5 * one], axis=1)
+  assert metrics.effective_dimension(copies) == pytest.approx(1.0)
+  independent = rng.normal(size=(20000, 4))
+  assert metrics.effective_dimension(independent) == pytest.approx(4.0, abs=0.02)
+  with_dead = np.concatenate([independent[:, :2], np.ones((20000, 2))], axis=1)
+  assert metrics.effective_dimension(with_dead) == pytest.approx(2.0, abs=0.02)

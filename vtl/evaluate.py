@@ -25,7 +25,8 @@ What is measured, per member (its own seed and split):
    probe fitted on the known materials' latents and scored on the unknown
    ones (R^2, Spearman); retrieval (is an unknown material's nearest known
    material in latent space among its 3 nearest in property space); dead
-   units; reconstruction MSE per axis.
+   units; the effective dimension of the materials' latents (1 when the
+   units are copies of one another); reconstruction MSE per axis.
 4. **Baselines**, scored by the same functions on the same members' splits:
    the paper's classification network (image + tactile -> known material,
    trained here on the same seeds and splits, in ``baselines/classification``),
@@ -87,6 +88,23 @@ def evaluation_config() -> ml_collections.ConfigDict:
   ))
 
 
+def evaluation_settings(config: ml_collections.ConfigDict
+                        ) -> ml_collections.ConfigDict:
+  """`config.evaluation` over the defaults (runs from before it existed have
+  none), checked.
+
+  Raises:
+    ValueError: naming an unknown baseline.
+  """
+  evaluation = evaluation_config()
+  evaluation.update(configuration.to_dict(config.get("evaluation", {})))
+  unknown = set(evaluation.baselines) - set(BASELINES)
+  if unknown:
+    raise ValueError(f"evaluation.baselines: unknown {sorted(unknown)}; choose "
+                     f"from {list(BASELINES)}")
+  return evaluation
+
+
 def classification_config(config: ml_collections.ConfigDict
                           ) -> ml_collections.ConfigDict:
   """The paper's classification network trained on `config`'s data and members.
@@ -105,8 +123,7 @@ def classification_config(config: ml_collections.ConfigDict
                       conv_impl=proposed.conv_impl,
                       compute_dtype=proposed.compute_dtype,
                       num_classes=config.data.split.num_known)
-  parent = evaluation_config()
-  parent.update(configuration.to_dict(config.get("evaluation", {})))
+  parent = evaluation_settings(config)
   config.train.batch_size = parent.classification_batch_size
   if parent.classification_epochs:
     config.train.epochs = parent.classification_epochs
@@ -293,7 +310,9 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
   raw = [{name: member_metrics(material[e], known[e], ref, alpha, k)
           for name, ref in refs.items()} for e in range(len(material))]
   dead = [int(metrics.dead_units(sample[e]).sum()) for e in range(len(sample))]
+  spread = [metrics.effective_dimension(m) for m in material]
   summary = {"latent_dim": int(material.shape[-1]), "dead_units": report.stat(dead),
+             "effective_dim": report.stat(spread),
              "retrieval": {}, "properties": {p: {} for p in PARTS}}
   for name, ref in refs.items():
     summary["retrieval"][name] = report.stat([r[name]["retrieval"] for r in raw])
@@ -337,6 +356,33 @@ def _split_index(data: data_lib.VisuoTactileData, name: str) -> int:
   return [s.name for s in data.splits].index(name)
 
 
+def baseline_latents(name: str, workdir: pathlib.Path,
+                     data: data_lib.VisuoTactileData,
+                     run: train_lib.FinishedRun,
+                     progress: bool = True) -> ModelLatents:
+  """One baseline's latents for the members of `run` (see `BASELINES`)."""
+  if name == "untrained":
+    initial = run.ensemble.init(run.member_data)
+    return _latents(run.ensemble, initial.params, initial.batch_stats,
+                    run.dataset, run.member_data, data)
+  if name == "pca":
+    per_split = {info.split: pca_latents(data, _split_index(data, info.split),
+                                         run.config.model.latent_dim)
+                 for info in run.members}
+    sample = np.stack([per_split[info.split] for info in run.members])
+    return ModelLatents(sample, material_latents(sample, data.material,
+                                                 len(data.material_ids)))
+  if name == "classification":
+    # A normal run of its own: resumable, and reused when already finished.
+    result = train_lib.train(classification_config(run.config),
+                             workdir / "baselines" / name, data,
+                             progress=progress)
+    return _latents(result.ensemble, result.state.best_params,
+                    result.state.best_batch_stats, result.dataset,
+                    result.member_data, data)
+  raise ValueError(f"unknown baseline {name!r}; choose from {list(BASELINES)}")
+
+
 def evaluate_run(workdir: str | pathlib.Path,
                  data: data_lib.VisuoTactileData | None = None,
                  run: train_lib.FinishedRun | None = None,
@@ -363,12 +409,7 @@ def evaluate_run(workdir: str | pathlib.Path,
     run = train_lib.load_run(workdir, data, config)
   config = run.config
   data = train_lib.load_data(config) if data is None else data
-  evaluation = evaluation_config()
-  evaluation.update(configuration.to_dict(config.get("evaluation", {})))
-  unknown_baselines = set(evaluation.baselines) - set(BASELINES)
-  if unknown_baselines:
-    raise ValueError(f"evaluation.baselines: unknown {sorted(unknown_baselines)}"
-                     f"; choose from {list(BASELINES)}")
+  evaluation = evaluation_settings(config)
   if run.epochs_done < config.train.epochs:
     log.warning("%s has trained %d of %d epochs; evaluating its best "
                 "parameters so far", workdir, run.epochs_done,
@@ -380,27 +421,13 @@ def evaluate_run(workdir: str | pathlib.Path,
                                  state.best_batch_stats, run.dataset,
                                  run.member_data, data)}
   timings = {}
-  for baseline in evaluation.baselines:
+  baselines = evaluation.baselines if model_key == "proposed" else ()
+  if len(baselines) < len(evaluation.baselines):
+    log.info("baselines are scored beside the proposed model only; this run "
+             "trains %s", config.model.name)
+  for baseline in baselines:
     tick = time.perf_counter()
-    if baseline == "untrained":
-      initial = run.ensemble.init(run.member_data)
-      latents[baseline] = _latents(run.ensemble, initial.params,
-                                   initial.batch_stats, run.dataset,
-                                   run.member_data, data)
-    elif baseline == "pca":
-      per_split = {info.split: pca_latents(data, _split_index(data, info.split),
-                                           config.model.latent_dim)
-                   for info in infos}
-      sample = np.stack([per_split[info.split] for info in infos])
-      latents[baseline] = ModelLatents(sample, material_latents(
-          sample, data.material, len(data.material_ids)))
-    else:
-      cls_config = classification_config(config)
-      result = train_lib.train(cls_config, workdir / "baselines" / baseline,
-                               data, progress=progress)
-      latents[baseline] = _latents(result.ensemble, result.state.best_params,
-                                   result.state.best_batch_stats,
-                                   result.dataset, result.member_data, data)
+    latents[baseline] = baseline_latents(baseline, workdir, data, run, progress)
     timings[f"{baseline}_s"] = time.perf_counter() - tick
   refs = references(data)
   models_summary, raw = {}, {}
@@ -488,10 +515,8 @@ def main(argv: Sequence[str] | None = None) -> None:
   workdir = pathlib.Path(args.workdir)
   config = train_lib.read_config(workdir)
   if args.no_plots:
-    evaluation = evaluation_config()
-    evaluation.update(configuration.to_dict(config.get("evaluation", {})))
-    evaluation.plots = False
-    config.evaluation = evaluation
+    config.evaluation = evaluation_settings(config)
+    config.evaluation.plots = False
   data = train_lib.load_data(config)
   run = train_lib.load_run(workdir, data, config)
   summary = evaluate_run(workdir, data, run)

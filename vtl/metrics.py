@@ -11,6 +11,7 @@ latent units or properties:
 - `retrieval_hits`: whether each query's nearest neighbour in latent space is
   among its nearest in property space;
 - `dead_units`: latent units that do not vary over the inputs;
+- `effective_dimension`: how many independent directions the units span;
 - `interval`: mean, std and a 95% interval of a metric over ensemble members.
 """
 
@@ -174,6 +175,23 @@ def dead_units(latents: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
   latents = _as_2d(latents, "latents")
   std = latents.std(axis=0)
   return std <= tolerance * max(float(std.max()), np.finfo(np.float64).tiny)
+
+
+def effective_dimension(latents: np.ndarray) -> float:
+  """How many independent directions the units span: the participation
+  ratio ``(sum l)^2 / sum l^2`` of the eigenvalues l of the units'
+  correlation matrix over the rows. 1 when every unit is a linear function
+  of one, the number of units when they are uncorrelated; dead units are
+  left out (0 if all are dead)."""
+  latents = _as_2d(latents, "latents")
+  live = latents[:, ~dead_units(latents)]
+  if live.shape[1] == 0:
+    return 0.0
+  if live.shape[1] == 1:
+    return 1.0
+  eigenvalues = np.clip(np.linalg.eigvalsh(np.corrcoef(live, rowvar=False)),
+                        0, None)
+  return float(eigenvalues.sum()**2 / np.sum(eigenvalues**2))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -165,7 +165,8 @@ def latent_pairs(latents: np.ndarray, known: np.ndarray,
       ax.tick_params(labelsize=7)
   _known_legend(axes[0, 0])
   if title:
-    fig.suptitle(title)
+    import textwrap  # noqa: PLC0415
+    fig.suptitle(textwrap.fill(title, 90), fontsize=10)
   fig.tight_layout()
   path = pathlib.Path(path)
   fig.savefig(path, dpi=90)
@@ -191,6 +192,7 @@ def training_curves(records: Sequence[dict], path: str | pathlib.Path,
                 marker="o", markersize=3, label=label)
     ax.set_title(key.replace("_", " "), fontsize=10)
     ax.set_xlabel("epoch")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.grid(alpha=0.3)
   axes[0, 0].set_ylabel("loss")
   axes[0, 0].legend(fontsize=7)

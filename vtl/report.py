@@ -9,7 +9,7 @@ version 1::
     headline     part ("unknown"), reference, properties, model: what the
                  headline table shows
     references   {name: {properties, units, material_ids, values (M x P)}}
-    models       {model: {latent_dim, dead_units: STAT,
+    models       {model: {latent_dim, dead_units: STAT, effective_dim: STAT,
                           retrieval: {reference: STAT},
                           properties: {part: {reference: {property:
                               {best_abs_rho, probe_r2, probe_rho: STAT,
@@ -106,11 +106,13 @@ SUMMARY_SCHEMA = {
                                "type": "array", "items": _NUMBER}}}}},
         "models": {"type": "object", "minProperties": 1, "additionalProperties": {
             "type": "object",
-            "required": ["latent_dim", "dead_units", "retrieval", "properties"],
+            "required": ["latent_dim", "dead_units", "effective_dim",
+                         "retrieval", "properties"],
             "additionalProperties": False,
             "properties": {
                 "latent_dim": {"type": "integer"},
                 "dead_units": {"$ref": "#/$defs/stat"},
+                "effective_dim": {"$ref": "#/$defs/stat"},
                 "retrieval": {"type": "object",
                               "additionalProperties": {"$ref": "#/$defs/stat"}},
                 "properties": {
@@ -338,20 +340,23 @@ def markdown(summary: Mapping) -> str:
       out += [f"## {part.capitalize()} materials, against the "
               f"{name.replace('_', ' ')}{note}", "",
               property_table(summary, part, name, props), ""]
-  out += ["## Retrieval and dead units", "",
+  out += ["## Retrieval, dead units, effective dimension", "",
           "Retrieval: the fraction of unknown materials whose nearest known "
           "material in latent space is among their 3 nearest known materials "
           "in (roughness, hardness, friction) space; chance is about 3 / "
           "known materials. Dead units: latent units constant over every "
-          "input.", "",
+          "input. Effective dimension: how many independent directions the "
+          "materials' latents span (participation ratio of the units' "
+          "correlation eigenvalues; 1: every unit a copy of one).", "",
           "| model | " + " | ".join(f"retrieval ({r.replace('_', ' ')})"
                                     for r in summary["references"])
-          + " | dead units |",
-          "|---" * (2 + len(summary["references"])) + "|"]
+          + " | dead units | effective dimension |",
+          "|---" * (3 + len(summary["references"])) + "|"]
   for model, s in summary["models"].items():
     out.append(f"| {_title(model)} | " + " | ".join(
         _pm(s["retrieval"][r]) for r in summary["references"])
-               + f" | {_pm(s['dead_units'], 1)} of {s['latent_dim']} |")
+               + f" | {_pm(s['dead_units'], 1)} of {s['latent_dim']} | "
+               f"{_pm(s['effective_dim'])} of {s['latent_dim']} |")
   out.append("")
   if summary["reconstruction"]:
     out += ["## Reconstruction (proposed model, best parameters)", "",

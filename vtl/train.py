@@ -416,6 +416,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   evaluation (`vtl.evaluate`), and last timings.json: a workdir with
   timings.json holds a finished run.
   """
+  # Imported here: evaluation builds on this module's runs.
+  from vtl import evaluate  # noqa: PLC0415
+  evaluation = evaluate.evaluation_settings(config)  # fails before training
   start = time.perf_counter()
   data = load_data(config)
   data_s = time.perf_counter() - start
@@ -440,9 +443,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   log.info("best validation loss %.4f +- %.4f over %d members (%s)",
                summary["validation"]["loss"]["mean"],
                summary["validation"]["loss"]["std"], len(result.members), path)
-  if config.get("evaluation", {}).get("run", False):
-    # Imported here: evaluation builds on this module's runs.
-    from vtl import evaluate  # noqa: PLC0415
+  if evaluation.run:
     tick = time.perf_counter()
     evaluate.evaluate_run(workdir, data, FinishedRun(
         config, result.state, result.members, result.ensemble, result.dataset,
