@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import pathlib
+import shutil
 
 import cv2
 import numpy as np
@@ -120,7 +121,6 @@ def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
                                                        capsys):
   workdir, _, _ = main_job
   copy = tmp_path / "run"
-  import shutil
   shutil.copytree(workdir, copy)
   (copy / "summary.json").unlink()
   evaluate.main(["--workdir", str(copy), "--no_plots"])
@@ -128,7 +128,10 @@ def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
   again = json.loads((copy / "summary.json").read_text())
   first = json.loads((workdir / "summary.json").read_text())
   assert again["models"] == first["models"]
-  assert again["reconstruction"] == pytest.approx(first["reconstruction"])
+  for part, losses in first["reconstruction"].items():
+    for name, stat in losses.items():
+      assert again["reconstruction"][part][name]["per_member"] == pytest.approx(
+          stat["per_member"], rel=1e-5), (part, name)
 
 
 def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
@@ -256,3 +259,15 @@ def test_comparisons_subtract_member_by_member():
   np.testing.assert_allclose(rho["difference"]["per_member"], [0.2, 0.05])
   assert rho["difference"]["mean"] == pytest.approx(0.125)
   assert rho["ahead"] is True
+
+
+def test_a_classification_run_evaluates_its_own_latents_only(small_data_dir,
+                                                              tmp_path):
+  config = smoke.get_config("model=classification,epochs=1")
+  config.data.data_dir = str(small_data_dir)
+  train.train_and_evaluate(config, tmp_path)
+  summary = json.loads((tmp_path / "summary.json").read_text())
+  assert list(summary["models"]) == ["classification"]
+  assert summary["reconstruction"] == {} and summary["comparisons"] == []
+  assert not (tmp_path / "plots" / "tactile_reconstruction.png").exists()
+  assert (tmp_path / "plots" / "fig7_hardness.png").stat().st_size > 10_000

@@ -436,7 +436,9 @@ def evaluate_run(workdir: str | pathlib.Path,
     models_summary[name], raw[name] = score_model(
         lat.material, flat, known, refs, evaluation.probe_alpha,
         evaluation.retrieval_k)
-  if reconstruction is None and model_key == "proposed":
+  if model_key != "proposed":
+    reconstruction = None  # a classifier reconstructs nothing
+  elif reconstruction is None:
     reconstruction = run.ensemble.evaluate(
         state.best_params, state.best_batch_stats, run.dataset,
         run.member_data, run.evalsets)
