@@ -16,6 +16,7 @@ import ml_collections
 
 from vtl import configuration
 from vtl import data
+from vtl import distributed
 from vtl import models
 
 
@@ -44,4 +45,6 @@ def get_config(arg=None):
       eval_chunk=15,
       member_group=8,
   ))
+  # Where it runs: the processes of a multi-host run (vtl.distributed).
+  config.distributed = distributed.distributed_config()
   return config

@@ -30,6 +30,7 @@ import numpy as np
 import optax
 
 from vtl import data as data_lib
+from vtl import distributed
 from vtl import models
 
 PARTS = ("validation", "test", "unknown")
@@ -254,21 +255,29 @@ def member_vmap(fn, in_axes: Sequence[int | None], group: int = 0):
 class Ensemble:
   """Jitted, vmapped init, epoch and evaluation for a model and optimiser.
 
-  `member_group` bounds how many members run together (`member_vmap`); 0
-  runs them all at once.
+  `member_group` bounds how many members run together on a device
+  (`member_vmap`); 0 runs them all at once. With a `mesh`, the members are
+  split over its devices (`distributed.shard_members`), and the inputs must
+  be on it (`distributed.put_members`, `put_replicated`).
   """
 
   def __init__(self, model: nn.Module, tx: optax.GradientTransformation,
-               batch_size: int, eval_chunk: int, member_group: int = 0):
+               batch_size: int, eval_chunk: int, member_group: int = 0,
+               mesh: jax.sharding.Mesh | None = None):
     self.model, self.tx, self.task = model, tx, task_for(model)
     self.eval_chunk = eval_chunk
     kwargs = dict(model=model, task=self.task)
-    self.init = jax.jit(jax.vmap(functools.partial(init_state, model=model,
-                                                   tx=tx)))
-    self.epoch = jax.jit(member_vmap(
+
+    def over_members(fn, in_axes, group):
+      fn = member_vmap(fn, in_axes, group)
+      return fn if mesh is None else distributed.shard_members(fn, mesh, in_axes)
+
+    self.init = jax.jit(over_members(
+        functools.partial(init_state, model=model, tx=tx), (0,), 0))
+    self.epoch = jax.jit(over_members(
         functools.partial(train_epoch, tx=tx, batch_size=batch_size, **kwargs),
         (0, None, 0), member_group), donate_argnums=0)
-    self._evaluate = jax.jit(member_vmap(
+    self._evaluate = jax.jit(over_members(
         functools.partial(evaluate, chunk=eval_chunk, **kwargs),
         (0, 0, None, 0, 0, 0), member_group))
 
@@ -282,7 +291,7 @@ class Ensemble:
     for part in self.task.parts:
       values = self._evaluate(params, batch_stats, dataset, members,
                               evalsets[part].ids, evalsets[part].mask)
-      out[part] = {k: np.asarray(v) for k, v in values.items()}
+      out[part] = distributed.to_host(values)
     return out
 
 

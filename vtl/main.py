@@ -4,7 +4,9 @@ Loads (and on first use builds) the config's dataset, trains its ensemble of
 seeds x held-out-material splits, and writes everything to DIR: the resolved
 config, metrics.jsonl, TensorBoard events, orbax checkpoints, the members'
 splits and scales, and their best losses. Rerunning on DIR resumes from its
-last checkpoint. Compiled programs are cached on disk (``VTL_COMPILATION_CACHE``,
+last checkpoint. Launched as several processes (Slurm, or
+``--config.distributed.coordinator_address`` with ``num_processes`` and
+``process_id``), they train one ensemble together. Compiled programs are cached on disk (``VTL_COMPILATION_CACHE``,
 default ``~/.cache/vtl/jax``; empty to disable), so a second run of the same
 config skips compilation. Config arguments and overrides::
 
@@ -22,6 +24,7 @@ from absl import logging as absl_logging
 import jax
 from ml_collections import config_flags
 
+from vtl import distributed
 from vtl import train
 
 _CONFIG = config_flags.DEFINE_config_file(
@@ -57,8 +60,12 @@ def main(argv):
   log.setLevel(logging.INFO)
   log.propagate = False
   enable_compilation_cache()
+  distributed.initialize(_CONFIG.value.distributed)
+  if not distributed.is_main_process():
+    log.setLevel(logging.WARNING)  # process 0 reports for all
   train.train_and_evaluate(_CONFIG.value, _WORKDIR.value,
                            allow_config_change=_ALLOW_CONFIG_CHANGE.value)
+  train.mark_finished(_WORKDIR.value)  # last: a sweep skips finished runs
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import tqdm
 
 from vtl import configuration
 from vtl import data as data_lib
+from vtl import distributed
 from vtl import models
 from vtl.ensemble import PARTS
 from vtl.ensemble import Dataset
@@ -165,13 +166,17 @@ class Run:
     self.metrics_path = self.workdir / "metrics.jsonl"
     if self.config_path.exists():
       old = json.loads(self.config_path.read_text())
-      changed = configuration.differences(old, config)
+      # Where a run executes (distributed.*) does not change its results.
+      changed = [c for c in configuration.differences(old, config)
+                 if not c.startswith("distributed.")]
       if changed and not allow_config_change:
         raise ConfigMismatchError(
             f"{self.workdir} holds a run of another config; differing fields: "
             + "; ".join(changed) + ". Use another --workdir, or pass "
             "--allow_config_change to continue this run with the new config")
-    self.config_path.write_text(configuration.to_json(config) + "\n")
+    distributed.barrier("vtl: config checked")  # before process 0 rewrites it
+    if distributed.is_main_process():
+      self.config_path.write_text(configuration.to_json(config) + "\n")
     self.checkpoints = ocp.CheckpointManager(
         (self.workdir / "checkpoints").absolute(),
         options=ocp.CheckpointManagerOptions(
@@ -192,7 +197,8 @@ class Run:
       return None
     state = self.checkpoints.restore(
         step, args=ocp.args.StandardRestore(abstract_state))
-    self._truncate_metrics(step)
+    if distributed.is_main_process():
+      self._truncate_metrics(step)
     return state
 
   def _truncate_metrics(self, epoch: int) -> None:
@@ -207,6 +213,8 @@ class Run:
     self.checkpoints.save(epoch, args=ocp.args.StandardSave(state), force=True)
 
   def log(self, records: list[dict]) -> None:
+    if not distributed.is_main_process():
+      return
     with open(self.metrics_path, "a") as f:
       for record in records:
         f.write(json.dumps(record, sort_keys=True) + "\n")
@@ -228,7 +236,7 @@ def _records(epoch: int, infos: Sequence[MemberInfo], train_loss: np.ndarray,
              metrics: Mapping[str, Mapping[str, np.ndarray]],
              state: TrainState) -> list[dict]:
   records = []
-  best_epoch, best_loss = np.asarray(state.best_epoch), np.asarray(state.best_loss)
+  best_epoch, best_loss = distributed.to_host((state.best_epoch, state.best_loss))
   for info in infos:
     i = info.index
     record = {"epoch": epoch, "member": i, "seed": info.seed,
@@ -271,33 +279,42 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   run = Run(workdir, config, allow_config_change)
   model = models.model_from_config(config.model)
   tx = optax.adam(config.train.learning_rate)
+  # The members split over every device of every process; the data on each.
+  mesh = distributed.ensemble_mesh()
   ensemble = Ensemble(model, tx, config.train.batch_size,
-                      config.train.eval_chunk, config.train.member_group)
+                      config.train.eval_chunk, config.train.member_group, mesh)
   members, evalsets, infos = make_members(data, config.seeds, config.seed,
                                           config.train.eval_chunk)
-  (run.workdir / "members.json").write_text(json.dumps(
-      [dataclasses.asdict(i) for i in infos], indent=2) + "\n")
-  dataset = device_dataset(data)
-  log.info("ensemble of %d members (%d seed(s) x %d split(s)), %s",
-           len(infos), config.seeds, len(data.splits), type(model).__name__)
+  members = distributed.put_members(members, mesh)
+  evalsets = {p: EvalSet(*distributed.put_members((e.ids, e.mask), mesh))
+              for p, e in evalsets.items()}
+  if distributed.is_main_process():
+    (run.workdir / "members.json").write_text(json.dumps(
+        [dataclasses.asdict(i) for i in infos], indent=2) + "\n")
+  dataset = distributed.put_replicated(device_dataset(data), mesh)
+  log.info("ensemble of %d members (%d seed(s) x %d split(s)), %s, on %d "
+           "device(s)", len(infos), config.seeds, len(data.splits),
+           type(model).__name__, mesh.size)
 
-  abstract = jax.eval_shape(ensemble.init, members)
+  abstract = distributed.with_member_sharding(
+      jax.eval_shape(ensemble.init, members), mesh)
   state = run.restore(abstract)
   if state is None:
     state = ensemble.init(members)
-  start = int(np.asarray(state.epoch)[0])
+  start = int(distributed.to_host(state.epoch)[0])
   if start:
     log.info("resuming from the checkpoint of epoch %d", start)
   epochs = config.train.epochs
   records: list[dict] = []
-  bar = tqdm.tqdm(total=epochs, initial=start, disable=not progress,
+  bar = tqdm.tqdm(total=epochs, initial=start,
+                  disable=not progress or not distributed.is_main_process(),
                   desc="training", unit="epoch")
   timings = {"epochs_s": [], "evaluations_s": []}
   try:
     for epoch in range(start + 1, epochs + 1):
       tick = time.perf_counter()
       state, train_loss = ensemble.epoch(state, dataset, members)
-      train_loss = np.asarray(train_loss)
+      train_loss = distributed.to_host(train_loss)
       timings["epochs_s"].append(time.perf_counter() - tick)
       bad = np.flatnonzero(~np.isfinite(train_loss))
       if len(bad):
@@ -312,7 +329,8 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
         tick = time.perf_counter()
         metrics = ensemble.evaluate(state.params, state.batch_stats, dataset,
                                     members, evalsets)
-        state = keep_best(state, jnp.asarray(metrics["validation"]["loss"]))
+        state = keep_best(state, distributed.put_members(
+            metrics["validation"]["loss"], mesh))
         timings["evaluations_s"].append(time.perf_counter() - tick)
         records = _records(epoch, infos, train_loss, metrics, state)
         run.log(records)
@@ -340,7 +358,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                        allow_config_change: bool = False) -> TrainResult:
   """The main job: load the data, train the ensemble, evaluate the best members."""
   start = time.perf_counter()
-  data = load_data(config)
+  # Process 0 first: it builds the dataset if it is not there yet.
+  data = distributed.main_process_first(lambda: load_data(config),
+                                        "vtl: data loaded")
   data_s = time.perf_counter() - start
   log.info("loaded %s: %d trials of %d materials, %.0f MiB, in %.1f s",
                data.info["dataset"], data.num_trials, len(data.material_ids),
@@ -354,15 +374,28 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                            "per_member": [float(x) for x in v]}
                     for name, v in values.items()}
              for part, values in best.items()}
-  summary["best_epoch"] = [int(e) for e in np.asarray(result.state.best_epoch)]
+  summary["best_epoch"] = [int(e) for e in
+                           distributed.to_host(result.state.best_epoch)]
   path = pathlib.Path(workdir) / "best_losses.json"
-  path.write_text(json.dumps(summary, indent=2) + "\n")
   timings = {"data_s": data_s, **result.timings,
              "final_evaluation_s": time.perf_counter() - tick,
              "total_s": time.perf_counter() - start}
-  (pathlib.Path(workdir) / "timings.json").write_text(
-      json.dumps(timings, indent=2) + "\n")
+  if distributed.is_main_process():
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+    (pathlib.Path(workdir) / "timings.json").write_text(
+        json.dumps(timings, indent=2) + "\n")
   log.info("best validation loss %.4f +- %.4f over %d members (%s)",
                summary["validation"]["loss"]["mean"],
                summary["validation"]["loss"]["std"], len(result.members), path)
   return result
+
+
+# The main job's last file: a sweep treats a workdir holding it as done.
+FINISHED = "finished.json"
+
+
+def mark_finished(workdir: str | pathlib.Path) -> None:
+  """Writes `FINISHED` into `workdir` (process 0), after everything else."""
+  if distributed.is_main_process():
+    (pathlib.Path(workdir) / FINISHED).write_text(
+        json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}) + "\n")
