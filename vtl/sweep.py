@@ -1,0 +1,327 @@
+"""Sweeps: main-job runs over a grid of config fields, and their summary.
+
+A sweep config (``configs/sweep_*.py``, see `sweep_config`) names a base
+config (a normal ``vtl.main`` config file) and the fields to vary, as a
+product or a zip of their values. Each point becomes one run of
+``python -m vtl.main`` in ``<workdir>/runs/<point name>`` (an ensemble of
+seeds x splits, as always; seeds and splits are never swept), started here
+one after another or N at a time (`run_local`), or submitted to Slurm with
+submitit (`run_submitit`). A run whose workdir holds the main job's last
+file (`train.FINISHED`) is skipped, so relaunching a sweep runs only what is
+missing. `collect` then reads every run's ``summary.json`` (or, before the
+main job writes one, ``best_losses.json``) into ``sweep_summary.csv``, one
+row per point, and `plot_headline` draws the headline columns per point
+with error bars of the standard deviation over the ensemble.
+``launch/sweep.py`` is the command line.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import dataclasses
+import itertools
+import json
+import logging
+import math
+import os
+import pathlib
+import re
+import subprocess
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import ml_collections
+
+from vtl import configuration
+from vtl import train
+
+log = logging.getLogger("vtl")
+
+# Fields that make up each point's ensemble, never swept.
+ENSEMBLE_FIELDS = ("seed", "seeds", "data.split")
+SUMMARY_FILES = ("summary.json", "best_losses.json")  # the first present is read
+
+
+def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
+                 headline: Sequence[str] = ("validation/loss", "unknown/loss")
+                 ) -> ml_collections.ConfigDict:
+  """A sweep config: what `expand` turns into runs.
+
+  Args:
+    base: a main-job config file with its arguments, e.g.
+      ``"/path/configs/default.py:epochs=10"``.
+    axes: the swept fields nested as in the config, each leaf a tuple of
+      values, e.g. ``{"model": {"latent_dim": (2, 4, 8)}}``; they are taken
+      in the order of their dotted names (a ConfigDict sorts its fields),
+      the last varying fastest in a product.
+    kind: "product" (every combination) or "zip" (the i-th values together).
+    headline: summary paths plotted per point (each with "mean" and "std").
+  """
+  config = ml_collections.ConfigDict()
+  # The main job's config file that every point starts from, with arguments.
+  config.base = base
+  # "product": every combination of the axes' values; "zip": i-th with i-th.
+  config.kind = kind
+  # The swept fields, nested as in the base config, each with its values.
+  config.axes = ml_collections.ConfigDict(axes)
+  # Summary paths drawn per point, e.g. "validation/loss" (its mean and std).
+  config.headline = tuple(headline)
+  return config
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+  """One run of a sweep: its name, its field values, its workdir."""
+  name: str
+  values: dict[str, Any]  # dotted field -> value
+  workdir: pathlib.Path
+
+
+def _axes(config: ml_collections.ConfigDict) -> dict[str, tuple]:
+  axes = configuration.flatten(config.axes.to_dict())
+  if not axes:
+    raise ValueError("the sweep config's axes are empty; name at least one "
+                     "field, e.g. config.axes.model.latent_dim = (2, 4)")
+  for field, values in axes.items():
+    if any(field == f or field.startswith(f + ".") for f in ENSEMBLE_FIELDS):
+      raise ValueError(f"axes.{field}: seeds and splits make up each point's "
+                       "ensemble and are not swept; set them in the base "
+                       "config's arguments instead")
+    if not isinstance(values, (tuple, list)) or not values:
+      raise ValueError(f"axes.{field} must be a non-empty tuple of values, got "
+                       f"{values!r}")
+  return {k: tuple(v) for k, v in axes.items()}
+
+
+def _value_text(value: Any) -> str:
+  if isinstance(value, (tuple, list)):
+    return "(" + ",".join(_value_text(v) for v in value) + ("," if len(value) == 1 else "") + ")"
+  return str(value)
+
+
+def point_name(values: Mapping[str, Any]) -> str:
+  """A workdir name for field values: ``model.latent_dim=2,data.edges.operator=sobel``."""
+  text = ",".join(f"{k}={_value_text(v)}" for k, v in values.items())
+  return re.sub(r"[^A-Za-z0-9._=,()+-]", "_", text)
+
+
+def expand(config: ml_collections.ConfigDict, workdir: str | pathlib.Path
+           ) -> list[Point]:
+  """The sweep's points, each checked against the base config.
+
+  Raises:
+    ValueError: for an unknown kind, axes of unequal length under "zip", a
+      swept seed or split field, or a field the base config does not have.
+  """
+  axes = _axes(config)
+  if config.kind == "product":
+    combos = list(itertools.product(*axes.values()))
+  elif config.kind == "zip":
+    lengths = {k: len(v) for k, v in axes.items()}
+    if len(set(lengths.values())) > 1:
+      raise ValueError(f"kind='zip' needs axes of one length, got {lengths}; "
+                       "use kind='product' for every combination")
+    combos = list(zip(*axes.values()))
+  else:
+    raise ValueError(f"kind must be 'product' or 'zip', got {config.kind!r}")
+  base = configuration.load_config(config.base)
+  runs = pathlib.Path(workdir) / "runs"
+  points = []
+  for combo in combos:
+    values = dict(zip(axes, combo))
+    trial = base.copy_and_resolve_references()
+    trial.lock()  # a field the base config lacks fails here, not in a job
+    try:
+      trial.update_from_flattened_dict(values)
+    except (KeyError, TypeError, AttributeError) as error:
+      raise ValueError(f"the base config {config.base} cannot take {values}: "
+                       f"{error}") from None
+    name = point_name(values)
+    points.append(Point(name, values, runs / name))
+  return points
+
+
+def main_command(config: ml_collections.ConfigDict, point: Point) -> list[str]:
+  """``python -m vtl.main`` for one point: the base config plus overrides."""
+  return ([sys.executable, "-m", "vtl.main", "--config", config.base,
+           "--workdir", str(point.workdir)]
+          + [f"--config.{k}={_value_text(v)}" for k, v in point.values.items()])
+
+
+def is_finished(point: Point) -> bool:
+  return (point.workdir / train.FINISHED).exists()
+
+
+def run_main(command: Sequence[str], workdir: str | pathlib.Path) -> str:
+  """Runs one main job to its end, its output in ``<workdir>/main.log``.
+
+  On Slurm with several tasks every task runs it (the main job joins them);
+  tasks after the first log to ``main.<task>.log``. Returns the workdir.
+
+  Raises:
+    RuntimeError: when the job fails, with the end of its log.
+  """
+  workdir = pathlib.Path(workdir)
+  workdir.mkdir(parents=True, exist_ok=True)
+  task = int(os.environ.get("SLURM_PROCID", "0"))
+  path = workdir / ("main.log" if task == 0 else f"main.{task}.log")
+  with open(path, "w") as out:
+    code = subprocess.run(list(command), stdout=out, stderr=subprocess.STDOUT,
+                          check=False).returncode
+  if code:
+    tail = "".join(path.read_text().splitlines(keepends=True)[-20:])
+    raise RuntimeError(f"the main job in {workdir} failed (exit code {code}); "
+                       f"the end of {path}:\n{tail}")
+  return str(workdir)
+
+
+def pending(points: Sequence[Point]) -> list[Point]:
+  """The points whose run has not finished; logs the others as skipped."""
+  todo = [p for p in points if not is_finished(p)]
+  for p in points:
+    if p not in todo:
+      log.info("skipping %s: finished", p.name)
+  return todo
+
+
+def run_local(config: ml_collections.ConfigDict, points: Sequence[Point],
+              parallel: int = 1) -> list[str]:
+  """Runs the points' main jobs here, `parallel` at a time; returns the
+  failures' messages (every job runs even if one fails)."""
+  failures = []
+  with concurrent.futures.ThreadPoolExecutor(max(1, parallel)) as pool:
+    futures = {pool.submit(run_main, main_command(config, p), p.workdir): p
+               for p in points}
+    for future in concurrent.futures.as_completed(futures):
+      point = futures[future]
+      try:
+        future.result()
+        log.info("finished %s", point.name)
+      except RuntimeError as error:
+        failures.append(str(error))
+  return failures
+
+
+@dataclasses.dataclass(frozen=True)
+class Resources:
+  """What each submitted main job asks of the cluster."""
+  gpus: int = 1  # per node
+  nodes: int = 1  # one task per node; several train one ensemble together
+  cpus_per_task: int = 8
+  timeout_min: int = 60
+  partition: str = ""  # empty: the cluster's default
+
+
+def run_submitit(config: ml_collections.ConfigDict, points: Sequence[Point],
+                 folder: str | pathlib.Path, resources: Resources,
+                 cluster: str = "slurm") -> list[str]:
+  """Submits the points' main jobs with submitit and waits for them.
+
+  `cluster` is "slurm", or "local" (submitit's local executor, the same
+  path on one machine, without Slurm). Returns the failures' messages.
+  """
+  import submitit  # optional: pip install "vtl[launch]"
+  executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
+  parameters = dict(name="vtl-sweep", timeout_min=resources.timeout_min,
+                    nodes=resources.nodes, tasks_per_node=1,
+                    cpus_per_task=resources.cpus_per_task,
+                    gpus_per_node=resources.gpus)
+  if resources.partition:
+    parameters["slurm_partition"] = resources.partition
+  executor.update_parameters(**parameters)
+  with executor.batch():
+    jobs = [executor.submit(run_main, main_command(config, p), p.workdir)
+            for p in points]
+  failures = []
+  for point, job in zip(points, jobs):
+    log.info("submitted %s as job %s", point.name, job.job_id)
+  for point, job in zip(points, jobs):
+    try:
+      job.result()
+      log.info("finished %s", point.name)
+    except Exception as error:  # noqa: BLE001 - submitit wraps the job's error
+      failures.append(f"{point.name} (job {job.job_id}): {error}")
+  return failures
+
+
+def flatten_stats(tree: Mapping, prefix: str = "") -> dict[str, float]:
+  """Every nested dict with numeric "mean" and "std", as columns.
+
+  ``{"validation": {"loss": {"mean": 1, "std": 0.1, "per_member": [...]}}}``
+  -> ``{"validation/loss/mean": 1, "validation/loss/std": 0.1}``.
+  """
+  flat = {}
+  numeric = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+  if numeric(tree.get("mean")) and numeric(tree.get("std")):
+    flat[f"{prefix}mean"] = float(tree["mean"])
+    flat[f"{prefix}std"] = float(tree["std"])
+  for key, value in tree.items():
+    if isinstance(value, Mapping):
+      flat.update(flatten_stats(value, f"{prefix}{key}/"))
+  return flat
+
+
+def read_summary(workdir: str | pathlib.Path) -> tuple[str, dict] | None:
+  """(file name, contents) of a run's summary file, or None if it has none."""
+  for name in SUMMARY_FILES:
+    path = pathlib.Path(workdir) / name
+    if path.exists():
+      return name, json.loads(path.read_text())
+  return None
+
+
+def collect(points: Sequence[Point], path: str | pathlib.Path) -> list[dict]:
+  """Writes one csv row per finished point: its name, field values, summary
+  file and every mean/std of its summary. Returns the rows."""
+  rows = []
+  for point in points:
+    found = read_summary(point.workdir) if is_finished(point) else None
+    if found is None:
+      log.warning("%s has no finished run with a summary; left out", point.name)
+      continue
+    name, summary = found
+    rows.append({"run": point.name,
+                 **{k: _value_text(v) for k, v in point.values.items()},
+                 "summary_file": name, **flatten_stats(summary)})
+  fields = list(dict.fromkeys(k for r in rows for k in r
+                              if "/" not in k))
+  stats = sorted({k for r in rows for k in r if "/" in k})
+  with open(path, "w", newline="") as f:
+    writer = csv.DictWriter(f, fields + stats, restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+  return rows
+
+
+def plot_headline(rows: Sequence[Mapping], headline: Sequence[str],
+                  path: str | pathlib.Path) -> list[str]:
+  """One panel per headline path: its mean per point, +- its std over the
+  ensemble. Returns the paths drawn (those some row has)."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  drawn = [h for h in headline if any(f"{h}/mean" in r for r in rows)]
+  for h in headline:
+    if h not in drawn:
+      log.warning("no run's summary has %s/mean; not plotted", h)
+  if not drawn:
+    return []
+  width = max(4.0, 0.9 * len(rows) + 1.5)
+  fig, axes = plt.subplots(1, len(drawn), figsize=(width * len(drawn), 4),
+                           squeeze=False)
+  x = range(len(rows))
+  for ax, h in zip(axes[0], drawn):
+    mean = [r.get(f"{h}/mean", math.nan) for r in rows]
+    std = [r.get(f"{h}/std", math.nan) for r in rows]
+    ax.errorbar(x, mean, yerr=std, fmt="o", capsize=4)
+    ax.set_xticks(list(x), [r["run"].replace(",", "\n") for r in rows],
+                  fontsize=7)
+    ax.set_title(h)
+    ax.set_ylabel("mean +- std over the ensemble")
+    ax.grid(alpha=0.3)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+  return drawn
