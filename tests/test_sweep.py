@@ -1,0 +1,157 @@
+"""Sweeps: points from a sweep config, runs here and through submitit, one table."""
+
+import csv
+import json
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from test_distributed import subprocess_env
+
+from vtl import configuration
+from vtl import sweep
+from vtl import train
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+# Two edge operators: data differs, compiled programs (shapes) do not, so
+# every run after the first reuses the compilation cache. 1 epoch each.
+SWEEP = f"{CONFIGS / 'sweep_edges.py'}:smoke,epochs=1"
+OPERATORS = ("sobel", "laplacian")
+
+
+def _sweep(workdir, executor, data_dir, *flags):
+  return subprocess.run(
+      [sys.executable, str(ROOT / "launch" / "sweep.py"), "--config", SWEEP,
+       "--workdir", str(workdir), "--executor", executor, *flags],
+      env=subprocess_env(data_dir), capture_output=True, text=True,
+      timeout=600, cwd=workdir.parent)
+
+
+def _table(path):
+  with open(path, newline="") as f:
+    return list(csv.DictReader(f))
+
+
+def test_points_of_a_product_and_a_zip(tmp_path):
+  config = sweep.sweep_config(f"{CONFIGS / 'smoke.py'}",
+                              {"model": {"latent_dim": (2, 4)},
+                               "data": {"edges": {"operator": ("sobel", "canny")}}})
+  points = sweep.expand(config, tmp_path)
+  # Axes in the order of their dotted names, the last varying fastest.
+  assert [p.values for p in points] == [
+      {"data.edges.operator": a, "model.latent_dim": b}
+      for a in ("sobel", "canny") for b in (2, 4)]
+  assert points[1].name == "data.edges.operator=sobel,model.latent_dim=4"
+  assert points[1].workdir == tmp_path / "runs" / points[1].name
+  config.kind = "zip"
+  assert [p.values for p in sweep.expand(config, tmp_path)] == [
+      {"data.edges.operator": "sobel", "model.latent_dim": 2},
+      {"data.edges.operator": "canny", "model.latent_dim": 4}]
+  command = sweep.main_command(config, points[0])
+  assert command[1:3] == ["-m", "vtl.main"]
+  assert command[-2:] == ["--config.data.edges.operator=sobel",
+                          "--config.model.latent_dim=2"]
+  config.axes.model.latent_dim = (2, 4, 8)
+  with pytest.raises(ValueError, match="kind='zip' needs axes of one length"):
+    sweep.expand(config, tmp_path)
+  for axes, message in [({"seeds": (1, 2)}, "seeds and splits"),
+                        ({"data": {"split": {"count": (1, 2)}}}, "not swept"),
+                        ({"model": {"latent_dims": (2,)}}, "cannot take")]:
+    with pytest.raises(ValueError, match=message):
+      sweep.expand(sweep.sweep_config(str(CONFIGS / "smoke.py"), axes), tmp_path)
+
+
+def test_every_sweep_config_takes_smoke():
+  for path in sorted(CONFIGS.glob("sweep_*.py")):
+    config = configuration.load_config(f"{path}:smoke")
+    assert config.base.startswith(str(CONFIGS / "smoke.py")), path
+    assert len(sweep.expand(config, "/nonexistent")) == 2, path
+
+
+def test_summaries_of_either_file_become_the_same_columns(tmp_path):
+  best_losses = {"validation": {"loss": {"mean": 0.1, "std": 0.01,
+                                         "per_member": [0.09, 0.11]}},
+                 "unknown": {"loss": {"mean": 0.2, "std": 0.02,
+                                      "per_member": [0.18, 0.22]}},
+                 "best_epoch": [3, 2]}
+  summary = {"unknown": {"loss": {"mean": 0.3, "std": 0.03},
+                         "probe": {"roughness": {"r2": {"mean": 0.5, "std": 0.1,
+                                                        "interval": [0.4, 0.6]}}}},
+             "validation": {"loss": {"mean": 0.25, "std": 0.025}},
+             "members": 2, "note": {"mean": "not a number", "std": 1}}
+  assert sweep.flatten_stats(best_losses) == {
+      "validation/loss/mean": 0.1, "validation/loss/std": 0.01,
+      "unknown/loss/mean": 0.2, "unknown/loss/std": 0.02}
+  config = sweep.sweep_config(str(CONFIGS / "smoke.py"),
+                              {"model": {"latent_dim": (2, 4, 8)}})
+  points = sweep.expand(config, tmp_path)
+  for point, contents in zip(points, [best_losses, summary, None]):
+    point.workdir.mkdir(parents=True)
+    (point.workdir / train.FINISHED).write_text("{}\n")
+    if contents is not None:
+      name = "summary.json" if "members" in contents else "best_losses.json"
+      (point.workdir / name).write_text(json.dumps(contents))
+  (points[0].workdir / train.FINISHED).unlink()  # not finished: left out
+  rows = sweep.collect(points, tmp_path / "sweep_summary.csv")
+  table = _table(tmp_path / "sweep_summary.csv")
+  assert [r["run"] for r in table] == ["model.latent_dim=4"] == [
+      r["run"] for r in rows]
+  assert list(table[0]) == [
+      "run", "model.latent_dim", "summary_file",
+      "unknown/loss/mean", "unknown/loss/std",
+      "unknown/probe/roughness/r2/mean", "unknown/probe/roughness/r2/std",
+      "validation/loss/mean", "validation/loss/std"]
+  assert table[0]["summary_file"] == "summary.json"
+  assert float(table[0]["unknown/probe/roughness/r2/mean"]) == 0.5
+  assert sweep.plot_headline(rows, config.headline, tmp_path / "plot.png") == [
+      "validation/loss", "unknown/loss"]
+  assert (tmp_path / "plot.png").stat().st_size > 0
+
+
+def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
+  local = tmp_path / "local"
+  local.mkdir()
+  run = _sweep(local, "local", small_data_dir)
+  assert run.returncode == 0, run.stderr[-3000:]
+  table = _table(local / "sweep_summary.csv")
+  assert [r["data.edges.operator"] for r in table] == list(OPERATORS)
+  assert [r["data.crops.max_rotation"] for r in table] == ["180.0"] * 2
+  for row in table:
+    workdir = local / "runs" / row["run"]
+    best = json.loads((workdir / "best_losses.json").read_text())
+    for part in ("validation", "test", "unknown"):
+      for stat in ("mean", "std"):
+        assert float(row[f"{part}/loss/{stat}"]) == best[part]["loss"][stat]
+    config = json.loads((workdir / "config.json").read_text())
+    assert config["data"]["edges"]["operator"] == row["data.edges.operator"]
+    assert config["train"]["epochs"] == 1
+  assert table[0]["validation/loss/mean"] != table[1]["validation/loss/mean"]
+  assert (local / "sweep_summary.png").stat().st_size > 0
+
+  # Relaunched: both runs are finished, nothing runs again.
+  marks = [(local / "runs" / r["run"] / train.FINISHED).stat().st_mtime_ns
+           for r in table]
+  again = _sweep(local, "local", small_data_dir)
+  assert again.returncode == 0, again.stderr[-3000:]
+  assert "2 point(s), 0 to run" in again.stderr
+  assert marks == [(local / "runs" / r["run"] / train.FINISHED).stat().st_mtime_ns
+                   for r in table]
+  assert _table(local / "sweep_summary.csv") == table
+
+  # The Slurm path, through submitit's local executor: the same table.
+  other = tmp_path / "submitit"
+  other.mkdir()
+  run = _sweep(other, "submitit_local", small_data_dir)
+  assert run.returncode == 0, run.stderr[-3000:]
+  assert "submitted data.crops.max_rotation=180.0,data.edges.operator=sobel" in run.stderr
+  assert list((other / "submitit").glob("*_result.pkl"))
+  got = _table(other / "sweep_summary.csv")
+  assert [r["run"] for r in got] == [r["run"] for r in table]
+  assert list(got[0]) == list(table[0])
+  for a, b in zip(got, table):
+    numbers = [k for k in a if "/" in k]
+    np.testing.assert_allclose([float(a[k]) for k in numbers],
+                               [float(b[k]) for k in numbers], rtol=1e-6)
