@@ -116,7 +116,7 @@ def test_four_devices_give_each_member_its_unsharded_numbers(
   assert run.returncode == 0, run.stderr[-3000:]
   assert "ensemble of 2 members (1 seed(s) x 2 split(s)), VisuoTactileNet, on 4 device(s)" in run.stderr
   assert_same_members(tmp_path, unsharded)
-  assert (tmp_path / train.FINISHED).exists()
+  assert (tmp_path / "timings.json").exists()
 
 
 def _free_port() -> int:

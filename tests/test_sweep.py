@@ -12,7 +12,6 @@ from test_distributed import subprocess_env
 
 from vtl import configuration
 from vtl import sweep
-from vtl import train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -90,11 +89,11 @@ def test_summaries_of_either_file_become_the_same_columns(tmp_path):
   points = sweep.expand(config, tmp_path)
   for point, contents in zip(points, [best_losses, summary, None]):
     point.workdir.mkdir(parents=True)
-    (point.workdir / train.FINISHED).write_text("{}\n")
+    (point.workdir / sweep.FINISHED).write_text("{}\n")
     if contents is not None:
       name = "summary.json" if "members" in contents else "best_losses.json"
       (point.workdir / name).write_text(json.dumps(contents))
-  (points[0].workdir / train.FINISHED).unlink()  # not finished: left out
+  (points[0].workdir / sweep.FINISHED).unlink()  # not finished: left out
   rows = sweep.collect(points, tmp_path / "sweep_summary.csv")
   table = _table(tmp_path / "sweep_summary.csv")
   assert [r["run"] for r in table] == ["model.latent_dim=4"] == [
@@ -132,12 +131,12 @@ def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
   assert (local / "sweep_summary.png").stat().st_size > 0
 
   # Relaunched: both runs are finished, nothing runs again.
-  marks = [(local / "runs" / r["run"] / train.FINISHED).stat().st_mtime_ns
+  marks = [(local / "runs" / r["run"] / sweep.FINISHED).stat().st_mtime_ns
            for r in table]
   again = _sweep(local, "local", small_data_dir)
   assert again.returncode == 0, again.stderr[-3000:]
   assert "2 point(s), 0 to run" in again.stderr
-  assert marks == [(local / "runs" / r["run"] / train.FINISHED).stat().st_mtime_ns
+  assert marks == [(local / "runs" / r["run"] / sweep.FINISHED).stat().st_mtime_ns
                    for r in table]
   assert _table(local / "sweep_summary.csv") == table
 

@@ -65,7 +65,6 @@ def main(argv):
     log.setLevel(logging.WARNING)  # process 0 reports for all
   train.train_and_evaluate(_CONFIG.value, _WORKDIR.value,
                            allow_config_change=_ALLOW_CONFIG_CHANGE.value)
-  train.mark_finished(_WORKDIR.value)  # last: a sweep skips finished runs
 
 
 if __name__ == "__main__":

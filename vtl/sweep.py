@@ -7,7 +7,7 @@ product or a zip of their values. Each point becomes one run of
 seeds x splits, as always; seeds and splits are never swept), started here
 one after another or N at a time (`run_local`), or submitted to Slurm with
 submitit (`run_submitit`). A run whose workdir holds the main job's last
-file (`train.FINISHED`) is skipped, so relaunching a sweep runs only what is
+file (`FINISHED`) is skipped, so relaunching a sweep runs only what is
 missing. `collect` then reads every run's ``summary.json`` (or, before the
 main job writes one, ``best_losses.json``) into ``sweep_summary.csv``, one
 row per point, and `plot_headline` draws the headline columns per point
@@ -35,13 +35,14 @@ from typing import Any
 import ml_collections
 
 from vtl import configuration
-from vtl import train
 
 log = logging.getLogger("vtl")
 
 # Fields that make up each point's ensemble, never swept.
 ENSEMBLE_FIELDS = ("seed", "seeds", "data.split")
 SUMMARY_FILES = ("summary.json", "best_losses.json")  # the first present is read
+# What `train.train_and_evaluate` writes last: a run holding it is finished.
+FINISHED = "timings.json"
 
 
 def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
@@ -151,7 +152,7 @@ def main_command(config: ml_collections.ConfigDict, point: Point) -> list[str]:
 
 
 def is_finished(point: Point) -> bool:
-  return (point.workdir / train.FINISHED).exists()
+  return (point.workdir / FINISHED).exists()
 
 
 def run_main(command: Sequence[str], workdir: str | pathlib.Path) -> str:

@@ -389,13 +389,3 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                summary["validation"]["loss"]["std"], len(result.members), path)
   return result
 
-
-# The main job's last file: a sweep treats a workdir holding it as done.
-FINISHED = "finished.json"
-
-
-def mark_finished(workdir: str | pathlib.Path) -> None:
-  """Writes `FINISHED` into `workdir` (process 0), after everything else."""
-  if distributed.is_main_process():
-    (pathlib.Path(workdir) / FINISHED).write_text(
-        json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}) + "\n")
