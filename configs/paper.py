@@ -16,6 +16,7 @@ import ml_collections
 
 from vtl import configuration
 from vtl import data
+from vtl import distributed
 from vtl import evaluate
 from vtl import models
 
@@ -47,4 +48,6 @@ def get_config(arg=None):
   ))
   # After training: the latent space against the baselines (vtl.evaluate).
   config.evaluation = evaluate.evaluation_config()
+  # Where it runs: the processes of a multi-host run (vtl.distributed).
+  config.distributed = distributed.distributed_config()
   return config

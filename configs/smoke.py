@@ -6,7 +6,8 @@
 synthetic_vt/small (6 materials x 4 trials), 2 random splits with 3 known
 materials, one seed each; the network shrunk to 4 channels on 64x64 crops;
 3 epochs. Losses fall but the model learns little: it checks the machinery.
-Arguments: seeds, epochs, model (visuo_tactile or classification).
+Arguments: seeds, epochs, model (visuo_tactile or classification), evaluate
+(False: skip the latent-space evaluation after training).
 """
 
 from vtl import configuration
@@ -16,7 +17,8 @@ default = configuration.sibling(__file__, "default")
 
 
 def get_config(arg=None):
-  arg = configuration.parse_arg(arg, seeds=1, epochs=3, model="visuo_tactile")
+  arg = configuration.parse_arg(arg, seeds=1, epochs=3, model="visuo_tactile",
+                                evaluate=True)
   if arg.model not in models.MODELS:
     raise ValueError(f"model must be one of {sorted(models.MODELS)}, got "
                      f"{arg.model!r}")
@@ -34,5 +36,5 @@ def get_config(arg=None):
   config.model.update(image_size=64, encoder_channels=(4,) * 4)
   config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
                       eval_chunk=16)
-  config.evaluation.classification_batch_size = 8
+  config.evaluation.update(run=arg.evaluate, classification_batch_size=8)
   return config

@@ -260,14 +260,3 @@ def test_comparisons_subtract_member_by_member():
   assert rho["difference"]["mean"] == pytest.approx(0.125)
   assert rho["ahead"] is True
 
-
-def test_a_classification_run_evaluates_its_own_latents_only(small_data_dir,
-                                                              tmp_path):
-  config = smoke.get_config("model=classification,epochs=1")
-  config.data.data_dir = str(small_data_dir)
-  train.train_and_evaluate(config, tmp_path)
-  summary = json.loads((tmp_path / "summary.json").read_text())
-  assert list(summary["models"]) == ["classification"]
-  assert summary["reconstruction"] == {} and summary["comparisons"] == []
-  assert not (tmp_path / "plots" / "tactile_reconstruction.png").exists()
-  assert (tmp_path / "plots" / "fig7_hardness.png").stat().st_size > 10_000

@@ -44,14 +44,15 @@ import pathlib
 import time
 from collections.abc import Mapping, Sequence
 
-import jax
 import ml_collections
 import numpy as np
 
 from vtl import configuration
 from vtl import data as data_lib
+from vtl import distributed
 from vtl import metrics
 from vtl import models
+from vtl import preprocess
 from vtl import properties as properties_lib
 from vtl import report
 from vtl import runtime
@@ -356,6 +357,35 @@ def _split_index(data: data_lib.VisuoTactileData, name: str) -> int:
   return [s.name for s in data.splits].index(name)
 
 
+def tactile_examples(data: data_lib.VisuoTactileData,
+                     run: train_lib.FinishedRun
+                     ) -> tuple[list[np.ndarray], list[str]]:
+  """True and reconstructed sequences (normalised, (L, taxels, 3)) of member
+  0's first test trial of a known material and first trial of an unknown
+  one, crop 0, with a label each."""
+  split = _split_index(data, run.members[0].split)
+  test = data.indices(split, "test")
+  trials = [int(test[0]) if len(test) else int(data.indices(split, "train")[0]),
+            int(data.indices(split, "unknown")[0])]
+  predicted = run.ensemble.infer(run.state.best_params,
+                                 run.state.best_batch_stats, run.dataset,
+                                 run.member_data,
+                                 np.array(trials) * data.edges.shape[1],
+                                 "prediction")[0]
+  scale = preprocess.TactileScale(
+      distributed.to_host(run.member_data.center)[0],
+      distributed.to_host(run.member_data.half_range)[0])
+  sequences, labels = [], []
+  for k, (trial, kind) in enumerate(zip(trials, ("known", "unknown"))):
+    material = int(data.material[trial])
+    title = (f"{kind} {data.material_ids[material]} "
+             f"{data.material_names[material]}")
+    sequences += [preprocess.normalize_tactile(data.tactile[trial], scale),
+                  predicted[k]]
+    labels += [f"{title}, true", f"{title}, reconstructed"]
+  return sequences, labels
+
+
 def baseline_latents(name: str, workdir: pathlib.Path,
                      data: data_lib.VisuoTactileData,
                      run: train_lib.FinishedRun,
@@ -467,11 +497,15 @@ def evaluate_run(workdir: str | pathlib.Path,
                               data),
   }
   report.validate(summary)
+  tactile = (tactile_examples(data, run)
+             if evaluation.plots and model_key == "proposed" else None)
+  if not distributed.is_main_process():
+    return summary  # every process computes; process 0 writes
   (workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
   (workdir / "report.md").write_text(report.markdown(summary))
   if evaluation.plots:
-    report.write_plots(workdir, summary, latents, known, refs, data, run,
-                       model_key)
+    report.write_plots(workdir, summary, latents, known, refs, data,
+                       model_key, tactile)
   timings["total_s"] = time.perf_counter() - start
   (workdir / "evaluation_timings.json").write_text(
       json.dumps(timings, indent=2) + "\n")

@@ -41,7 +41,6 @@ import numpy as np
 
 from vtl import metrics
 from vtl import plots
-from vtl import preprocess
 
 SCHEMA_VERSION = 1
 MARGIN = 0.1  # |rho| by which the proposed model should lead a baseline
@@ -412,9 +411,14 @@ def _top_units(latents: np.ndarray, values: np.ndarray) -> tuple[int, int]:
 
 
 def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
-                known: np.ndarray, refs: Mapping, data, run,
-                model_key: str) -> list[pathlib.Path]:
-  """Every figure of the evaluation into workdir/plots; returns the paths."""
+                known: np.ndarray, refs: Mapping, data,
+                model_key: str, tactile: tuple | None = None
+                ) -> list[pathlib.Path]:
+  """Every figure of the evaluation into workdir/plots; returns the paths.
+
+  `tactile`: (sequences, labels) of true and reconstructed sequences
+  (`vtl.evaluate.tactile_examples`), plotted when given.
+  """
   out_dir = pathlib.Path(workdir) / "plots"
   out_dir.mkdir(exist_ok=True)
   written = []
@@ -442,9 +446,11 @@ def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
       lat, k0, ids, out_dir / "latent_pairs.png",
       title=f"{_title(model_key)}, {who}: every pair of latent units "
       "(red known, blue unknown)"))
-  if model_key == "proposed":
-    written.append(_tactile_plot(out_dir / "tactile_reconstruction.png", data,
-                                 run, who))
+  if tactile is not None:
+    written.append(plots.plot_tactile(
+        *tactile[:1], out_dir / "tactile_reconstruction.png", tactile[1],
+        title=f"true vs reconstructed tactile sequences, {who}, crop 0 (16 "
+        "taxels each)", ylim=None))
   records = [json.loads(line) for line in
              (pathlib.Path(workdir) / "metrics.jsonl").read_text().splitlines()
              if line] if (pathlib.Path(workdir) / "metrics.jsonl").exists() else []
@@ -472,31 +478,3 @@ def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
       "member (grey; triangles: below the axis) and the mean with its 95% "
       "interval (black)"))
   return written
-
-
-def _tactile_plot(path: pathlib.Path, data, run, who: str) -> pathlib.Path:
-  """True vs reconstructed sequences of a known material's first test trial
-  and an unknown material's first trial, member 0, normalised units."""
-  split = [s.name for s in data.splits].index(run.members[0].split)
-  test = data.indices(split, "test")
-  unknown = data.indices(split, "unknown")
-  trials = [int(test[0]) if len(test) else int(data.indices(split, "train")[0]),
-            int(unknown[0])]
-  crops = data.edges.shape[1]
-  predicted = run.ensemble.infer(run.state.best_params,
-                                 run.state.best_batch_stats, run.dataset,
-                                 run.member_data,
-                                 np.array(trials) * crops, "prediction")[0]
-  scale = preprocess.TactileScale(np.asarray(run.member_data.center[0]),
-                                  np.asarray(run.member_data.half_range[0]))
-  sequences, labels = [], []
-  names = dict(zip(range(len(data.material_ids)), data.material_names))
-  for k, (trial, kind) in enumerate(zip(trials, ("known", "unknown"))):
-    material = int(data.material[trial])
-    title = f"{kind} {data.material_ids[material]} {names[material]}"
-    sequences += [preprocess.normalize_tactile(data.tactile[trial], scale),
-                  predicted[k]]
-    labels += [f"{title}, true", f"{title}, reconstructed"]
-  return plots.plot_tactile(sequences, path, labels,
-                            title=f"true vs reconstructed tactile sequences, "
-                            f"{who}, crop 0 (16 taxels each)", ylim=None)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import pathlib
+import sys
 
 import jax
 from absl import logging as absl_logging
@@ -28,12 +29,28 @@ def enable_compilation_cache() -> str | None:
   return path
 
 
+class _StderrHandler(logging.StreamHandler):
+  """Writes to whatever ``sys.stderr`` is when a record is emitted (a test
+  runner or notebook may have replaced the one there at set-up)."""
+
+  def __init__(self):
+    super().__init__(sys.stderr)
+
+  @property
+  def stream(self):
+    return sys.stderr
+
+  @stream.setter
+  def stream(self, value):
+    del value
+
+
 def configure_logging() -> logging.Logger:
   """vtl's own messages with a timestamp; the libraries' INFO chatter off."""
   absl_logging.set_verbosity(absl_logging.ERROR)
   log = logging.getLogger("vtl")
   if not log.handlers:
-    handler = logging.StreamHandler()
+    handler = _StderrHandler()
     handler.setFormatter(logging.Formatter("%(asctime)s %(message)s",
                                            "%H:%M:%S"))
     log.addHandler(handler)
