@@ -15,6 +15,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+def _save(fig, path: str | pathlib.Path, dpi: int) -> pathlib.Path:
+  """Lays out, writes and closes a figure; returns its path."""
+  fig.tight_layout()
+  path = pathlib.Path(path)
+  fig.savefig(path, dpi=dpi)
+  plt.close(fig)
+  return path
+
+
 AXIS_TITLES = ("x-axis shear force", "y-axis shear force",
                "z-axis pressing force")
 
@@ -36,11 +45,7 @@ def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str],
     ax.set_title(label, fontsize=9)
   if title:
     fig.suptitle(title)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=100)
 
 
 def plot_tactile(sequences: Sequence[np.ndarray], path: str | pathlib.Path,
@@ -76,11 +81,7 @@ def plot_tactile(sequences: Sequence[np.ndarray], path: str | pathlib.Path,
     axes[axis, 0].set_ylabel(ylabel)
   if title:
     fig.suptitle(title)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=90)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=90)
 
 
 KNOWN_COLOR, UNKNOWN_COLOR = "tab:red", "tab:blue"
@@ -126,11 +127,7 @@ def latent_scatter(latents: np.ndarray, units: tuple[int, int],
   ax.grid(alpha=0.3)
   _known_legend(ax)
   ax.set_title(textwrap.fill(title, 70), fontsize=9)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=100)
 
 
 def latent_pairs(latents: np.ndarray, known: np.ndarray,
@@ -167,11 +164,7 @@ def latent_pairs(latents: np.ndarray, known: np.ndarray,
   if title:
     import textwrap  # noqa: PLC0415
     fig.suptitle(textwrap.fill(title, 90), fontsize=10)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=90)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=90)
 
 
 def training_curves(records: Sequence[dict], path: str | pathlib.Path,
@@ -198,11 +191,7 @@ def training_curves(records: Sequence[dict], path: str | pathlib.Path,
   axes[0, 0].legend(fontsize=7)
   if title:
     fig.suptitle(title)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=90)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=90)
 
 
 def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
@@ -255,8 +244,4 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
     ax.grid(alpha=0.3, axis="y")
   if title:
     fig.suptitle(title, fontsize=10)
-  fig.tight_layout()
-  path = pathlib.Path(path)
-  fig.savefig(path, dpi=90)
-  plt.close(fig)
-  return path
+  return _save(fig, path, dpi=90)
