@@ -277,26 +277,25 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
   return out
 
 
-def deceptive_errors(metrics_of_member: Mapping, known: np.ndarray,
-                     reference: Reference, material_ids: np.ndarray,
-                     property_name: str) -> dict[int, tuple[float, float]]:
-  """Per deceptive material unknown to this member: its probe's |error| on
-  `property_name` in units of the known materials' std, and the median of
-  the other unknown materials' errors."""
+def probe_error(metrics_of_member: Mapping, known: np.ndarray,
+                reference: Reference, material_ids: np.ndarray,
+                material_id: int, property_name: str
+                ) -> tuple[float, float] | None:
+  """The probe's |error| on `property_name` for one unknown material, in
+  units of the known materials' std, and the median of the member's other
+  unknown materials' errors; None if the member trained on it."""
+  unknown_ids = np.asarray(material_ids)[~known]
+  where = np.flatnonzero(unknown_ids == material_id)
+  if not len(where):
+    return None
   column = reference.property_names.index(property_name)
   truth = reference.values[~known, column]
   prediction = metrics_of_member["unknown"]["prediction"][:, column]
   scale = max(float(reference.values[known, column].std()), 1e-12)
   errors = np.abs(prediction - truth) / scale
-  unknown_ids = np.asarray(material_ids)[~known]
-  out = {}
-  for material_id in materials_lib.DECEPTIVE:
-    where = np.flatnonzero(unknown_ids == material_id)
-    if len(where):
-      others = np.delete(errors, where[0])
-      out[material_id] = (float(errors[where[0]]),
-                          float(np.median(others)) if len(others) else 0.0)
-  return out
+  others = np.delete(errors, where[0])
+  return (float(errors[where[0]]),
+          float(np.median(others)) if len(others) else 0.0)
 
 
 def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
@@ -524,8 +523,8 @@ def _deceptive(raw: Sequence[Mapping] | None, known: np.ndarray,
   for material_id, (name, prop, why) in materials_lib.DECEPTIVE.items():
     if names.get(material_id) != name:
       continue
-    errors = [deceptive_errors(r[reference.name], known[e], reference,
-                               data.material_ids, prop).get(material_id)
+    errors = [probe_error(r[reference.name], known[e], reference,
+                          data.material_ids, material_id, prop)
               for e, r in enumerate(raw)]
     errors = [x for x in errors if x is not None]
     out.append({"material_id": material_id, "name": name, "why": why,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+import textwrap
 from collections.abc import Sequence
 
 import matplotlib
@@ -14,6 +15,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from vtl import metrics  # noqa: E402
 
 def _save(fig, path: str | pathlib.Path, dpi: int) -> pathlib.Path:
   """Lays out, writes and closes a figure; returns its path."""
@@ -120,7 +123,6 @@ def latent_scatter(latents: np.ndarray, units: tuple[int, int],
   for (x, y), number in zip(latents[:, list(units)], material_ids):
     ax.annotate(str(number), (x, y), ha="center", va="center", fontsize=7,
                 color="white", fontweight="bold")
-  import textwrap  # noqa: PLC0415
   fig.colorbar(points, ax=ax, label=textwrap.fill(property_label, 45))
   ax.set_xlabel(f"latent unit z{units[0] + 1}")
   ax.set_ylabel(f"latent unit z{units[1] + 1}")
@@ -162,8 +164,7 @@ def latent_pairs(latents: np.ndarray, known: np.ndarray,
       ax.tick_params(labelsize=7)
   _known_legend(axes[0, 0])
   if title:
-    import textwrap  # noqa: PLC0415
-    fig.suptitle(textwrap.fill(title, 90), fontsize=10)
+      fig.suptitle(textwrap.fill(title, 90), fontsize=10)
   return _save(fig, path, dpi=90)
 
 
@@ -208,7 +209,6 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
     limits: {metric title: (low, high)} y range; points beyond it are drawn
       on its edge as triangles pointing out.
   """
-  from vtl import metrics  # noqa: PLC0415
   names = list(values)
   rows = math.ceil(len(names) / columns)
   fig, axes = plt.subplots(rows, min(columns, len(names)),

@@ -62,6 +62,7 @@ _STAT = {"type": "object", "required": ["mean", "std", "ci95", "n", "per_member"
                         "n": {"type": "integer"},
                         "per_member": {"type": "array", "items": _NUMBER,
                                        "minItems": 1}}}
+_STAT_REF = {"$ref": "#/$defs/stat"}
 _STAT_OR_NULL = {"type": ["object", "null"], "$ref": "#/$defs/stat"}
 _STRINGS = {"type": "array", "items": {"type": "string"}}
 _INTEGERS = {"type": "array", "items": {"type": "integer"}}
@@ -110,10 +111,10 @@ SUMMARY_SCHEMA = {
             "additionalProperties": False,
             "properties": {
                 "latent_dim": {"type": "integer"},
-                "dead_units": {"$ref": "#/$defs/stat"},
-                "effective_dim": {"$ref": "#/$defs/stat"},
+                "dead_units": _STAT_REF,
+                "effective_dim": _STAT_REF,
                 "retrieval": {"type": "object",
-                              "additionalProperties": {"$ref": "#/$defs/stat"}},
+                              "additionalProperties": _STAT_REF},
                 "properties": {
                     "type": "object", "required": ["unknown", "known"],
                     "additionalProperties": {  # part
@@ -124,12 +125,12 @@ SUMMARY_SCHEMA = {
                                              "probe_rho", "best_unit"],
                                 "additionalProperties": False,
                                 "properties": {
-                                    "best_abs_rho": {"$ref": "#/$defs/stat"},
-                                    "probe_r2": {"$ref": "#/$defs/stat"},
-                                    "probe_rho": {"$ref": "#/$defs/stat"},
+                                    "best_abs_rho": _STAT_REF,
+                                    "probe_r2": _STAT_REF,
+                                    "probe_rho": _STAT_REF,
                                     "best_unit": _INTEGERS}}}}}}}},
         "reconstruction": {"type": "object", "additionalProperties": {
-            "type": "object", "additionalProperties": {"$ref": "#/$defs/stat"}}},
+            "type": "object", "additionalProperties": _STAT_REF}},
         "comparisons": {"type": "array", "items": {
             "type": "object",
             "required": ["baseline", "reference", "property", "metric",
@@ -138,7 +139,7 @@ SUMMARY_SCHEMA = {
                            "reference": {"type": "string"},
                            "property": {"type": "string"},
                            "metric": {"enum": list(GOALS)},
-                           "difference": {"$ref": "#/$defs/stat"},
+                           "difference": _STAT_REF,
                            "ahead": {"type": "boolean"}}}},
         "deceptive": {"type": "array", "items": {
             "type": "object",
