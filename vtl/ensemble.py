@@ -237,6 +237,19 @@ def infer(params, batch_stats, dataset: Dataset, member: Member, ids: jax.Array,
   return out.reshape(-1, *out.shape[2:])
 
 
+def encode(params, batch_stats, images: jax.Array, *, model: nn.Module
+           ) -> jax.Array:
+  """Latents z (n, latent_dim) of edge crops (n, S, S, 1) in [-1, 1], eval mode."""
+  return model.apply({"params": params, "batch_stats": batch_stats}, images,
+                     train=False, method="encode")
+
+
+def decode(params, batch_stats, z: jax.Array, *, model: nn.Module) -> jax.Array:
+  """Normalised tactile sequences (n, L, taxels, 3) decoded from z (n, U)."""
+  return model.apply({"params": params, "batch_stats": batch_stats}, z,
+                     train=False, method="decode")
+
+
 # ----------------------------------------------------------------------------
 # The ensemble: the functions above, vmapped once and jitted.
 
@@ -307,6 +320,12 @@ class Ensemble:
             functools.partial(infer, chunk=eval_chunk, output=output, **kwargs),
             (0, 0, None, 0, None), member_group))
         for output in ("latent", "prediction")}
+    # Inputs from outside the dataset (`vtl.predict`): images shared by
+    # every member; latents one set per member.
+    self._encode = jax.jit(over_members(
+        functools.partial(encode, model=model), (0, 0, None), member_group))
+    self._decode = jax.jit(over_members(
+        functools.partial(decode, model=model), (0, 0, 0), member_group))
 
   def evaluate(self, params, batch_stats, dataset: Dataset, members: Member,
                evalsets: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
@@ -336,6 +355,38 @@ class Ensemble:
     out = self._infer[output](params, batch_stats, dataset, members,
                               jnp.asarray(padded))
     return distributed.to_host(out)[:, :len(ids)]
+
+  def encode(self, params, batch_stats, images: np.ndarray) -> np.ndarray:
+    """(E, n, U) latents of every member for edge crops (n, S, S) in [-1, 1].
+
+    Crops go through in chunks of `eval_chunk`; a last, shorter chunk is
+    padded to a power of two, so a few sizes compile once each.
+    """
+    images = np.asarray(images, np.float32)[..., None]
+    return self._chunked(lambda x: self._encode(params, batch_stats, x),
+                         images, axis=0)
+
+  def decode(self, params, batch_stats, z: np.ndarray) -> np.ndarray:
+    """(E, n, L, taxels, 3) normalised tactile sequences from each member's
+    own latents z (E, n, U)."""
+    z = np.asarray(z, np.float32)
+    return self._chunked(lambda x: self._decode(params, batch_stats, x), z,
+                         axis=1)
+
+  def _chunked(self, fn, x: np.ndarray, axis: int) -> np.ndarray:
+    """`fn` over `x` in chunks along `axis` (the output's axis 1)."""
+    n, outputs = x.shape[axis], []
+    for start in range(0, n, self.eval_chunk):
+      chunk = np.take(x, np.arange(start, min(start + self.eval_chunk, n)),
+                      axis=axis)
+      size = chunk.shape[axis]
+      padded = min(self.eval_chunk, 1 << max(size - 1, 0).bit_length())
+      if padded > size:
+        pad = [(0, 0)] * x.ndim
+        pad[axis] = (0, padded - size)
+        chunk = np.pad(chunk, pad)
+      outputs.append(distributed.to_host(fn(jnp.asarray(chunk)))[:, :size])
+    return np.concatenate(outputs, axis=1)
 
 
 @jax.jit

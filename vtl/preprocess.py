@@ -378,6 +378,39 @@ def _crop_reach(crop_size: int, max_rotation: float) -> float:
   return (crop_size - 1) / 2 * (math.cos(theta) + math.sin(theta))
 
 
+def min_image_side(crop_size: int = CROP_SIZE,
+                   max_rotation: float = 180.0) -> int:
+  """The smallest image side, in pixels, that holds a `crop_size` crop rotated
+  by up to `max_rotation` degrees (`crop_size` itself for unrotated crops)."""
+  return math.ceil(2 * _crop_reach(crop_size, max_rotation) + 1 - 1e-9)
+
+
+def centre_crop_params(image_shape: Sequence[int]) -> np.ndarray:
+  """(1, 3) `crop_params` of one unrotated crop at the image's centre."""
+  if len(image_shape) < 2 or min(image_shape[:2]) < 1:
+    raise ValueError(f"image_shape must start with (H, W), got {image_shape}")
+  return np.array([[(image_shape[0] - 1) / 2, (image_shape[1] - 1) / 2, 0.0]])
+
+
+def upscale(image, min_side: int) -> np.ndarray:
+  """`image` (H, W[, C]) enlarged (bicubic, aspect kept) so its shorter side
+  is at least `min_side`; unchanged if it already is."""
+  array = _numeric_array(image, "image")
+  if array.ndim not in (2, 3) or min(array.shape[:2]) < 1:
+    raise ValueError(f"image must be (H, W) or (H, W, C), got shape "
+                     f"{array.shape}")
+  height, width = array.shape[:2]
+  if min(height, width) >= min_side:
+    return array
+  factor = min_side / min(height, width)
+  size = (max(min_side, math.ceil(width * factor)),
+          max(min_side, math.ceil(height * factor)))
+  out = cv2.resize(array, size, interpolation=cv2.INTER_CUBIC)
+  if np.issubdtype(array.dtype, np.floating):
+    out = np.clip(out, 0.0, 1.0)  # bicubic overshoots; keep images in [0, 1]
+  return out.reshape(size[1], size[0], *array.shape[2:])
+
+
 def crop_params(image_shape: Sequence[int], seed: int | Sequence[int],
                 num_crops: int = NUM_CROPS, crop_size: int = CROP_SIZE,
                 max_rotation: float = 180.0) -> np.ndarray:
@@ -412,7 +445,7 @@ def crop_params(image_shape: Sequence[int], seed: int | Sequence[int],
   reach = _crop_reach(crop_size, max_rotation)
   span_rows, span_cols = height - 1 - 2 * reach, width - 1 - 2 * reach
   if span_rows < 0 or span_cols < 0:
-    need = math.ceil(2 * reach + 1)
+    need = min_image_side(crop_size, max_rotation)
     raise ValueError(
         f"image is {height}x{width} pixels, smaller than a {crop_size}x"
         f"{crop_size} crop rotated by up to {max_rotation:g} degrees, which "

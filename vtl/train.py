@@ -343,16 +343,21 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
                      timings)
 
 
+def make_ensemble(config: ml_collections.ConfigDict) -> Ensemble:
+  """The config's model and optimiser, jitted over members split across every
+  device of every process (`distributed.ensemble_mesh`)."""
+  return Ensemble(models.model_from_config(config.model),
+                  optax.adam(config.train.learning_rate),
+                  config.train.batch_size, config.train.eval_chunk,
+                  config.train.member_group, distributed.ensemble_mesh())
+
+
 def build_ensemble(config: ml_collections.ConfigDict,
                    data: data_lib.VisuoTactileData
                    ) -> tuple[Ensemble, Member, dict[str, EvalSet], list[MemberInfo]]:
   """The config's jitted ensemble and its members on `data` (no state yet)."""
-  model = models.model_from_config(config.model)
-  tx = optax.adam(config.train.learning_rate)
-  # The members split over every device of every process; the data on each.
-  mesh = distributed.ensemble_mesh()
-  ensemble = Ensemble(model, tx, config.train.batch_size,
-                      config.train.eval_chunk, config.train.member_group, mesh)
+  ensemble = make_ensemble(config)
+  mesh = ensemble.mesh
   members, evalsets, infos = make_members(data, config.seeds, config.seed,
                                           config.train.eval_chunk)
   members = distributed.put_members(members, mesh)
@@ -388,6 +393,18 @@ def read_config(workdir: str | pathlib.Path) -> ml_collections.ConfigDict:
   return ml_collections.ConfigDict(json.loads(path.read_text()))
 
 
+def read_members(workdir: str | pathlib.Path) -> list[MemberInfo]:
+  """Who each member of a workdir's run is (its members.json)."""
+  path = pathlib.Path(workdir) / "members.json"
+  if not path.is_file():
+    raise RunNotFoundError(
+        f"{path} does not exist: {workdir} holds no started vtl run. Train one "
+        "with python -m vtl.main --config CONFIG --workdir DIR")
+  return [MemberInfo(**{k: tuple(v) if isinstance(v, list) else v
+                        for k, v in m.items()})
+          for m in json.loads(path.read_text())]
+
+
 def load_run(workdir: str | pathlib.Path,
              data: data_lib.VisuoTactileData | None = None,
              config: ml_collections.ConfigDict | None = None) -> FinishedRun:
@@ -401,6 +418,23 @@ def load_run(workdir: str | pathlib.Path,
   data = load_data(config) if data is None else data
   check_config(config, data)
   ensemble, members, evalsets, infos = build_ensemble(config, data)
+  state = restore_checkpoint(workdir, ensemble, members)
+  epochs_done = int(distributed.to_host(state.epoch)[0])
+  dataset = distributed.put_replicated(device_dataset(data), ensemble.mesh)
+  return FinishedRun(config, state, infos, ensemble, dataset, members, evalsets,
+                     epochs_done)
+
+
+def restore_checkpoint(workdir: str | pathlib.Path, ensemble: Ensemble,
+                       members: Member) -> TrainState:
+  """The latest checkpoint of the run in `workdir`, read without writing,
+  onto the ensemble's mesh; `members` (or placeholders of their shapes) give
+  the state's shapes.
+
+  Raises:
+    RunNotFoundError: without a checkpoint.
+  """
+  workdir = pathlib.Path(workdir)
   directory = (workdir / "checkpoints").absolute()
   state = None
   if directory.is_dir():
@@ -414,10 +448,7 @@ def load_run(workdir: str | pathlib.Path,
     raise RunNotFoundError(
         f"{workdir} has no checkpoint: its training has not finished an epoch. "
         f"Run python -m vtl.main --config CONFIG --workdir {workdir} to train it")
-  epochs_done = int(distributed.to_host(state.epoch)[0])
-  dataset = distributed.put_replicated(device_dataset(data), ensemble.mesh)
-  return FinishedRun(config, state, infos, ensemble, dataset, members, evalsets,
-                     epochs_done)
+  return state
 
 
 def load_data(config: ml_collections.ConfigDict) -> data_lib.VisuoTactileData:

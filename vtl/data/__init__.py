@@ -14,6 +14,8 @@ from vtl.data.loading import decode_edges
 from vtl.data.loading import default_data_dir
 from vtl.data.loading import encode_edges
 from vtl.data.loading import load
+from vtl.data.loading import material_images
 
 __all__ = ["DATASETS", "Split", "VisuoTactileData", "build", "data_config",
-           "decode_edges", "default_data_dir", "encode_edges", "load"]
+           "decode_edges", "default_data_dir", "encode_edges", "load",
+           "material_images"]

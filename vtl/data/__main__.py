@@ -22,7 +22,6 @@ from collections.abc import Sequence
 import numpy as np
 
 from vtl import preprocess
-from vtl.data import files
 from vtl.data import loading
 
 
@@ -60,15 +59,8 @@ def _show(args) -> None:
   data = _load(args)
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
-  dataset = loading.builder(_config(args))
-  source = dataset.as_data_source(loading.SPLIT)
-  first = {}
-  for i in range(len(source)):
-    example = source[i]
-    m = int(example["material_id"])
-    if int(example["trial"]) == 0:
-      first[m] = files.decode_image(example["image"], f"material {m}")
-  ids = sorted(first)
+  first = loading.material_images(_config(args))
+  ids = list(first)
   names = dict(zip(data.material_ids.tolist(), data.material_names))
   sheet = plots.contact_sheet([first[m] for m in ids],
                               [f"({m}) {names[m]}" for m in ids],

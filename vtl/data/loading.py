@@ -203,6 +203,20 @@ def build(config: Mapping, overwrite: bool = False) -> tfds.core.DatasetBuilder:
   return dataset
 
 
+def material_images(config: Mapping, trial: int = 0) -> dict[int, np.ndarray]:
+  """{material id: (H, W, 3) uint8 RGB photo of its trial `trial`} of a
+  built dataset (the photos themselves; `load` keeps edge crops only)."""
+  config = config.to_dict() if hasattr(config, "to_dict") else dict(config)
+  source = builder(config).as_data_source(SPLIT)
+  images = {}
+  for i in range(len(source)):
+    example = source[i]
+    if int(example["trial"]) == trial:
+      m = int(example["material_id"])
+      images[m] = files.decode_image(example["image"], f"material {m}")
+  return dict(sorted(images.items()))
+
+
 def _check_source(dataset: tfds.core.DatasetBuilder,
                   manual_dir: str | None) -> None:
   """Refuses a manual build whose source folder has changed since it was built."""
