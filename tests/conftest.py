@@ -1,9 +1,16 @@
-"""Session-wide test setup: a compilation cache and datasets built once."""
+"""Session-wide test setup: a compilation cache, datasets built once, and
+one finished, evaluated smoke run shared by the tests that read runs."""
+
+import pathlib
 
 import jax
 import pytest
 
+from vtl import configuration
 from vtl import data as data_lib
+from vtl import train
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -34,3 +41,16 @@ def default_build(tmp_path_factory):
   """synthetic_vt (25 materials x 10 trials), built; about 35 s."""
   directory = tmp_path_factory.mktemp("default")
   return data_lib.build({"name": "synthetic_vt", "data_dir": str(directory)})
+
+
+@pytest.fixture(scope="session")
+def main_job(small_data_dir, tmp_path_factory):
+  """The main job on the smoke config, 2 epochs: training, then evaluation
+  (its classification baseline 1 epoch). Tests only read its workdir."""
+  config = configuration.config_module(CONFIGS / "smoke.py").get_config(
+      "epochs=2")
+  config.data.data_dir = str(small_data_dir)
+  config.evaluation.classification_epochs = 1
+  workdir = tmp_path_factory.mktemp("main_job")
+  result = train.train_and_evaluate(config, workdir)
+  return workdir, config, result

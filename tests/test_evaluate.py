@@ -24,16 +24,6 @@ PLOTS = ("fig7_roughness.png", "fig7_hardness.png", "fig7_friction.png",
 
 
 @pytest.fixture(scope="module")
-def main_job(small_data_dir, tmp_path_factory):
-  """The main job on the smoke config, 2 epochs: training, then evaluation."""
-  config = smoke.get_config("epochs=2")
-  config.data.data_dir = str(small_data_dir)
-  workdir = tmp_path_factory.mktemp("main_job")
-  result = train.train_and_evaluate(config, workdir)
-  return workdir, config, result
-
-
-@pytest.fixture(scope="module")
 def smoke_data(main_job):
   return train.load_data(main_job[1])
 
@@ -122,12 +112,21 @@ def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
   workdir, _, _ = main_job
   copy = tmp_path / "run"
   shutil.copytree(workdir, copy)
-  (copy / "summary.json").unlink()
+  for name in ("summary.json", "predictor.json"):
+    (copy / name).unlink()
+  # One baseline is enough to check they are reproduced too (and quicker).
+  config = json.loads((copy / "config.json").read_text())
+  config["evaluation"]["baselines"] = ["pca"]
+  (copy / "config.json").write_text(json.dumps(config))
   evaluate.main(["--workdir", str(copy), "--no_plots"])
   assert "| proposed (encoder-decoder) |" in capsys.readouterr().out
   again = json.loads((copy / "summary.json").read_text())
   first = json.loads((workdir / "summary.json").read_text())
-  assert again["models"] == first["models"]
+  assert set(again["models"]) == {"proposed", "pca"}
+  for model in again["models"]:
+    assert again["models"][model] == first["models"][model], model
+  assert (json.loads((copy / "predictor.json").read_text()) ==
+          json.loads((workdir / "predictor.json").read_text()))
   for part, losses in first["reconstruction"].items():
     for name, stat in losses.items():
       assert again["reconstruction"][part][name]["per_member"] == pytest.approx(

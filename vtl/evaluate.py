@@ -5,6 +5,8 @@
 `python -m vtl.main` runs it after training (``config.evaluation.run``); this
 command re-runs it on a finished run's workdir, writing:
 
+- ``predictor.json``: every member's property probes and the materials'
+  latents, what `vtl.predict` estimates new images with;
 - ``summary.json``: every metric per model, mean, std and 95% interval over
   the members (`vtl.report.SUMMARY_SCHEMA` documents and checks it);
 - ``report.md``: the same in tables a reader understands, headline first;
@@ -52,6 +54,7 @@ from vtl import data as data_lib
 from vtl import distributed
 from vtl import metrics
 from vtl import models
+from vtl import predict
 from vtl import preprocess
 from vtl import properties as properties_lib
 from vtl import report
@@ -501,6 +504,14 @@ def evaluate_run(workdir: str | pathlib.Path,
   if not distributed.is_main_process():
     return summary  # every process computes; process 0 writes
   (workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+  if model_key == "proposed":  # what `vtl.predict` needs of the evaluation
+    record = predict.predictor_record(
+        epochs_done=run.epochs_done, material_ids=data.material_ids,
+        material_names=data.material_names,
+        latents=latents[model_key].material, known=known, references=refs,
+        probes=[{name: r[name]["probe"] for name in refs}
+                for r in raw[model_key]], headline=headline_ref)
+    (workdir / predict.PREDICTOR_FILE).write_text(json.dumps(record) + "\n")
   (workdir / "report.md").write_text(report.markdown(summary))
   if evaluation.plots:
     report.write_plots(workdir, summary, latents, known, refs, data,

@@ -1,6 +1,9 @@
-"""Figures: material contact sheets and tactile sequences, as PNG files.
+"""Figures: material contact sheets, tactile sequences, latent spaces and
+predictions, as PNG files.
 
 Matplotlib with the non-interactive Agg backend, so they render headless.
+Every function takes the PNG's path; given None instead it returns the open
+figure (for a notebook to show).
 """
 
 from __future__ import annotations
@@ -18,9 +21,12 @@ import numpy as np  # noqa: E402
 
 from vtl import metrics  # noqa: E402
 
-def _save(fig, path: str | pathlib.Path, dpi: int) -> pathlib.Path:
-  """Lays out, writes and closes a figure; returns its path."""
+def _save(fig, path: str | pathlib.Path | None, dpi: int):
+  """Lays out, writes and closes a figure; returns its path. With no path
+  (a notebook), returns the figure itself, open."""
   fig.tight_layout()
+  if path is None:
+    return fig
   path = pathlib.Path(path)
   fig.savefig(path, dpi=dpi)
   plt.close(fig)
@@ -32,8 +38,8 @@ AXIS_TITLES = ("x-axis shear force", "y-axis shear force",
 
 
 def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str],
-                  path: str | pathlib.Path, columns: int = 5,
-                  title: str = "") -> pathlib.Path:
+                  path: str | pathlib.Path | None, columns: int = 5,
+                  title: str = ""):
   """A grid of images (RGB uint8, or grey floats in [-1, 1]) with a label each."""
   rows = math.ceil(len(images) / columns)
   fig, axes = plt.subplots(rows, columns, figsize=(2.3 * columns, 2.5 * rows),
@@ -51,10 +57,11 @@ def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str],
   return _save(fig, path, dpi=100)
 
 
-def plot_tactile(sequences: Sequence[np.ndarray], path: str | pathlib.Path,
+def plot_tactile(sequences: Sequence[np.ndarray],
+                 path: str | pathlib.Path | None,
                  labels: Sequence[str] = ("",), title: str = "",
                  ylim: tuple[float, float] | None = (-1, 1),
-                 ylabel: str = "normalised value") -> pathlib.Path:
+                 ylabel: str = "normalised value"):
   """Tactile sequences as the paper's figure: x, y, z panels, one curve per taxel.
 
   Args:
@@ -102,8 +109,8 @@ def _known_legend(ax) -> None:
 
 def latent_scatter(latents: np.ndarray, units: tuple[int, int],
                    values: np.ndarray, known: np.ndarray,
-                   material_ids: Sequence[int], path: str | pathlib.Path,
-                   property_label: str, title: str = "") -> pathlib.Path:
+                   material_ids: Sequence[int], path: str | pathlib.Path | None,
+                   property_label: str, title: str = ""):
   """The paper's Fig. 7: materials in the plane of two latent units.
 
   Args:
@@ -133,8 +140,8 @@ def latent_scatter(latents: np.ndarray, units: tuple[int, int],
 
 
 def latent_pairs(latents: np.ndarray, known: np.ndarray,
-                 material_ids: Sequence[int], path: str | pathlib.Path,
-                 title: str = "") -> pathlib.Path:
+                 material_ids: Sequence[int], path: str | pathlib.Path | None,
+                 title: str = ""):
   """Every pair of latent units as a scatter (lower triangle), each unit's
   values as a strip on the diagonal; known red, unknown blue."""
   latents = np.asarray(latents)
@@ -168,10 +175,10 @@ def latent_pairs(latents: np.ndarray, known: np.ndarray,
   return _save(fig, path, dpi=90)
 
 
-def training_curves(records: Sequence[dict], path: str | pathlib.Path,
+def training_curves(records: Sequence[dict], path: str | pathlib.Path | None,
                     keys: Sequence[str] = ("train_loss", "validation_loss",
                                            "unknown_loss"),
-                    title: str = "") -> pathlib.Path:
+                    title: str = ""):
   """One panel per key of the metrics.jsonl records, a line per member."""
   members = sorted({r["member"] for r in records})
   fig, axes = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.8),
@@ -196,10 +203,10 @@ def training_curves(records: Sequence[dict], path: str | pathlib.Path,
 
 
 def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
-                         path: str | pathlib.Path,
+                         path: str | pathlib.Path | None,
                          targets: dict[str, float] | None = None,
                          limits: dict[str, tuple[float, float]] | None = None,
-                         columns: int = 3, title: str = "") -> pathlib.Path:
+                         columns: int = 3, title: str = ""):
   """Per metric a panel: each model's per-member values as points, their mean
   with a 95% interval as an error bar, and an optional target line.
 
@@ -244,4 +251,61 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
     ax.grid(alpha=0.3, axis="y")
   if title:
     fig.suptitle(title, fontsize=10)
+  return _save(fig, path, dpi=90)
+
+
+def prediction(image: np.ndarray, edges: np.ndarray, estimate,
+               known_values: np.ndarray, path: str | pathlib.Path | None):
+  """One image's `vtl.predict.Estimate`: the image, its edge map, every
+  property's estimate with the members' spread against the known materials'
+  range, and the predicted tactile sequence (mean over the members)."""
+  names = list(estimate.properties)
+  # The headline properties when the reference has them (its others are in
+  # the estimate's JSON), else all.
+  shown = [n for n in ("roughness", "hardness", "friction") if n in names] or names
+  fig = plt.figure(figsize=(13.5, 8.2))
+  grid = fig.add_gridspec(2, 3, height_ratios=(1.1, 1))
+  ax = fig.add_subplot(grid[0, 0])
+  ax.imshow(image, cmap=None if np.ndim(image) == 3 else "gray")
+  ax.set_title(textwrap.fill(f"{estimate.source}", 40), fontsize=9)
+  ax.axis("off")
+  ax = fig.add_subplot(grid[0, 1])
+  ax.imshow(edges, cmap="gray", vmin=-1, vmax=1)
+  ax.set_title("edge map (network input before cropping)", fontsize=9)
+  ax.axis("off")
+  bars = grid[0, 2].subgridspec(len(shown), 1, hspace=1.6)
+  for row, name in enumerate(shown):
+    p, j = estimate.properties[name], names.index(name)
+    ax = fig.add_subplot(bars[row])
+    low, high = np.min(known_values[:, j]), np.max(known_values[:, j])
+    ax.axvspan(low, high, color="0.85", label="known materials' range")
+    ax.plot(p.per_member, np.zeros(len(p.per_member)), "|", color="tab:gray",
+            markersize=12, label="members")
+    ax.errorbar([p.mean], [0], xerr=[p.std], fmt="o", color="tab:blue",
+                capsize=4, label="mean +- std")
+    pad = 0.1 * max(high - low, abs(p.mean) * 0.1, 1e-6)
+    ax.set_xlim(min(low, p.mean - p.std) - pad, max(high, p.mean + p.std) + pad)
+    ax.set_yticks([])
+    ax.set_title(f"{name}: {p.mean:.3g} +- {p.std:.2g}", fontsize=9)
+    ax.set_xlabel(p.unit.split(" (")[0], fontsize=7)
+    ax.tick_params(labelsize=7)
+    if row == 0:
+      ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.35),
+                ncol=3, frameon=False)
+  if estimate.tactile is not None:
+    mean = np.asarray(estimate.tactile).mean(axis=0)
+    for axis in range(3):
+      ax = fig.add_subplot(grid[1, axis])
+      ax.plot(mean[:, :, axis], linewidth=0.9, alpha=0.85)
+      ax.set_title(f"predicted {AXIS_TITLES[axis]}", fontsize=9)
+      ax.set_xlabel("time step")
+      ax.set_ylabel("sensor counts (mean over members)", fontsize=8)
+      ax.grid(alpha=0.3)
+  else:
+    ax = fig.add_subplot(grid[1, :])
+    ax.axis("off")
+    ax.text(0.5, 0.5, "tactile sequence not decoded", ha="center")
+  nearest = ", ".join(f"{n.material_id} {n.name}" for n in estimate.nearest)
+  fig.suptitle(textwrap.fill(f"nearest known materials: {nearest}", 110),
+               fontsize=10)
   return _save(fig, path, dpi=90)

@@ -1,0 +1,765 @@
+"""How a surface will feel, from a photo: a trained run applied to new images.
+
+    python -m vtl.predict --workdir runs/default photo.jpg tiles.png
+    python -m vtl.predict --workdir runs/default --video stroke.mp4 --fps 2
+    python -m vtl.predict --workdir runs/default --camera 0 --fps 5 --frames 100
+    python -m vtl.predict ... --format csv --output out.csv --plot figures/
+    python -m vtl.predict --workdir runs/default --benchmark
+
+From Python (or a notebook)::
+
+    from vtl import predict
+    predictor = predict.Predictor.load("runs/default")
+    [estimate] = predictor.predict([predict.read_image("photo.jpg")])
+    estimate.properties["roughness"].mean, estimate.properties["roughness"].std
+
+Everything comes from the run's workdir and nothing else: its config.json
+(the preprocessing and the network), members.json (each member's tactile
+scale and known materials), its checkpoint (each member's best parameters
+and batch statistics) and predictor.json, which the latent-space evaluation
+(`vtl.evaluate`) writes: every member's ridge probes from latents to the
+tactile properties, fitted on its known materials, and the known materials'
+latents.
+
+An image goes through the training preprocessing (`vtl.data.files` decoding,
+`preprocess.edge_image` with the run's edge settings, 200x200 crops rotated
+as in training, resized to the network's input and quantised as the dataset
+stores them); its latent is the mean over its crops, as a material's latent
+is the mean over its trials' crops. Each member estimates the properties
+with its own probe; the estimate is their mean, its uncertainty their
+standard deviation (ddof 1): where the members, trained on other seeds and
+other known materials, disagree, the estimate is not to be trusted.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import pathlib
+import sys
+import time
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+
+import jax
+import ml_collections
+import numpy as np
+
+from vtl import data as data_lib
+from vtl import distributed
+from vtl import metrics
+from vtl import preprocess
+from vtl import runtime
+from vtl import train as train_lib
+from vtl.data import files
+from vtl.ensemble import Ensemble
+from vtl.ensemble import Member
+
+log = logging.getLogger("vtl")
+
+PREDICTOR_FILE = "predictor.json"
+PREDICTOR_VERSION = 1
+# Crop geometry of predictions: the dataset's crop seed with this stream, so
+# an image of a given size always gets the same crops.
+_CROP_STREAM = 7_100_000
+FORMATS = ("jsonl", "csv")
+
+
+class PredictorNotFoundError(FileNotFoundError):
+  """A workdir whose run cannot predict (unfinished, unevaluated, stale)."""
+
+
+# ----------------------------------------------------------------------------
+# predictor.json: written by the evaluation, read here.
+
+
+def predictor_record(*, epochs_done: int, material_ids: Sequence[int],
+                     material_names: Sequence[str], latents: np.ndarray,
+                     known: np.ndarray, references: Mapping,
+                     probes: Sequence[Mapping[str, metrics.Probe]],
+                     headline: str) -> dict:
+  """predictor.json's content.
+
+  Args:
+    epochs_done: epochs of the checkpoint whose best parameters gave `latents`.
+    material_ids, material_names: the M materials.
+    latents: (E, M, U) material latents of every member.
+    known: (E, M) bool, the materials each member trained on.
+    references: {name: `vtl.evaluate.Reference`} property values per material.
+    probes: per member, {reference name: its probe fitted on its known
+      materials}.
+    headline: the reference estimates default to.
+  """
+  def probe(p: metrics.Probe) -> dict:
+    return {"mean": p.mean.tolist(), "std": p.std.tolist(),
+            "coef": p.coef.tolist(), "intercept": p.intercept.tolist()}
+
+  return {
+      "version": PREDICTOR_VERSION,
+      "epochs_done": int(epochs_done),
+      "headline_reference": headline,
+      "materials": {"ids": [int(m) for m in material_ids],
+                    "names": list(material_names)},
+      "latents": np.asarray(latents, np.float64).tolist(),
+      "known": np.asarray(known, bool).tolist(),
+      "references": {
+          name: {"properties": list(ref.property_names),
+                 "units": dict(ref.units), "values": ref.values.tolist(),
+                 "probes": [probe(p[name]) for p in probes]}
+          for name, ref in references.items()},
+  }
+
+
+@dataclasses.dataclass(frozen=True)
+class PropertyModel:
+  """One reference's properties and every member's probe for them."""
+  name: str
+  property_names: tuple[str, ...]
+  units: Mapping[str, str]
+  values: np.ndarray  # (M, P) of the dataset's materials
+  probes: tuple[metrics.Probe, ...]  # one per member
+
+
+@dataclasses.dataclass(frozen=True)
+class PropertyEstimate:
+  """An estimated property: mean and std over the members, each member's."""
+  mean: float
+  std: float
+  per_member: tuple[float, ...]
+  unit: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Neighbour:
+  """A known material near an image in latent space.
+
+  distance: mean over the members that trained on the material of the
+  Euclidean distance between latents standardised by each member's known
+  materials (in stds); members: how many members trained on it.
+  """
+  material_id: int
+  name: str
+  distance: float
+  members: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+  """What the ensemble says of one image.
+
+  Attributes:
+    source: file name, or file#frame for a video, camera:INDEX#frame.
+    latents: (E, U) each member's latent (mean over the image's crops).
+    properties: {name: PropertyEstimate} in the reference's units.
+    reference: which reference the properties estimate.
+    nearest: the nearest known materials, nearest first.
+    tactile: (E, L, taxels, 3) each member's decoded tactile sequence in
+      sensor counts, or None.
+    warnings: what was done to the image that a reader should know.
+    time_s: the frame's time in a video or since a camera opened.
+  """
+  source: str
+  latents: np.ndarray
+  properties: Mapping[str, PropertyEstimate]
+  reference: str
+  nearest: tuple[Neighbour, ...]
+  tactile: np.ndarray | None = None
+  warnings: tuple[str, ...] = ()
+  time_s: float | None = None
+
+  @property
+  def latent_mean(self) -> np.ndarray:
+    return self.latents.mean(axis=0)
+
+  @property
+  def latent_std(self) -> np.ndarray:
+    return _std(self.latents)
+
+  def to_json(self) -> dict:
+    out = {"source": self.source, "reference": self.reference,
+           "latent": {"mean": self.latent_mean.tolist(),
+                      "std": self.latent_std.tolist(),
+                      "per_member": self.latents.tolist()},
+           "properties": {name: dataclasses.asdict(p)
+                          for name, p in self.properties.items()},
+           "nearest_known": [dataclasses.asdict(n) for n in self.nearest],
+           "warnings": list(self.warnings)}
+    if self.time_s is not None:
+      out["time_s"] = self.time_s
+    if self.tactile is not None:
+      out["tactile"] = {"unit": "counts", "axes": ["x", "y", "z"],
+                        "mean": self.tactile.mean(axis=0).tolist(),
+                        "std": _std(self.tactile).tolist()}
+    return out
+
+  def csv_row(self) -> dict:
+    row = {"source": self.source, "time_s": self.time_s, "reference": self.reference}
+    for u, (m, s) in enumerate(zip(self.latent_mean, self.latent_std)):
+      row[f"z{u + 1}"], row[f"z{u + 1}_std"] = m, s
+    for name, p in self.properties.items():
+      row[name], row[f"{name}_std"] = p.mean, p.std
+    for k, n in enumerate(self.nearest):
+      row[f"nearest_{k + 1}"] = f"{n.material_id} {n.name}"
+      row[f"nearest_{k + 1}_distance"] = n.distance
+    row["warnings"] = "; ".join(self.warnings)
+    return row
+
+
+def _std(x: np.ndarray) -> np.ndarray:
+  """Std over the members (axis 0), ddof 1; 0 for a single member."""
+  return x.std(axis=0, ddof=1) if len(x) > 1 else np.zeros(x.shape[1:])
+
+
+# ----------------------------------------------------------------------------
+# Images and frames.
+
+
+def read_image(path: str | pathlib.Path) -> np.ndarray:
+  """An image file (PNG, JPEG, BMP; colour or grey) -> (H, W, 3) uint8 RGB,
+  decoded as the datasets decode theirs.
+
+  Raises:
+    vtl.data.files.DataError: the file is missing or not a readable image.
+  """
+  return files.read_image(path)
+
+
+def video_frames(path: str | pathlib.Path, fps: float,
+                 max_frames: int = 0) -> Iterator[tuple[float, np.ndarray]]:
+  """(time in s, RGB frame) of a video file, `fps` frames per second of video.
+
+  Raises:
+    vtl.data.files.DataError: the file cannot be opened as a video.
+  """
+  import cv2  # noqa: PLC0415
+  if not fps > 0:
+    raise ValueError(f"fps must be > 0, got {fps}")
+  if not pathlib.Path(path).is_file():
+    raise files.DataError(f"{path}: no such video file")
+  capture = cv2.VideoCapture(str(path))
+  if not capture.isOpened():
+    raise files.DataError(f"{path}: OpenCV cannot open it as a video (corrupt, "
+                          "or a codec this OpenCV build lacks); convert it to "
+                          "MP4 (H.264) or MJPEG AVI")
+  native = capture.get(cv2.CAP_PROP_FPS) or 0.0
+  step = max(native / fps, 1.0) if native > 0 else 1.0
+  index, emitted, next_index = 0, 0, 0.0
+  try:
+    while not max_frames or emitted < max_frames:
+      ok, frame = capture.read()
+      if not ok:
+        break
+      if index + 1e-9 >= next_index:
+        yield (index / native if native > 0 else float(index),
+               cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+        emitted += 1
+        next_index += step
+      index += 1
+  finally:
+    capture.release()
+  if emitted == 0:
+    raise files.DataError(f"{path}: the video has no readable frames")
+
+
+def camera_frames(index: int, fps: float, max_frames: int = 0
+                  ) -> Iterator[tuple[float, np.ndarray]]:
+  """(seconds since opening, RGB frame) from camera `index`, at most `fps`
+  frames per second, until `max_frames` (0: until interrupted).
+
+  Raises:
+    vtl.data.files.DataError: the camera cannot be opened or stops sending.
+  """
+  import cv2  # noqa: PLC0415
+  if not fps > 0:
+    raise ValueError(f"fps must be > 0, got {fps}")
+  capture = cv2.VideoCapture(int(index))
+  if not capture.isOpened():
+    raise files.DataError(
+        f"camera {index} cannot be opened: no such device, or another program "
+        "holds it. On Linux the cameras are /dev/video*; try another --camera "
+        "index, or check the user may read the device")
+  start, emitted = time.perf_counter(), 0
+  try:
+    while not max_frames or emitted < max_frames:
+      due = start + emitted / fps
+      ok, frame = capture.read()
+      if not ok:
+        raise files.DataError(f"camera {index} stopped sending frames")
+      now = time.perf_counter()
+      if now + 1e-3 < due:
+        continue  # read on to keep the camera's buffer fresh
+      yield now - start, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+      emitted += 1
+  finally:
+    capture.release()
+
+
+# ----------------------------------------------------------------------------
+# The predictor.
+
+
+@dataclasses.dataclass
+class Predictor:
+  """A finished run's ensemble, ready for new images (`Predictor.load`).
+
+  Attributes:
+    workdir: the run's directory.
+    config: its config.
+    members: who each member is (seed, split, tactile scale, known materials).
+    ensemble: the jitted network over the members.
+    params, batch_stats: every member's best parameters.
+    material_ids, material_names: the dataset's M materials.
+    latents: (E, M, U) the materials' latents, per member.
+    known: (E, M) bool, the materials each member trained on.
+    references: {name: PropertyModel}; `headline` is the default.
+    epochs_done: epochs of the checkpoint.
+  """
+  workdir: pathlib.Path
+  config: ml_collections.ConfigDict
+  members: list[train_lib.MemberInfo]
+  ensemble: Ensemble
+  params: object
+  batch_stats: object
+  material_ids: np.ndarray
+  material_names: tuple[str, ...]
+  latents: np.ndarray
+  known: np.ndarray
+  references: Mapping[str, PropertyModel]
+  headline: str
+  epochs_done: int
+
+  @classmethod
+  def load(cls, workdir: str | pathlib.Path) -> Predictor:
+    """Reads a finished, evaluated run from `workdir`; writes nothing.
+
+    Raises:
+      vtl.train.RunNotFoundError: no run or no checkpoint there.
+      PredictorNotFoundError: the run cannot predict (not a visuo-tactile
+        run; no predictor.json; probes from another checkpoint).
+    """
+    workdir = pathlib.Path(workdir)
+    config = train_lib.read_config(workdir)
+    if config.model.name != "visuo_tactile":
+      raise PredictorNotFoundError(
+          f"{workdir} trains {config.model.name}, which needs tactile input; "
+          "prediction from images needs a visuo_tactile run")
+    infos = train_lib.read_members(workdir)
+    path = workdir / PREDICTOR_FILE
+    if not path.is_file():
+      raise PredictorNotFoundError(
+          f"{path} does not exist: the run's latent-space evaluation, which "
+          "fits the property probes, has not run. Finish training with "
+          f"python -m vtl.main --config CONFIG --workdir {workdir}, or run "
+          f"python -m vtl.evaluate --workdir {workdir}")
+    record = json.loads(path.read_text())
+    if record.get("version") != PREDICTOR_VERSION:
+      raise PredictorNotFoundError(
+          f"{path} has version {record.get('version')}, this vtl reads "
+          f"{PREDICTOR_VERSION}; rewrite it with python -m vtl.evaluate "
+          f"--workdir {workdir}")
+    ensemble = train_lib.make_ensemble(config)
+    state = train_lib.restore_checkpoint(workdir, ensemble,
+                                         _placeholder_members(len(infos)))
+    epochs_done = int(distributed.to_host(state.epoch)[0])
+    if epochs_done != record["epochs_done"]:
+      raise PredictorNotFoundError(
+          f"{path} was fitted on the checkpoint of epoch "
+          f"{record['epochs_done']}, but the run's latest checkpoint is of "
+          f"epoch {epochs_done}; refit it with python -m vtl.evaluate "
+          f"--workdir {workdir}")
+    references = {
+        name: PropertyModel(
+            name, tuple(ref["properties"]), dict(ref["units"]),
+            np.asarray(ref["values"], np.float64),
+            tuple(metrics.Probe(*(np.asarray(p[k], np.float64) for k in
+                                  ("mean", "std", "coef", "intercept")))
+                  for p in ref["probes"]))
+        for name, ref in record["references"].items()}
+    return cls(workdir, config, infos, ensemble, state.best_params,
+               state.best_batch_stats,
+               np.asarray(record["materials"]["ids"], np.int64),
+               tuple(record["materials"]["names"]),
+               np.asarray(record["latents"], np.float64),
+               np.asarray(record["known"], bool), references,
+               record["headline_reference"], epochs_done)
+
+  # -- preprocessing ---------------------------------------------------------
+
+  @property
+  def num_crops(self) -> int:
+    """Crops per image by default: as many as a training trial has."""
+    return int(self.config.data.crops.num_crops)
+
+  def edge_map(self, image: np.ndarray) -> np.ndarray:
+    """The training edge operator on `image` (after `upscale` if it is
+    smaller than a crop): (H, W) in [-1, 1]."""
+    return preprocess.edge_image(image, **dict(self.config.data.edges))
+
+  def min_image_side(self, num_crops: int | None = None) -> int:
+    """The smallest image side that takes `num_crops` crops without upscaling."""
+    crops = self.config.data.crops
+    rotation = 0.0 if self._centre(num_crops) else crops.max_rotation
+    return preprocess.min_image_side(crops.size, rotation)
+
+  def _centre(self, num_crops: int | None) -> bool:
+    return (self.num_crops if num_crops is None else num_crops) == 1
+
+  def crops(self, image: np.ndarray, num_crops: int | None = None,
+            source: str = "image", seed: Sequence[int] | None = None
+            ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """An image's network inputs and any warnings.
+
+    Args:
+      image: (H, W, 3) RGB or (H, W) grey; uint8, uint16 or float in [0, 1].
+      num_crops: 1 for one unrotated crop at the centre; more for crops
+        rotated and placed as in training (the dataset's crop seed, so the
+        same for every image of a size); None: `num_crops`.
+      source: the image's name, for warnings.
+      seed: the rotated crops' seed (default: the dataset's crop seed and a
+        stream of its own; (crop seed, material id, trial) gives a dataset
+        trial's own crops).
+
+    Returns:
+      ((n, S, S) float32 edge crops in [-1, 1], warnings).
+    """
+    num_crops = self.num_crops if num_crops is None else int(num_crops)
+    if num_crops < 1:
+      raise ValueError(f"num_crops must be >= 1, got {num_crops}")
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[-1] == 4:
+      image = image[..., :3]  # a PNG's alpha channel carries no texture
+    crops = self.config.data.crops
+    need, notes = self.min_image_side(num_crops), []
+    if image.ndim >= 2 and 0 < min(image.shape[:2]) < need:
+      note = (f"{source}: {image.shape[0]}x{image.shape[1]} pixels is smaller "
+              f"than the {need}x{need} that {num_crops} crop(s) of "
+              f"{crops.size} px need; upscaled (edges of an upscaled image "
+              "are softer than the training images')")
+      warnings.warn(note, stacklevel=3)
+      notes.append(note)
+      image = preprocess.upscale(image, need)
+    edges = self.edge_map(image)
+    params = (preprocess.centre_crop_params(edges.shape) if num_crops == 1
+              else preprocess.crop_params(edges.shape,
+                                          seed if seed is not None
+                                          else (crops.seed, _CROP_STREAM),
+                                          num_crops, crops.size,
+                                          crops.max_rotation))
+    out = preprocess.extract_crops(edges, params, crops.size)
+    if crops.resize:
+      out = preprocess.resize_crops(out, crops.resize)
+    # Stored as the dataset stores its crops (8 bits), so inputs match.
+    return data_lib.decode_edges(data_lib.encode_edges(out)), tuple(notes)
+
+  # -- the ensemble ----------------------------------------------------------
+
+  def encode(self, crops: np.ndarray) -> np.ndarray:
+    """(E, n, U) every member's latents of edge crops (n, S, S)."""
+    return self.ensemble.encode(self.params, self.batch_stats, crops)
+
+  def decode(self, latents: np.ndarray) -> np.ndarray:
+    """Tactile sequences in sensor counts, (E, n, L, taxels, 3), each member
+    decoding its own latents (E, n, U) (or the same (n, U) / (U,) for all)
+    and de-normalising with its own tactile scale."""
+    z = np.asarray(latents, np.float32)
+    if z.ndim == 1:
+      z = z[None]
+    if z.ndim == 2:
+      z = np.broadcast_to(z, (len(self.members), *z.shape))
+    if z.shape[0] != len(self.members) or z.shape[-1] != self.latent_dim:
+      raise ValueError(f"latents must be (E={len(self.members)}, n, "
+                       f"U={self.latent_dim}), (n, U) or (U,), got shape "
+                       f"{np.shape(latents)}")
+    normalised = self.ensemble.decode(self.params, self.batch_stats, z)
+    center = np.array([m.scale_center for m in self.members], np.float32)
+    half = np.array([m.scale_half_range for m in self.members], np.float32)
+    return normalised * half[:, None, None, None] + center[:, None, None, None]
+
+  @property
+  def latent_dim(self) -> int:
+    return int(self.latents.shape[-1])
+
+  def estimate(self, latents: np.ndarray, reference: str | None = None,
+               neighbours: int = 3) -> tuple[dict[str, PropertyEstimate],
+                                             tuple[Neighbour, ...]]:
+    """Properties and nearest known materials of one input's latents (E, U)."""
+    reference = self._reference(reference)
+    z = np.asarray(latents, np.float64)
+    values = np.stack([probe.predict(z[e:e + 1])[0]
+                       for e, probe in enumerate(reference.probes)])
+    properties = {
+        name: PropertyEstimate(float(values[:, j].mean()),
+                               float(_std(values[:, j])),
+                               tuple(float(v) for v in values[:, j]),
+                               reference.units.get(name, ""))
+        for j, name in enumerate(reference.property_names)}
+    return properties, self.nearest_known(z, neighbours)
+
+  def nearest_known(self, latents: np.ndarray, count: int = 3
+                    ) -> tuple[Neighbour, ...]:
+    """The `count` known materials nearest to latents (E, U): per member the
+    distance to each material it trained on, standardised by its known
+    materials' latents, averaged over the members that trained on it."""
+    z = np.asarray(latents, np.float64)
+    probes = self.references[self.headline].probes
+    distance = np.stack([
+        np.linalg.norm((self.latents[e] - z[e]) / probes[e].std, axis=-1)
+        for e in range(len(z))])  # (E, M)
+    members = self.known.sum(axis=0)
+    mean = np.where(members > 0,
+                    (distance * self.known).sum(axis=0) / np.maximum(members, 1),
+                    np.inf)
+    order = [m for m in np.argsort(mean, kind="stable") if members[m]][:count]
+    return tuple(Neighbour(int(self.material_ids[m]), self.material_names[m],
+                           float(mean[m]), int(members[m])) for m in order)
+
+  def _reference(self, name: str | None) -> PropertyModel:
+    name = self.headline if name is None else name
+    if name not in self.references:
+      raise ValueError(f"unknown reference {name!r}; this run has "
+                       f"{sorted(self.references)}")
+    return self.references[name]
+
+  def predict(self, images: Sequence[np.ndarray],
+              sources: Sequence[str] | None = None, *,
+              num_crops: int | None = None, tactile: bool = False,
+              reference: str | None = None, neighbours: int = 3,
+              times: Sequence[float | None] | None = None) -> list[Estimate]:
+    """Estimates for a batch of images (any sizes), one network call.
+
+    Args:
+      images: RGB or grey arrays, see `crops`.
+      sources: a name per image (default: image 0, 1, ...).
+      num_crops: see `crops`.
+      tactile: also decode each member's tactile sequence.
+      reference: the properties' reference (default `headline`).
+      neighbours: how many nearest known materials.
+      times: a time per image (video frames), or None.
+    """
+    images = list(images)
+    sources = (list(sources) if sources is not None
+               else [f"image {i}" for i in range(len(images))])
+    if len(sources) != len(images):
+      raise ValueError(f"{len(sources)} sources for {len(images)} images")
+    times = list(times) if times is not None else [None] * len(images)
+    if not images:
+      return []
+    prepared = [self.crops(image, num_crops, source)
+                for image, source in zip(images, sources)]
+    counts = [len(c) for c, _ in prepared]
+    z = self.encode(np.concatenate([c for c, _ in prepared]))
+    bounds = np.cumsum([0, *counts])
+    per_image = np.stack([z[:, a:b].mean(axis=1)
+                          for a, b in zip(bounds[:-1], bounds[1:])], axis=1)
+    sequences = self.decode(per_image) if tactile else None
+    name = self._reference(reference).name
+    out = []
+    for i, source in enumerate(sources):
+      properties, nearest = self.estimate(per_image[:, i], name, neighbours)
+      out.append(Estimate(source, per_image[:, i].astype(np.float64),
+                          properties, name, nearest,
+                          None if sequences is None else sequences[:, i],
+                          prepared[i][1], times[i]))
+    return out
+
+
+def _placeholder_members(count: int) -> Member:
+  """Members of the right shapes for a checkpoint's abstract state (only
+  shapes are read: nothing is initialised or trained from them)."""
+  zeros = np.zeros((count, 1), np.int32)
+  return Member(init_key=jax.random.split(jax.random.key(0), count),
+                data_key=jax.random.split(jax.random.key(1), count),
+                train=zeros, center=np.zeros((count, 3), np.float32),
+                half_range=np.ones((count, 3), np.float32), classes=zeros)
+
+
+# ----------------------------------------------------------------------------
+# Output.
+
+
+class Writer:
+  """Estimates to a stream as JSON lines or CSV, one line as each arrives."""
+
+  def __init__(self, stream, fmt: str = "jsonl"):
+    if fmt not in FORMATS:
+      raise ValueError(f"format must be one of {list(FORMATS)}, got {fmt!r}")
+    self.stream, self.format, self._csv = stream, fmt, None
+
+  def write(self, estimate: Estimate) -> None:
+    if self.format == "jsonl":
+      self.stream.write(json.dumps(estimate.to_json()) + "\n")
+    else:
+      row = estimate.csv_row()
+      if self._csv is None:
+        self._csv = csv.DictWriter(self.stream, fieldnames=list(row))
+        self._csv.writeheader()
+      self._csv.writerow(row)
+    self.stream.flush()
+
+
+def plot_estimate(predictor: Predictor, image: np.ndarray, estimate: Estimate,
+                  path: str | pathlib.Path | None = None):
+  """The image, its edge map, the estimated properties with the members'
+  spread, and (if decoded) the predicted tactile sequence; a PNG at `path`,
+  or the figure if None."""
+  from vtl import plots  # noqa: PLC0415  matplotlib only when plotting
+  if min(np.shape(image)[:2]) < predictor.min_image_side():
+    image = preprocess.upscale(image, predictor.min_image_side())
+  reference = predictor.references[estimate.reference]
+  known = predictor.known.any(axis=0)
+  return plots.prediction(image, predictor.edge_map(image), estimate,
+                          reference.values[known], path)
+
+
+# ----------------------------------------------------------------------------
+# Benchmark.
+
+
+def benchmark(predictor: Predictor, batch: int = 16, repeats: int = 5,
+              shape: tuple[int, int] = (480, 640), seed: int = 0) -> dict:
+  """Images/s on a batch and one image's latency, medians of `repeats`.
+
+  Random-texture RGB images of `shape` (a camera's VGA frame); the first
+  call compiles and is not timed. Returns seconds and rates by phase.
+  """
+  rng = np.random.default_rng(seed)
+  images = [rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
+            for _ in range(batch)]
+  predictor.predict(images[:1])
+  predictor.predict(images)
+  batch_s, single_s, prep_s = [], [], []
+  for _ in range(repeats):
+    tick = time.perf_counter()
+    predictor.predict(images)
+    batch_s.append(time.perf_counter() - tick)
+    tick = time.perf_counter()
+    predictor.predict(images[:1])
+    single_s.append(time.perf_counter() - tick)
+    tick = time.perf_counter()
+    predictor.crops(images[0])
+    prep_s.append(time.perf_counter() - tick)
+  median = lambda x: float(np.median(x))  # noqa: E731
+  return {"batch": batch, "shape": list(shape), "crops": predictor.num_crops,
+          "members": len(predictor.members), "repeats": repeats,
+          "batch_s": median(batch_s), "images_per_s": batch / median(batch_s),
+          "latency_s": median(single_s), "preprocess_s": median(prep_s),
+          "devices": [str(d) for d in jax.devices()]}
+
+
+# ----------------------------------------------------------------------------
+# Command line.
+
+
+def _frames(args) -> Iterator[tuple[str, float | None, np.ndarray]]:
+  """(source, time, RGB) of every input the command line names."""
+  if args.video:
+    for t, frame in video_frames(args.video, args.fps, args.frames):
+      yield f"{args.video}#t={t:.3f}", t, frame
+  elif args.camera is not None:
+    for t, frame in camera_frames(args.camera, args.fps, args.frames):
+      yield f"camera:{args.camera}#t={t:.3f}", t, frame
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+  import argparse  # noqa: PLC0415
+  parser = argparse.ArgumentParser(
+      prog="python -m vtl.predict",
+      description="Estimate how surfaces feel from images, with a trained run.")
+  parser.add_argument("--workdir", required=True,
+                      help="a finished run's directory (python -m vtl.main)")
+  parser.add_argument("images", nargs="*", help="image files (PNG, JPEG, ...)")
+  source = parser.add_mutually_exclusive_group()
+  source.add_argument("--video", help="a video file")
+  source.add_argument("--camera", type=int, help="an OpenCV camera index")
+  parser.add_argument("--fps", type=float, default=1.0,
+                      help="video/camera frames estimated per second")
+  parser.add_argument("--frames", type=int, default=0,
+                      help="stop after this many frames (0: all / forever)")
+  parser.add_argument("--crops", type=int, default=None,
+                      help="crops per image; 1: the centre crop (default: as "
+                      "in training)")
+  parser.add_argument("--reference", default=None,
+                      help="ground_truth or proxies (default: the run's headline)")
+  parser.add_argument("--neighbours", type=int, default=3,
+                      help="nearest known materials to list")
+  parser.add_argument("--tactile", action="store_true",
+                      help="include the predicted tactile sequence")
+  parser.add_argument("--format", choices=FORMATS, default="jsonl")
+  parser.add_argument("--output", help="file to write (default: stdout)")
+  parser.add_argument("--plot", help="folder for a PNG per image")
+  parser.add_argument("--batch", type=int, default=16,
+                      help="images per network call")
+  parser.add_argument("--benchmark", action="store_true",
+                      help="print images/s and latency on this machine")
+  args = parser.parse_args(argv)
+  if not (args.images or args.video or args.camera is not None
+          or args.benchmark):
+    parser.error("give image files, --video, --camera or --benchmark")
+  if args.images and (args.video or args.camera is not None):
+    parser.error("give image files or --video / --camera, not both")
+  runtime.configure_logging()
+  runtime.enable_compilation_cache()
+  try:
+    _run(args)
+  except (FileNotFoundError, files.DataError, ValueError) as e:
+    print(f"vtl.predict: error: {e}", file=sys.stderr)
+    raise SystemExit(1) from None
+  except KeyboardInterrupt:
+    raise SystemExit(130) from None
+
+
+def _run(args) -> None:
+  images = [(path, read_image(path)) for path in args.images]  # all, first
+  predictor = Predictor.load(args.workdir)
+  if args.benchmark:
+    result = benchmark(predictor, args.batch)
+    print(f"{result['members']} members, {result['crops']} crops/image, "
+          f"{result['shape'][0]}x{result['shape'][1]} images, median of "
+          f"{result['repeats']}:")
+    print(f"  batch of {result['batch']}: {result['images_per_s']:.2f} images/s "
+          f"({result['batch_s']:.3f} s)")
+    print(f"  one image: {result['latency_s'] * 1e3:.0f} ms latency "
+          f"(preprocessing {result['preprocess_s'] * 1e3:.0f} ms)")
+    print(json.dumps(result))
+    return
+  plot_dir = pathlib.Path(args.plot) if args.plot else None
+  if plot_dir is not None:
+    plot_dir.mkdir(parents=True, exist_ok=True)
+  stream = open(args.output, "w", newline="") if args.output else sys.stdout
+  writer = Writer(stream, args.format)
+  kwargs = dict(num_crops=args.crops, tactile=args.tactile or bool(plot_dir),
+                reference=args.reference, neighbours=args.neighbours)
+  try:
+    if images:
+      batches = [images[i:i + args.batch]
+                 for i in range(0, len(images), max(args.batch, 1))]
+      inputs = ((batch, None) for batch in batches)
+    else:
+      inputs = (([(s, f)], [t]) for s, t, f in _frames(args))
+    count = 0
+    for batch, times in inputs:
+      estimates = predictor.predict([f for _, f in batch],
+                                    [s for s, _ in batch], times=times, **kwargs)
+      for (name, frame), estimate in zip(batch, estimates):
+        if plot_dir is not None:
+          plot_estimate(predictor, frame, estimate,
+                        plot_dir / f"{count:05d}_{_file_name(name)}.png")
+        if not args.tactile:  # decoded for the plot only
+          estimate = dataclasses.replace(estimate, tactile=None)
+        writer.write(estimate)
+        count += 1
+  finally:
+    if stream is not sys.stdout:
+      stream.close()
+
+
+def _file_name(source: str) -> str:
+  stem = pathlib.Path(source.split("#")[0]).stem or "frame"
+  return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem)
+
+
+if __name__ == "__main__":
+  main()
