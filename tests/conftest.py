@@ -46,11 +46,11 @@ def default_build(tmp_path_factory):
 @pytest.fixture(scope="session")
 def main_job(small_data_dir, tmp_path_factory):
   """The main job on the smoke config, 2 epochs: training, then evaluation
-  (its classification baseline 1 epoch). Tests only read its workdir."""
+  (its classification baseline 2 epochs). Tests only read its workdir."""
   config = configuration.config_module(CONFIGS / "smoke.py").get_config(
       "epochs=2")
   config.data.data_dir = str(small_data_dir)
-  config.evaluation.classification_epochs = 1
+  config.evaluation.classification_epochs = 2
   workdir = tmp_path_factory.mktemp("main_job")
   result = train.train_and_evaluate(config, workdir)
   return workdir, config, result

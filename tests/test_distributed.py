@@ -30,7 +30,6 @@ import pytest
 
 from vtl import configuration
 from vtl import distributed
-from vtl import train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "configs" / "smoke.py"
@@ -64,11 +63,16 @@ def _records(workdir):
 
 
 @pytest.fixture(scope="module")
-def unsharded(small_data_dir, tmp_path_factory):
-  config = configuration.load_config(f"{SMOKE}:{ARG}")
-  config.data.data_dir = str(small_data_dir)
-  workdir = tmp_path_factory.mktemp("unsharded")
-  result = train.train_and_evaluate(config, workdir)
+def unsharded(main_job):
+  """The session's smoke run: the same training as `ARG` on one device (it
+  is evaluated too, which changes none of its training numbers)."""
+  workdir, config, result = main_job
+  assert configuration.differences(
+      configuration.to_dict(configuration.load_config(f"{SMOKE}:{ARG}")),
+      configuration.to_dict(config)) == [
+          f"data.data_dir: '' -> {config.data.data_dir!r}",
+          "evaluation.classification_epochs: 0 -> 2",
+          "evaluation.run: False -> True"]
   assert jax.device_count() == 1
   return workdir, result
 

@@ -1,11 +1,8 @@
 """notebooks/latent_space.ipynb: committed without outputs, runs headless."""
 
-import json
-import os
 import pathlib
 
 import nbformat
-import pytest
 from nbclient import NotebookClient
 
 NOTEBOOK = (pathlib.Path(__file__).resolve().parents[1] / "notebooks" /

@@ -235,3 +235,11 @@ def test_upscaling_keeps_the_aspect_and_reaches_the_side():
   assert big.shape == (150, 100) and 0 <= big.min() and big.max() <= 1
   assert preprocess.min_image_side(200, 0) == 200
   assert preprocess.min_image_side(200, 45) == 283
+
+
+def test_the_benchmark_reports_rates_consistent_with_its_times(predictor):
+  result = predict.benchmark(predictor, batch=2, repeats=1, shape=(300, 320),
+                             num_crops=1)
+  assert (result["batch"], result["crops"], result["members"]) == (2, 1, 2)
+  assert result["images_per_s"] == pytest.approx(2 / result["batch_s"])
+  assert 0 < result["preprocess_s"] < result["latency_s"]

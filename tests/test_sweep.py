@@ -3,6 +3,7 @@
 import csv
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -140,12 +141,16 @@ def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
                    for r in table]
   assert _table(local / "sweep_summary.csv") == table
 
-  # The Slurm path, through submitit's local executor: the same table.
+  # The Slurm path, through submitit's local executor: the same table. The
+  # first point is already finished there (copied), so one job is submitted.
   other = tmp_path / "submitit"
-  other.mkdir()
+  shutil.copytree(local / "runs" / table[0]["run"],
+                  other / "runs" / table[0]["run"])
   run = _sweep(other, "submitit_local", small_data_dir)
   assert run.returncode == 0, run.stderr[-3000:]
-  assert "submitted data.crops.max_rotation=180.0,data.edges.operator=sobel" in run.stderr
+  assert "2 point(s), 1 to run" in run.stderr
+  assert f"submitted {table[1]['run']}" in run.stderr
+  assert f"submitted {table[0]['run']}" not in run.stderr
   assert list((other / "submitit").glob("*_result.pkl"))
   got = _table(other / "sweep_summary.csv")
   assert [r["run"] for r in got] == [r["run"] for r in table]

@@ -2,6 +2,7 @@
 
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -233,24 +234,27 @@ def test_nan_keeps_the_last_good_checkpoint(smoke_config, smoke_data, tmp_path,
   assert steps == [1, 2]
 
 
-def test_classifier_trains_through_the_same_machinery(small_data_dir, tmp_path):
-  config = smoke.get_config("model=classification")
-  config.data.data_dir = str(small_data_dir)
-  result = train.train(config, tmp_path, train.load_data(config),
-                       progress=False)
+def test_classifier_trains_through_the_same_machinery(main_job, tmp_path):
+  # The main job's classification baseline: a run of its own, 2 epochs.
+  shutil.copytree(main_job[0] / "baselines" / "classification", tmp_path,
+                  dirs_exist_ok=True)
   records = _metrics(tmp_path)
   assert {"validation_accuracy", "test_accuracy"} <= set(records[0])
   assert "unknown_loss" not in records[0]
   first, last = records[:2], records[-2:]
+  assert [r["epoch"] for r in first + last] == [1, 1, 2, 2]
   assert all(b["train_loss"] < a["train_loss"] for a, b in zip(first, last))
-  assert isinstance(result.ensemble.model, models.ClassificationNet)
-  # Its evaluation scores its own latents, without baselines or reconstruction.
+  config = train.read_config(tmp_path)
   data = train.load_data(config)
-  summary = evaluate.evaluate_run(tmp_path, data, train.load_run(tmp_path, data))
+  run = train.load_run(tmp_path, data)
+  assert isinstance(run.ensemble.model, models.ClassificationNet)
+  # Its evaluation scores its own latents, without baselines or reconstruction.
+  summary = evaluate.evaluate_run(tmp_path, data, run)
   assert list(summary["models"]) == ["classification"]
   assert summary["reconstruction"] == {} and summary["comparisons"] == []
   assert not (tmp_path / "plots" / "tactile_reconstruction.png").exists()
   assert (tmp_path / "plots" / "fig7_hardness.png").stat().st_size > 10_000
+  assert not (tmp_path / "predictor.json").exists()
 
 
 def test_config_arguments_and_unknown_overrides():

@@ -35,9 +35,9 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import logging
-import math
 import pathlib
 import sys
 import time
@@ -619,7 +619,8 @@ def plot_estimate(predictor: Predictor, image: np.ndarray, estimate: Estimate,
 
 
 def benchmark(predictor: Predictor, batch: int = 16, repeats: int = 5,
-              shape: tuple[int, int] = (480, 640), seed: int = 0) -> dict:
+              shape: tuple[int, int] = (480, 640), seed: int = 0,
+              num_crops: int | None = None) -> dict:
   """Images/s on a batch and one image's latency, medians of `repeats`.
 
   Random-texture RGB images of `shape` (a camera's VGA frame); the first
@@ -628,21 +629,23 @@ def benchmark(predictor: Predictor, batch: int = 16, repeats: int = 5,
   rng = np.random.default_rng(seed)
   images = [rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
             for _ in range(batch)]
-  predictor.predict(images[:1])
-  predictor.predict(images)
+  run = functools.partial(predictor.predict, num_crops=num_crops)
+  run(images[:1])
+  run(images)
   batch_s, single_s, prep_s = [], [], []
   for _ in range(repeats):
     tick = time.perf_counter()
-    predictor.predict(images)
+    run(images)
     batch_s.append(time.perf_counter() - tick)
     tick = time.perf_counter()
-    predictor.predict(images[:1])
+    run(images[:1])
     single_s.append(time.perf_counter() - tick)
     tick = time.perf_counter()
-    predictor.crops(images[0])
+    predictor.crops(images[0], num_crops)
     prep_s.append(time.perf_counter() - tick)
   median = lambda x: float(np.median(x))  # noqa: E731
-  return {"batch": batch, "shape": list(shape), "crops": predictor.num_crops,
+  return {"batch": batch, "shape": list(shape),
+          "crops": num_crops or predictor.num_crops,
           "members": len(predictor.members), "repeats": repeats,
           "batch_s": median(batch_s), "images_per_s": batch / median(batch_s),
           "latency_s": median(single_s), "preprocess_s": median(prep_s),
@@ -715,7 +718,7 @@ def _run(args) -> None:
   images = [(path, read_image(path)) for path in args.images]  # all, first
   predictor = Predictor.load(args.workdir)
   if args.benchmark:
-    result = benchmark(predictor, args.batch)
+    result = benchmark(predictor, args.batch, num_crops=args.crops)
     print(f"{result['members']} members, {result['crops']} crops/image, "
           f"{result['shape'][0]}x{result['shape'][1]} images, median of "
           f"{result['repeats']}:")
