@@ -36,6 +36,9 @@ def get_config(arg=None):
       epochs=arg.epochs,
       batch_size=15,
       learning_rate=1e-3,
+      # Weight of a penalty on correlated latent units (`ensemble.decorrelation`);
+      # 0 in the paper.
+      latent_decorrelation=0.0,
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.

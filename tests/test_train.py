@@ -77,6 +77,39 @@ def test_vmapped_step_matches_each_member_alone(ensemble_parts):
       np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
+def test_decorrelation_is_zero_for_independent_units_and_one_for_copies():
+  z = np.random.default_rng(0).normal(size=(4000, 4))
+  assert float(ensemble_lib.decorrelation(jnp.asarray(z))) < 1e-3
+  copies = z[:, :1] * np.array([1.0, 2.0, -1.0, 0.5])
+  assert float(ensemble_lib.decorrelation(jnp.asarray(copies))) == (
+      pytest.approx(1.0, abs=1e-4))
+  dead = copies.copy()
+  dead[:, 0] = 3.0  # a constant unit correlates with nothing
+  assert float(ensemble_lib.decorrelation(jnp.asarray(dead))) == (
+      pytest.approx(0.5, abs=1e-4))  # 6 of the 12 ordered pairs are copies
+
+
+def test_the_decorrelation_penalty_adds_to_the_training_loss_only(
+    ensemble_parts):
+  ensemble, members, _, _, dataset, _ = ensemble_parts
+  member = _member(members, 0)
+  tx = optax.sgd(0.1)
+  state = ensemble_lib.init_state(member, model=ensemble.model, tx=tx)
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  losses = {}
+  for weight in (0.0, 2.0):
+    task = ensemble_lib.task_for(ensemble.model, weight)
+    _, losses[weight] = ensemble_lib.train_step(
+        state, ids, dataset, member, model=ensemble.model, task=task, tx=tx)
+    assert task.loss_names == ("loss", "mse_x", "mse_y", "mse_z")
+  (images,), _ = task.batch(dataset, member, ids)
+  (_, z), _ = ensemble.model.apply(
+      {"params": state.params, "batch_stats": state.batch_stats}, images,
+      train=True, mutable=["batch_stats"])
+  np.testing.assert_allclose(losses[2.0] - losses[0.0],
+                             2.0 * ensemble_lib.decorrelation(z), rtol=1e-4)
+
+
 def test_members_differ_in_weights_and_data_order(ensemble_parts):
   ensemble, members, _, infos, _, _ = ensemble_parts
   assert [(i.seed, i.split) for i in infos] == [

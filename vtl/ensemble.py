@@ -95,11 +95,35 @@ class TrainState:
 # Tasks: what a batch is and what is minimised.
 
 
+def decorrelation(z: jax.Array, eps: float = 1e-6) -> jax.Array:
+  """Mean squared correlation between different latent units over a batch
+  z (B, U): 0 when they are uncorrelated, 1 when they are copies of one
+  another. A unit constant over the batch correlates with nothing."""
+  centred = z - z.mean(axis=0)
+  scaled = centred / jnp.sqrt((centred**2).mean(axis=0) + eps)
+  correlation = scaled.T @ scaled / z.shape[0]
+  units = z.shape[1]
+  off_diagonal = correlation * (1 - jnp.eye(units))
+  return jnp.sum(off_diagonal**2) / max(units * (units - 1), 1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Reconstruction:
-  """The paper's task: edge image -> normalised tactile sequence, MSE."""
+  """The paper's task: edge image -> normalised tactile sequence, MSE.
+
+  With `decorrelation` > 0 the training loss adds that weight times the
+  batch's `decorrelation` of z, pushing the units to carry different
+  directions (evaluation losses stay the MSE).
+  """
   parts: tuple[str, ...] = PARTS
   loss_names: tuple[str, ...] = ("loss", "mse_x", "mse_y", "mse_z")
+  decorrelation: float = 0.0
+
+  def penalty(self, outputs) -> jax.Array:
+    """The batch-level term the training loss adds to the mean MSE."""
+    if not self.decorrelation:
+      return jnp.float32(0)
+    return self.decorrelation * decorrelation(outputs[1])
 
   def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
     trial, crop = ids // dataset.crops, ids % dataset.crops
@@ -127,6 +151,10 @@ class Classification:
     labels = member.classes[dataset.material[ids // dataset.crops]]
     return (images, tactile), labels
 
+  def penalty(self, outputs) -> jax.Array:
+    del outputs
+    return jnp.float32(0)
+
   def losses(self, outputs, labels, member: Member, ids, dataset):
     del member, ids, dataset
     logits, _ = outputs
@@ -136,9 +164,10 @@ class Classification:
             "accuracy": (jnp.argmax(logits, -1) == safe).astype(jnp.float32)}
 
 
-def task_for(model: nn.Module):
+def task_for(model: nn.Module, decorrelation: float = 0.0):
+  """The task `model` trains on; `decorrelation`: see `Reconstruction`."""
   return (Classification() if isinstance(model, models.ClassificationNet)
-          else Reconstruction())
+          else Reconstruction(decorrelation=decorrelation))
 
 
 # ----------------------------------------------------------------------------
@@ -166,7 +195,7 @@ def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
         {"params": params, "batch_stats": state.batch_stats}, *inputs,
         train=True, mutable=["batch_stats"])
     losses = task.losses(outputs, targets, member, ids, dataset)
-    return losses["loss"].mean(), updates["batch_stats"]
+    return losses["loss"].mean() + task.penalty(outputs), updates["batch_stats"]
 
   (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(
       state.params)
@@ -298,8 +327,10 @@ class Ensemble:
 
   def __init__(self, model: nn.Module, tx: optax.GradientTransformation,
                batch_size: int, eval_chunk: int, member_group: int = 0,
-               mesh: jax.sharding.Mesh | None = None):
-    self.model, self.tx, self.task = model, tx, task_for(model)
+               mesh: jax.sharding.Mesh | None = None,
+               decorrelation: float = 0.0):
+    self.model, self.tx = model, tx
+    self.task = task_for(model, decorrelation)
     self.eval_chunk, self.mesh = eval_chunk, mesh
     kwargs = dict(model=model, task=self.task)
 

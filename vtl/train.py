@@ -349,7 +349,8 @@ def make_ensemble(config: ml_collections.ConfigDict) -> Ensemble:
   return Ensemble(models.model_from_config(config.model),
                   optax.adam(config.train.learning_rate),
                   config.train.batch_size, config.train.eval_chunk,
-                  config.train.member_group, distributed.ensemble_mesh())
+                  config.train.member_group, distributed.ensemble_mesh(),
+                  config.train.get("latent_decorrelation", 0.0))
 
 
 def build_ensemble(config: ml_collections.ConfigDict,
