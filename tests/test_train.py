@@ -302,6 +302,13 @@ def test_config_arguments_and_unknown_overrides():
     paper.get_config("seeds=many")
   assert configuration.differences({"a": {"b": 1}}, {"a": {"b": 2}}) == [
       "a.b: 1 -> 2"]
+  # A run written before a field existed had its neutral value.
+  old = configuration.to_dict(config)
+  del old["train"]["latent_decorrelation"]
+  assert configuration.differences(old, config) == []
+  config.train.latent_decorrelation = 0.5
+  assert configuration.differences(old, config) == [
+      "train.latent_decorrelation: 0.0 -> 0.5"]
 
 
 def test_main_rejects_an_unknown_override(tmp_path):

@@ -81,9 +81,19 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
   return flat
 
 
+# Fields added to the configs after runs were written without them, with the
+# value those runs had in effect: a run resumed with that value has not
+# changed config.
+ADDED_FIELDS = {"train.latent_decorrelation": 0.0}
+
+
 def differences(old: Mapping, new: Mapping) -> list[str]:
-  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``."""
+  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``.
+
+  A field of `ADDED_FIELDS` that `old` lacks counts as its value there.
+  """
   a, b = flatten(to_dict(old)), flatten(to_dict(new))
+  a = {**{k: v for k, v in ADDED_FIELDS.items() if k in b}, **a}
   missing = object()
   return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}"
           for k in sorted(set(a) | set(b))
