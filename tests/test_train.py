@@ -302,13 +302,31 @@ def test_config_arguments_and_unknown_overrides():
     paper.get_config("seeds=many")
   assert configuration.differences({"a": {"b": 1}}, {"a": {"b": 2}}) == [
       "a.b: 1 -> 2"]
-  # A run written before a field existed had its neutral value.
+  # A run saved before a field existed had its neutral value.
   old = configuration.to_dict(config)
   del old["train"]["latent_decorrelation"]
-  assert configuration.differences(old, config) == []
-  config.train.latent_decorrelation = 0.5
   assert configuration.differences(old, config) == [
+      "train.latent_decorrelation: '<absent>' -> 0.0"]
+  assert configuration.differences(configuration.with_added_fields(old),
+                                   config) == []
+  config.train.latent_decorrelation = 0.5
+  assert configuration.differences(configuration.with_added_fields(old),
+                                   config) == [
       "train.latent_decorrelation: 0.0 -> 0.5"]
+
+
+def test_a_run_saved_before_a_field_existed_reads_and_resumes(tmp_path):
+  config = smoke.get_config()
+  old = configuration.to_dict(config)
+  del old["train"]["latent_decorrelation"]
+  (tmp_path / "config.json").write_text(json.dumps(old))
+  assert train.read_config(tmp_path).train.latent_decorrelation == 0.0
+  train.Run(tmp_path, config).close()  # the same config: no mismatch
+  config.train.latent_decorrelation = 0.5
+  (tmp_path / "config.json").write_text(json.dumps(old))
+  with pytest.raises(train.ConfigMismatchError,
+                     match=r"train.latent_decorrelation: 0.0 -> 0.5"):
+    train.Run(tmp_path, config)
 
 
 def test_main_rejects_an_unknown_override(tmp_path):

@@ -82,18 +82,26 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
 
 
 # Fields added to the configs after runs were written without them, with the
-# value those runs had in effect: a run resumed with that value has not
-# changed config.
+# value those runs had in effect.
 ADDED_FIELDS = {"train.latent_decorrelation": 0.0}
 
 
-def differences(old: Mapping, new: Mapping) -> list[str]:
-  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``.
+def with_added_fields(saved: Mapping) -> dict:
+  """A config saved by an older vtl (a run's config.json) with every
+  `ADDED_FIELDS` entry it lacks set to the value it ran with."""
+  tree = to_dict(saved)
+  for name, value in ADDED_FIELDS.items():
+    *parents, leaf = name.split(".")
+    node = tree
+    for key in parents:
+      node = node.setdefault(key, {})
+    node.setdefault(leaf, value)
+  return tree
 
-  A field of `ADDED_FIELDS` that `old` lacks counts as its value there.
-  """
+
+def differences(old: Mapping, new: Mapping) -> list[str]:
+  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``."""
   a, b = flatten(to_dict(old)), flatten(to_dict(new))
-  a = {**{k: v for k, v in ADDED_FIELDS.items() if k in b}, **a}
   missing = object()
   return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}"
           for k in sorted(set(a) | set(b))

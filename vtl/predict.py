@@ -394,23 +394,37 @@ class Predictor:
     return int(self.config.data.crops.num_crops)
 
   def edge_map(self, image: np.ndarray) -> np.ndarray:
-    """The training edge operator on `image` (after `upscale` if it is
-    smaller than a crop): (H, W) in [-1, 1]."""
+    """The run's edge operator on a `prepare`d image: (H, W) in [-1, 1]."""
     return preprocess.edge_image(image, **dict(self.config.data.edges))
 
   def min_image_side(self, num_crops: int | None = None) -> int:
     """The smallest image side that takes `num_crops` crops without upscaling."""
     crops = self.config.data.crops
-    rotation = 0.0 if self._centre(num_crops) else crops.max_rotation
-    return preprocess.min_image_side(crops.size, rotation)
+    num_crops = self.num_crops if num_crops is None else num_crops
+    return preprocess.min_image_side(
+        crops.size, 0.0 if num_crops == 1 else crops.max_rotation)
 
-  def _centre(self, num_crops: int | None) -> bool:
-    return (self.num_crops if num_crops is None else num_crops) == 1
+  def prepare(self, image: np.ndarray, num_crops: int | None = None,
+              source: str = "image") -> tuple[np.ndarray, tuple[str, ...]]:
+    """The image the edges are computed on: RGB without alpha, upscaled if
+    smaller than `num_crops` crops need; and a note if it was."""
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[-1] == 4:
+      image = image[..., :3]  # a PNG's alpha channel carries no texture
+    need = self.min_image_side(num_crops)
+    if image.ndim < 2 or not 0 < min(image.shape[:2]) < need:
+      return image, ()
+    note = (f"{source}: {image.shape[0]}x{image.shape[1]} pixels is smaller "
+            f"than the {need}x{need} that its crops of "
+            f"{self.config.data.crops.size} px need; upscaled (edges of an "
+            "upscaled image are softer than the training images')")
+    return preprocess.upscale(image, need), (note,)
 
   def crops(self, image: np.ndarray, num_crops: int | None = None,
             source: str = "image", seed: Sequence[int] | None = None
             ) -> tuple[np.ndarray, tuple[str, ...]]:
-    """An image's network inputs and any warnings.
+    """An image's network inputs and any warnings: `prepare`, then the
+    dataset's own `preprocess.edge_crops` with the run's settings.
 
     Args:
       image: (H, W, 3) RGB or (H, W) grey; uint8, uint16 or float in [0, 1].
@@ -428,31 +442,16 @@ class Predictor:
     num_crops = self.num_crops if num_crops is None else int(num_crops)
     if num_crops < 1:
       raise ValueError(f"num_crops must be >= 1, got {num_crops}")
-    image = np.asarray(image)
-    if image.ndim == 3 and image.shape[-1] == 4:
-      image = image[..., :3]  # a PNG's alpha channel carries no texture
-    crops = self.config.data.crops
-    need, notes = self.min_image_side(num_crops), []
-    if image.ndim >= 2 and 0 < min(image.shape[:2]) < need:
-      note = (f"{source}: {image.shape[0]}x{image.shape[1]} pixels is smaller "
-              f"than the {need}x{need} that {num_crops} crop(s) of "
-              f"{crops.size} px need; upscaled (edges of an upscaled image "
-              "are softer than the training images')")
+    image, notes = self.prepare(image, num_crops, source)
+    for note in notes:
       warnings.warn(note, stacklevel=3)
-      notes.append(note)
-      image = preprocess.upscale(image, need)
-    edges = self.edge_map(image)
-    params = (preprocess.centre_crop_params(edges.shape) if num_crops == 1
-              else preprocess.crop_params(edges.shape,
-                                          seed if seed is not None
-                                          else (crops.seed, _CROP_STREAM),
-                                          num_crops, crops.size,
-                                          crops.max_rotation))
-    out = preprocess.extract_crops(edges, params, crops.size)
-    if crops.resize:
-      out = preprocess.resize_crops(out, crops.resize)
+    crops = self.config.data.crops
+    out = preprocess.edge_crops(
+        image, seed if seed is not None else (crops.seed, _CROP_STREAM),
+        num_crops, crops.size, crops.max_rotation, crops.resize,
+        centre=num_crops == 1, **dict(self.config.data.edges))
     # Stored as the dataset stores its crops (8 bits), so inputs match.
-    return data_lib.decode_edges(data_lib.encode_edges(out)), tuple(notes)
+    return data_lib.decode_edges(data_lib.encode_edges(out)), notes
 
   # -- the ensemble ----------------------------------------------------------
 
@@ -601,13 +600,13 @@ class Writer:
 
 
 def plot_estimate(predictor: Predictor, image: np.ndarray, estimate: Estimate,
-                  path: str | pathlib.Path | None = None):
-  """The image, its edge map, the estimated properties with the members'
-  spread, and (if decoded) the predicted tactile sequence; a PNG at `path`,
-  or the figure if None."""
+                  path: str | pathlib.Path | None = None,
+                  num_crops: int | None = None):
+  """The image (as `Predictor.prepare` gave it to the crops), its edge map,
+  the estimated properties with the members' spread, and (if decoded) the
+  predicted tactile sequence; a PNG at `path`, or the figure if None."""
   from vtl import plots  # noqa: PLC0415  matplotlib only when plotting
-  if min(np.shape(image)[:2]) < predictor.min_image_side():
-    image = preprocess.upscale(image, predictor.min_image_side())
+  image, _ = predictor.prepare(image, num_crops)
   reference = predictor.references[estimate.reference]
   known = predictor.known.any(axis=0)
   return plots.prediction(image, predictor.edge_map(image), estimate,
@@ -749,7 +748,8 @@ def _run(args) -> None:
       for (name, frame), estimate in zip(batch, estimates):
         if plot_dir is not None:
           plot_estimate(predictor, frame, estimate,
-                        plot_dir / f"{count:05d}_{_file_name(name)}.png")
+                        plot_dir / f"{count:05d}_{_file_name(name)}.png",
+                        args.crops)
         if not args.tactile:  # decoded for the plot only
           estimate = dataclasses.replace(estimate, tactile=None)
         writer.write(estimate)

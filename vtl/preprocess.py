@@ -523,7 +523,8 @@ def resize_crops(crops, size: int) -> np.ndarray:
 
 def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
                crop_size: int = CROP_SIZE, max_rotation: float = 180.0,
-               resize: int = 0, **edge_options) -> np.ndarray:
+               resize: int = 0, centre: bool = False,
+               **edge_options) -> np.ndarray:
   """An image's training inputs: `edge_image`, then seeded rotated crops.
 
   Args:
@@ -532,13 +533,18 @@ def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
     num_crops, crop_size, max_rotation: see `crop_params`.
     resize: side of the returned crops, area-resampled from `crop_size`
       (0 keeps `crop_size`).
+    centre: instead, one unrotated crop at the image's centre
+      (`centre_crop_params`; seed and max_rotation unused, num_crops 1).
     **edge_options: passed to `edge_image` (operator, blur_sigma, ...).
 
   Returns:
     (num_crops, side, side) float32 edge crops in [-1, 1], side = resize or
     crop_size.
   """
+  if centre and num_crops != 1:
+    raise ValueError(f"a centre crop is one crop, got num_crops={num_crops}")
   edges = edge_image(image, **edge_options)
-  params = crop_params(edges.shape, seed, num_crops, crop_size, max_rotation)
+  params = (centre_crop_params(edges.shape) if centre else
+            crop_params(edges.shape, seed, num_crops, crop_size, max_rotation))
   crops = extract_crops(edges, params, crop_size)
   return resize_crops(crops, resize) if resize else crops

@@ -174,7 +174,8 @@ class Run:
     self.config_path = self.workdir / "config.json"
     self.metrics_path = self.workdir / "metrics.jsonl"
     if self.config_path.exists():
-      old = json.loads(self.config_path.read_text())
+      old = configuration.with_added_fields(
+          json.loads(self.config_path.read_text()))
       # Where a run executes (distributed.*) does not change its results.
       changed = [c for c in configuration.differences(old, config)
                  if not c.startswith("distributed.")]
@@ -350,7 +351,7 @@ def make_ensemble(config: ml_collections.ConfigDict) -> Ensemble:
                   optax.adam(config.train.learning_rate),
                   config.train.batch_size, config.train.eval_chunk,
                   config.train.member_group, distributed.ensemble_mesh(),
-                  config.train.get("latent_decorrelation", 0.0))
+                  config.train.latent_decorrelation)
 
 
 def build_ensemble(config: ml_collections.ConfigDict,
@@ -391,7 +392,8 @@ def read_config(workdir: str | pathlib.Path) -> ml_collections.ConfigDict:
     raise RunNotFoundError(
         f"{path} does not exist: {workdir} holds no vtl run. Train one with "
         "python -m vtl.main --config CONFIG --workdir DIR")
-  return ml_collections.ConfigDict(json.loads(path.read_text()))
+  return ml_collections.ConfigDict(
+      configuration.with_added_fields(json.loads(path.read_text())))
 
 
 def read_members(workdir: str | pathlib.Path) -> list[MemberInfo]:
