@@ -45,9 +45,11 @@ def get_config(arg=None):
       checkpoint_every=5,
       keep_checkpoints=3,
       # Samples per evaluation chunk, and members computed together (0: all);
-      # both bound memory, neither changes results.
+      # both bound memory, neither changes results. The "xla" layers run
+      # fastest one member at a time (vmapped, XLA's convolutions become
+      # grouped ones, 2-3x slower per member).
       eval_chunk=15,
-      member_group=8,
+      member_group=1,
   ))
   # After training: the latent space against the baselines (vtl.evaluate).
   config.evaluation = evaluate.evaluation_config()

@@ -1,4 +1,5 @@
-"""The "gemm" layers against the "reference" layers: same function, same gradients.
+"""The fast layers ("gemm", "xla") against the "reference" layers: same
+function, same gradients; vtl's batch norm against Flax's.
 
 Every layer configuration of both networks is checked at its real geometry
 (spatial size, kernel, stride, padding), with small channel counts where the
@@ -43,8 +44,10 @@ def _layer_configs():
 
 
 # Between them these cover both sides of `correlate` (in <= out channels and
-# in > out, after space-to-depth) in the forward and backward passes.
+# in > out, after space-to-depth) in the forward and backward passes, and
+# `xla_correlate` on every 2-D layer.
 LAYER_CONFIGS = _layer_configs()
+FAST = [impl for impl in layers.IMPLS if impl != "reference"]
 
 
 def _normal(seed, shape):
@@ -58,19 +61,20 @@ def _apply(transpose, x, kernel, spec, impl, dtype="float32"):
   return fn(x, kernel, spec.stride, spec.padding, impl=impl, dtype=dtype)
 
 
-def _compare(transpose, x, kernel, spec, dtype="float32"):
-  """Outputs and VJPs (for a random cotangent) of both implementations."""
+def _compare(transpose, x, kernel, spec, dtype="float32", fast="gemm"):
+  """Outputs and VJPs (for a random cotangent) of "reference" and `fast`,
+  keyed "reference" and "fast"."""
 
   f = lambda x, k, impl: _apply(transpose, x, k, spec, impl, dtype)  # noqa: E731
-  out = jax.eval_shape(lambda x, k: f(x, k, "gemm"), x, kernel)
+  out = jax.eval_shape(lambda x, k: f(x, k, "reference"), x, kernel)
   cotangent = _normal(7, out.shape)
 
   @jax.jit
   def both(x, kernel, cotangent):
     results = {}
-    for impl in ("reference", "gemm"):
+    for key, impl in (("reference", "reference"), ("fast", fast)):
       y, vjp = jax.vjp(lambda x, k, impl=impl: f(x, k, impl), x, kernel)
-      results[impl] = (y, *vjp(cotangent))
+      results[key] = (y, *vjp(cotangent))
     return results
 
   return both(x, kernel, cotangent)
@@ -78,7 +82,7 @@ def _compare(transpose, x, kernel, spec, dtype="float32"):
 
 def _assert_close(results, rtol):
   for name, a, b in zip(("output", "input gradient", "kernel gradient"),
-                        results["reference"], results["gemm"]):
+                        results["reference"], results["fast"]):
     assert a.shape == b.shape, name
     assert a.dtype == b.dtype == jnp.float32, name
     scale = float(jnp.max(jnp.abs(a)))
@@ -87,24 +91,27 @@ def _assert_close(results, rtol):
     assert error < rtol, f"{name}: relative error {error:.2e}"
 
 
+@pytest.mark.parametrize("fast", FAST)
 @pytest.mark.parametrize("name,transpose,shape,spec,c_in,c_out", LAYER_CONFIGS,
                          ids=[c[0] for c in LAYER_CONFIGS])
-def test_gemm_matches_reference_for_every_layer(name, transpose, shape, spec,
-                                                c_in, c_out):
+def test_fast_layers_match_reference_for_every_layer(name, transpose, shape,
+                                                     spec, c_in, c_out, fast):
   x = _normal(0, (2, *shape, c_in))
   kernel = _normal(1, (*spec.kernel, c_in, c_out))
-  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
+  _assert_close(_compare(transpose, x, kernel, spec, fast=fast), rtol=2e-5)
 
 
+@pytest.mark.parametrize("fast", FAST)
 @pytest.mark.parametrize("index", [1, 4], ids=["encoder2", "decoder3"])
-def test_gemm_matches_reference_at_the_paper_channel_count(index):
+def test_fast_layers_match_reference_at_the_paper_channel_count(index, fast):
   name, transpose, shape, spec, _, _ = LAYER_CONFIGS[index]
   x = _normal(0, (2, *shape, 32))
   kernel = _normal(1, (*spec.kernel, 32, 32)) * 0.1
-  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
+  _assert_close(_compare(transpose, x, kernel, spec, fast=fast), rtol=2e-5)
 
 
-def test_gemm_under_vmap_matches_reference_per_member():
+@pytest.mark.parametrize("fast", FAST)
+def test_fast_layers_under_vmap_match_reference_per_member(fast):
   """The ensemble axis: vmapped weights, each member its own kernel."""
   _, _, shape, spec, _, _ = LAYER_CONFIGS[1]
   x = _normal(0, (3, 2, *shape, 4))
@@ -114,7 +121,7 @@ def test_gemm_under_vmap_matches_reference_per_member():
     f = lambda x, k: jnp.sum(jnp.sin(_apply(False, x, k, spec, impl)))  # noqa: E731
     return jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1))))(x, kernel)
 
-  (ref_value, ref_grads), (value, grads) = loss("reference"), loss("gemm")
+  (ref_value, ref_grads), (value, grads) = loss("reference"), loss(fast)
   np.testing.assert_allclose(value, ref_value, rtol=1e-5, atol=1e-3)
   for a, b in zip(ref_grads, grads):
     np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-4 * float(jnp.abs(a).max()))
@@ -126,7 +133,7 @@ def test_bfloat16_compute_stays_close_to_float32(index):
   x = _normal(0, (2, *shape, c_in))
   kernel = _normal(1, (*spec.kernel, c_in, c_out))
   exact = _compare(transpose, x, kernel, spec)["reference"]
-  for impl in ("reference", "gemm"):
+  for impl in layers.IMPLS:
     y = jax.jit(lambda x, k, impl=impl: _apply(transpose, x, k, spec, impl,
                                                "bfloat16"))(x, kernel)
     assert y.dtype == jnp.float32
@@ -135,13 +142,14 @@ def test_bfloat16_compute_stays_close_to_float32(index):
     assert 1e-5 < error < 2e-2, f"{impl}: {error:.2e}"
 
 
-def test_stride_larger_than_kernel_leaves_zero_phases():
-  x = _normal(0, (2, 5, 3))
-  kernel = _normal(1, (2, 3, 4))
-  spec = models.LayerSpec((2,), (3,), (0,), "linear")
-  results = _compare(True, x, kernel, spec)
+@pytest.mark.parametrize("fast", FAST)
+def test_stride_larger_than_kernel_leaves_zero_phases(fast):
+  x = _normal(0, (2, 5, 6, 3))
+  kernel = _normal(1, (2, 1, 3, 4))
+  spec = models.LayerSpec((2, 1), (3, 1), (0, 0), "linear")
+  results = _compare(True, x, kernel, spec, fast=fast)
   _assert_close(results, rtol=2e-5)
-  assert float(jnp.abs(results["gemm"][0][:, 2::3]).max()) == 0.0
+  assert float(jnp.abs(results["fast"][0][:, 2::3]).max()) == 0.0
 
 
 def test_space_to_depth_round_trips_a_strided_conv():
@@ -152,10 +160,11 @@ def test_space_to_depth_round_trips_a_strided_conv():
   np.testing.assert_array_equal(blocks[0, 1, 0].reshape(2, 3, 2), x[0, 2:4, 0:3])
 
 
+@pytest.mark.parametrize("fast_impl", FAST)
 @pytest.mark.parametrize("net", ["visuo_tactile", "classification"])
-def test_networks_agree_across_implementations(net):
+def test_networks_agree_across_implementations(net, fast_impl):
   config = models.model_config(net)
-  config.update(image_size=96, encoder_channels=(4,) * 4)
+  config.update(image_size=96, encoder_channels=(4,) * 4, conv_impl=fast_impl)
   if net == "classification":
     config.tactile_channels = (4,) * 4
   fast = models.model_from_config(config)
@@ -195,13 +204,86 @@ def test_unknown_impl_and_dtype_are_refused():
     layers.conv(x, kernel, (1, 1), (0, 0), impl="cudnn")
 
 
+@pytest.mark.parametrize("correlate", [layers.correlate, layers.xla_correlate],
+                         ids=["gemm", "xla"])
 @pytest.mark.parametrize("channels", [(2, 4), (4, 2)], ids=["input_side", "output_side"])
-def test_correlate_gradients_keep_the_input_dtypes(channels):
+def test_correlate_gradients_keep_the_input_dtypes(channels, correlate):
   c_in, c_out = channels
   x = jnp.ones((1, 9, 9, c_in), jnp.bfloat16)
   kernel = jnp.ones((2, 2, c_in, c_out))
   dx, dw = jax.jit(jax.grad(
-      lambda x, k: jnp.sum(layers.correlate(x, k, "bfloat16")), (0, 1)))(x, kernel)
+      lambda x, k: jnp.sum(correlate(x, k, "bfloat16")), (0, 1)))(x, kernel)
   assert (dx.dtype, dw.dtype) == (jnp.bfloat16, jnp.float32)
   # An interior input meets every kernel tap once per output channel.
   assert float(dx[0, 4, 4, 0]) == 4 * c_out
+
+
+def test_xla_correlate_inside_scan_keeps_its_gradients():
+  """The training epoch is a `lax.scan`; the convolutions' gradients there
+  must be the same as outside (XLA lowers them differently in a loop)."""
+  x = _normal(0, (2, 7, 6, 3))
+  w0 = _normal(1, (3, 2, 3, 4))
+  loss = lambda w: jnp.sum(jnp.sin(layers.xla_correlate(x, w)))  # noqa: E731
+
+  def steps(w):
+    def body(w, _):
+      return w - 0.1 * jax.grad(loss)(w), None
+    return jax.lax.scan(body, w, None, length=3)[0]
+
+  want = w0
+  for _ in range(3):
+    want = want - 0.1 * jax.grad(lambda w: jnp.sum(jnp.sin(
+        layers.correlate(x, w))))(want)
+  np.testing.assert_allclose(jax.jit(steps)(w0), want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("shape", [(6, 5, 4, 3), (6, 7)], ids=["conv", "dense"])
+def test_batch_norm_matches_flax(shape):
+  import flax.linen as nn
+  x = _normal(0, shape) * 3 + 1
+  kwargs = dict(momentum=0.9, epsilon=2e-5)
+  ours = layers.BatchNorm(use_running_average=False, **kwargs)
+  theirs = nn.BatchNorm(use_running_average=False, **kwargs)
+  variables = theirs.init(jax.random.key(0), x)
+  assert (jax.tree_util.tree_structure(ours.init(jax.random.key(0), x))
+          == jax.tree_util.tree_structure(variables))
+  params = {"scale": _normal(1, shape[-1:]), "bias": _normal(2, shape[-1:])}
+  stats = {"mean": _normal(3, shape[-1:]), "var": _normal(4, shape[-1:]) ** 2}
+
+  def run(module, params, x):
+    y, updates = module.apply({"params": params, "batch_stats": stats}, x,
+                              mutable=["batch_stats"])
+    return jnp.sum(jnp.sin(y)), (y, updates["batch_stats"])
+
+  grad = lambda m: jax.grad(run, argnums=(1, 2), has_aux=True)(m, params, x)  # noqa: E731
+  (g_ours, (y_ours, s_ours)), (g_theirs, (y_theirs, s_theirs)) = (
+      grad(ours), grad(theirs))
+  np.testing.assert_allclose(y_ours, y_theirs, rtol=1e-5, atol=1e-5)
+  assert float(jnp.abs(y_ours.mean(axis=tuple(range(len(shape) - 1)))
+                       - params["bias"]).max()) < 1e-4
+  for a, b in zip(jax.tree_util.tree_leaves((g_ours, s_ours)),
+                  jax.tree_util.tree_leaves((g_theirs, s_theirs))):
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+  # Evaluation uses the running statistics, not the batch's.
+  evaluated = layers.BatchNorm(use_running_average=True, **kwargs).apply(
+      {"params": params, "batch_stats": stats}, x)
+  np.testing.assert_allclose(
+      evaluated, (x - stats["mean"]) / jnp.sqrt(stats["var"] + 2e-5)
+      * params["scale"] + params["bias"], rtol=1e-5, atol=1e-5)
+
+
+def test_xla_defaults_respect_the_users_flags_and_unknown_versions():
+  from vtl import _xla_defaults as defaults
+  added = f"{defaults.FLAG}={defaults.VALUE}"
+  assert defaults.flags("", (0, 10)) == added
+  assert defaults.flags("--xla_force_host_platform_device_count=4", (0, 10)) == (
+      f"--xla_force_host_platform_device_count=4 {added}")
+  mine = f"{defaults.FLAG}=+individual_dot"
+  assert defaults.flags(mine, (0, 10)) == mine
+  assert defaults.flags("", (0, 11)) == ""  # not measured: XLA's own defaults
+  assert defaults.flags("", None) == ""
+  assert defaults.flags("", (0, 10), enabled="0") == ""
+  # This process (jaxlib 0.10 here): `import vtl` added it.
+  import os
+  if defaults._jaxlib_minor() in defaults.MEASURED:
+    assert added in os.environ["XLA_FLAGS"]

@@ -15,6 +15,7 @@ import pytest
 from vtl import configuration
 from vtl import ensemble as ensemble_lib
 from vtl import evaluate
+from vtl import layers
 from vtl import models
 from vtl import train
 
@@ -352,7 +353,7 @@ def test_member_groups_give_the_same_result_as_one_vmap(group):
     np.testing.assert_array_equal(a, b)
 
 
-def test_gemm_and_reference_layers_give_the_same_loss_curves(smoke_data,
+def test_fast_and_reference_layers_give_the_same_loss_curves(smoke_data,
                                                              smoke_config,
                                                              tmp_path):
   """The same run with each layer implementation: 3 epochs x 2 members."""
@@ -360,15 +361,17 @@ def test_gemm_and_reference_layers_give_the_same_loss_curves(smoke_data,
   config.data.crops.resize = config.model.image_size = 96  # see ensemble_parts
   data = train.load_data(config)
   curves = {}
-  for impl in ("gemm", "reference"):
+  for impl in layers.IMPLS:
     config.model.conv_impl = impl
     train.train(config, tmp_path / impl, data, progress=False)
     curves[impl] = np.array([[r["train_loss"], r["validation_loss"],
                               r["unknown_loss"]] for r in _metrics(tmp_path / impl)])
-  assert curves["gemm"].shape == (6, 3)
-  # Adam amplifies float32 rounding differences between the two (measured:
-  # 2e-4 relative in the first epoch's mean loss, 0.2% after 3 epochs).
-  np.testing.assert_allclose(curves["gemm"][:2, 0], curves["reference"][:2, 0],
-                             rtol=1e-3)
-  np.testing.assert_allclose(curves["gemm"], curves["reference"], rtol=1e-2)
-  assert not np.array_equal(curves["gemm"][:2], curves["gemm"][-2:])
+  for impl in ("gemm", "xla"):
+    assert curves[impl].shape == (6, 3)
+    # Adam amplifies float32 rounding differences between them (measured:
+    # 2e-4 relative in the first epoch's mean loss, 0.2% after 3 epochs).
+    np.testing.assert_allclose(curves[impl][:2, 0], curves["reference"][:2, 0],
+                               rtol=1e-3, err_msg=impl)
+    np.testing.assert_allclose(curves[impl], curves["reference"], rtol=1e-2,
+                               err_msg=impl)
+    assert not np.array_equal(curves[impl][:2], curves[impl][-2:])

@@ -7,8 +7,11 @@
 Implementations (``--impl``), all training `VisuoTactileNet` (paper defaults:
 200x200 input, Table I) with Adam and the MSE loss on batches of 15:
 
-- ``vtl``: vtl's training epoch (`ensemble.Ensemble`), the "gemm" layers in
-  float32; ``vtl_bf16``: the same with bfloat16 matmul operands;
+- ``vtl``: vtl's training epoch (`ensemble.Ensemble`) as `configs/paper.py`
+  runs it: the "xla" layers in float32, members one at a time
+  (``member_group=1``); ``vtl_bf16``: the same with bfloat16 operands;
+- ``vtl_gemm``: the "gemm" layers, members vmapped in groups of 8 (the
+  previous default, kept for comparison);
 - ``reference``: the same epoch with the "reference" layers
   (`lax.conv_general_dilated`);
 - ``torch``: the same network in PyTorch (eager, CPU; the ``bench`` extra),
@@ -42,7 +45,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-IMPLS = ("vtl", "vtl_bf16", "reference", "torch")
+IMPLS = ("vtl", "vtl_bf16", "vtl_gemm", "reference", "torch")
+# conv_impl and member_group of each JAX implementation.
+JAX_IMPLS = {"vtl": ("xla", 1), "vtl_bf16": ("xla", 1), "vtl_gemm": ("gemm", 8),
+             "reference": ("reference", 8)}
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 
@@ -110,7 +116,7 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
 
   from vtl import ensemble, models
 
-  conv_impl = "reference" if impl == "reference" else "gemm"
+  conv_impl, member_group = JAX_IMPLS[impl]
   dtype = "bfloat16" if impl == "vtl_bf16" else "float32"
   model = paper_network().clone(conv_impl=conv_impl, compute_dtype=dtype)
   size = model.image_size
@@ -133,7 +139,7 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
       center=jnp.zeros((members, 3)), half_range=jnp.ones((members, 3)),
       classes=jnp.zeros((members, 8), jnp.int32))
   runner = ensemble.Ensemble(model, optax.adam(LEARNING_RATE), BATCH_SIZE,
-                             eval_chunk=BATCH_SIZE, member_group=8)
+                             eval_chunk=BATCH_SIZE, member_group=member_group)
   state = runner.init(member)
   times = []
   for i in range(warmup + repeats):

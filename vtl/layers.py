@@ -13,7 +13,7 @@ Arrays are channels-last, ``(batch, *spatial, channels)``; kernels are
 ``(*kernel_size, in_channels, out_channels)``. Any number of spatial axes works
 (2 for the image encoder, 3 for the tactile decoder).
 
-Two implementations compute the same function (`IMPLS`, the ``impl``
+Three implementations compute the same function (`IMPLS`, the ``impl``
 argument):
 
 - ``"reference"``: `lax.conv_general_dilated`, the definition as XLA states it.
@@ -26,6 +26,19 @@ argument):
   one correlation per output phase, interleaved. A vmapped ensemble axis
   becomes a batch axis of the matmuls. Its gradients are written out as the
   same kind of correlations (a custom VJP).
+- ``"xla"``: the same rewrite, but each stride-1 correlation over 2 spatial
+  axes (the image encoder) is one XLA convolution in the canonical
+  ``NHWC``/``HWIO`` layout, and so are its two gradients (`xla_correlate`):
+  XLA's CPU convolutions run near the matmul rate there, faster than the
+  shifted-copy matmuls, and their gradients written as forward convolutions
+  avoid XLA's slow input-dilated and weight-gradient lowerings. Correlations
+  over 3 axes (the tactile decoder) stay matmuls, where XLA's 3-D convolutions
+  are slower. Under `jax.vmap` over weights the convolutions become grouped
+  ones, which are slow again: run members one at a time
+  (``train.member_group = 1``).
+
+XLA's CPU backend is only this fast with its YNNPACK convolution and
+reduction fusions off; ``import vtl`` sets that (`vtl._xla_defaults`).
 
 ``dtype`` is the dtype of the matmul operands (``"float32"`` or
 ``"bfloat16"``); products are accumulated and returned in float32, and
@@ -46,7 +59,7 @@ from jax import lax
 
 Shape = tuple[int, ...]
 
-IMPLS = ("reference", "gemm")
+IMPLS = ("reference", "gemm", "xla")
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
@@ -125,8 +138,9 @@ def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
         f"conv: a {kernel.shape[:-2]} kernel with stride {tuple(strides)} does "
         f"not fit the spatial input {tuple(x.shape[1:-1])}; use a larger input")
   check_impl(impl, dtype)
-  if impl == "gemm":
-    return _gemm_conv(x, kernel, tuple(strides), tuple(padding), out, dtype)
+  if impl != "reference":
+    return _gemm_conv(x, kernel, tuple(strides), tuple(padding), out, dtype,
+                      impl)
   return lax.conv_general_dilated(
       x.astype(DTYPES[dtype]), kernel.astype(DTYPES[dtype]),
       window_strides=tuple(strides), padding=[(p, p) for p in padding],
@@ -166,9 +180,9 @@ def conv_transpose(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
         f"conv_transpose: cropping {tuple(padding)} from the full output of "
         f"input {tuple(x.shape[1:-1])} leaves {out}; reduce the padding")
   check_impl(impl, dtype)
-  if impl == "gemm":
+  if impl != "reference":
     return _gemm_conv_transpose(x, kernel, tuple(strides), tuple(padding),
-                                dtype)
+                                dtype, impl)
   flipped = jnp.flip(kernel, axis=tuple(range(num_spatial)))
   return lax.conv_general_dilated(
       x.astype(DTYPES[dtype]), flipped.astype(DTYPES[dtype]),
@@ -314,6 +328,63 @@ def _correlate_bwd(dtype, residuals, dy):
 correlate.defvjp(_correlate_fwd, _correlate_bwd)
 
 
+# ----------------------------------------------------------------------------
+# The "xla" implementation's correlation: XLA convolutions in canonical layout.
+#
+# XLA's CPU convolution is fast only when the convolution itself has the
+# canonical dimension numbers (batch, *spatial, feature) x (*spatial, in, out);
+# with others (as XLA's own gradients use) it falls back to a generic loop,
+# which inside `lax.scan` is ~100x slower. So every convolution here moves its
+# axes into place with explicit transposes first.
+
+
+def _canonical_conv(lhs: jax.Array, rhs: jax.Array, dtype: str) -> jax.Array:
+  """Valid, stride-1 ``(B, *S, C) x (*K, C, O) -> (B, *(S - K + 1), O)``."""
+  n = rhs.ndim - 2
+  return lax.conv_general_dilated(
+      lhs.astype(DTYPES[dtype]), rhs.astype(DTYPES[dtype]),
+      window_strides=(1,) * n, padding="VALID",
+      dimension_numbers=_dimension_numbers(n),
+      preferred_element_type=jnp.float32)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def xla_correlate(x: jax.Array, w: jax.Array,
+                  dtype: str = "float32") -> jax.Array:
+  """`correlate` as one XLA convolution; its gradients are convolutions too."""
+  return _canonical_conv(x, w, dtype)
+
+
+def _xla_correlate_fwd(x, w, dtype):
+  return _canonical_conv(x, w, dtype), (x, w)
+
+
+def _xla_correlate_bwd(dtype, residuals, dy):
+  x, w = residuals
+  n = w.ndim - 2
+  kernel_size = w.shape[:n]
+  # dx[s] = sum_j dy[s - j] @ w[j]^T: a full correlation with the flipped,
+  # transposed kernel.
+  padded = jnp.pad(dy, [(0, 0)] + [(k - 1, k - 1) for k in kernel_size]
+                   + [(0, 0)])
+  flipped = jnp.swapaxes(jnp.flip(w, axis=tuple(range(n))), -1, -2)
+  dx = _canonical_conv(padded, flipped, dtype)
+  # dw[j] = sum_{b, m} x[b, m + j]^T dy[b, m]: x's channels as the batch and
+  # its batch as the features, dy as the kernel.
+  lhs = jnp.moveaxis(x, (0, n + 1), (n + 1, 0))  # (C, *S, B)
+  rhs = jnp.moveaxis(dy, 0, n)  # (*M, B, O)
+  dw = jnp.moveaxis(_canonical_conv(lhs, rhs, dtype), 0, n)  # (*K, C, O)
+  return dx.astype(x.dtype), dw.astype(w.dtype)
+
+
+xla_correlate.defvjp(_xla_correlate_fwd, _xla_correlate_bwd)
+
+
+def _correlation(impl: str, num_spatial: int):
+  """The stride-1 correlation `impl` computes over `num_spatial` axes with."""
+  return xla_correlate if impl == "xla" and num_spatial == 2 else correlate
+
+
 def space_to_depth(x: jax.Array, block: Sequence[int]) -> jax.Array:
   """(B, *S, C) -> (B, *(S / block), prod(block) * C); S divisible by block."""
   b, *spatial, c = x.shape
@@ -338,17 +409,17 @@ def kernel_to_depth(w: jax.Array, block: Sequence[int]) -> jax.Array:
       *[k // s for k, s in zip(kernel_size, block)], math.prod(block) * c, o)
 
 
-def _gemm_conv(x, kernel, strides, padding, out, dtype):
+def _gemm_conv(x, kernel, strides, padding, out, dtype, impl="gemm"):
   x = jnp.pad(x, [(0, 0)] + [(p, p) for p in padding] + [(0, 0)])
   if any(s > 1 for s in strides):
     x = jnp.pad(x, [(0, 0)] + [(0, -n % s) for n, s in
                                zip(x.shape[1:-1], strides)] + [(0, 0)])
     x, kernel = space_to_depth(x, strides), kernel_to_depth(kernel, strides)
-  y = correlate(x, kernel, dtype)
+  y = _correlation(impl, len(strides))(x, kernel, dtype)
   return y[(slice(None), *(slice(0, o) for o in out))]
 
 
-def _gemm_conv_transpose(x, kernel, strides, padding, dtype):
+def _gemm_conv_transpose(x, kernel, strides, padding, dtype, impl="gemm"):
   """Output phase r (per axis, r < s) gets the taps ``j = s * q + r``:
   ``full[s * m + r] = sum_q x[m - q] @ kernel[s * q + r]``, a full
   correlation of x with that sub-kernel, flipped."""
@@ -358,6 +429,7 @@ def _gemm_conv_transpose(x, kernel, strides, padding, dtype):
   full = conv_transpose_output_shape(x.shape[1:-1], kernel.shape[:n], strides,
                                      (0,) * n)
   phase_len = [-(-f // s) for f, s in zip(full, strides)]
+  correlation = _correlation(impl, n)
   phases = []
   for phase in np.ndindex(*strides):
     taps = kernel[tuple(slice(r, None, s) for r, s in zip(phase, strides))]
@@ -366,7 +438,7 @@ def _gemm_conv_transpose(x, kernel, strides, padding, dtype):
       continue
     padded = jnp.pad(x, [(0, 0)] + [(q - 1, q - 1) for q in taps.shape[:n]]
                      + [(0, 0)])
-    y = correlate(padded, jnp.flip(taps, axis=spatial_axes), dtype)
+    y = correlation(padded, jnp.flip(taps, axis=spatial_axes), dtype)
     phases.append(jnp.pad(y, [(0, 0)] + [(0, p - d) for p, d in
                                          zip(phase_len, y.shape[1:-1])]
                           + [(0, 0)]))
@@ -406,7 +478,7 @@ class Conv(_ConvBase):
     kernel, bias = self._params(x.shape[-1])
     y = conv(x, kernel, self.strides, self.padding, impl=self.impl,
              dtype=self.dtype)
-    return y if bias is None else y + bias
+    return y if bias is None else add_bias(y, bias)
 
 
 class ConvTranspose(_ConvBase):
@@ -417,4 +489,109 @@ class ConvTranspose(_ConvBase):
     kernel, bias = self._params(x.shape[-1])
     y = conv_transpose(x, kernel, self.strides, self.padding, impl=self.impl,
                        dtype=self.dtype)
-    return y if bias is None else y + bias
+    return y if bias is None else add_bias(y, bias)
+
+
+# ----------------------------------------------------------------------------
+# Batch norm and bias with every reduction as a matmul.
+#
+# XLA's CPU backend reduces a large activation over its leading axes several
+# times slower than a matmul with a row of ones does (it splits big
+# reductions into windowed ones for accuracy), and autodiff turns every
+# per-channel broadcast (a bias, batch norm's scale and statistics) into such
+# a reduction in the backward pass. So those sums are matmuls here, forward
+# and backward.
+
+
+def channel_sums(*arrays: jax.Array, scale: float = 1.0) -> list[jax.Array]:
+  """``scale * a.sum(all axes but the last)`` for each array, as matmuls."""
+  rows = math.prod(arrays[0].shape[:-1])
+  weights = jnp.full((1, rows), scale, jnp.float32)
+  return [(weights @ a.reshape(rows, a.shape[-1]).astype(jnp.float32))[0]
+          for a in arrays]
+
+
+def channel_moments(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Means of ``x`` and ``x ** 2`` per channel (last axis) over all others."""
+  n = math.prod(x.shape[:-1])
+  mean, mean_sq = channel_sums(x, x * x, scale=1.0 / n)
+  return mean, mean_sq
+
+
+@jax.custom_vjp
+def add_bias(y: jax.Array, bias: jax.Array) -> jax.Array:
+  """``y + bias`` (per channel), its bias gradient a matmul."""
+  return y + bias
+
+
+add_bias.defvjp(lambda y, bias: (y + bias, None),
+                lambda _, dy: (dy, channel_sums(dy)[0]))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def batch_norm(x: jax.Array, scale: jax.Array, bias: jax.Array,
+               epsilon: float) -> tuple[jax.Array, jax.Array, jax.Array]:
+  """Training-mode batch norm over all axes but the last.
+
+  Returns ``(y, mean, var)``: ``y = (x - mean) / sqrt(var + epsilon) * scale
+  + bias`` with the batch's mean and (biased, ``E[x^2] - E[x]^2`` clipped at
+  0) variance, as Flax computes them. The backward pass is the closed form,
+  its sums matmuls; gradients reaching ``mean`` and ``var`` are included.
+  """
+  return _batch_norm_fwd(x, scale, bias, epsilon)[0]
+
+
+def _batch_norm_fwd(x, scale, bias, epsilon):
+  mean, mean_sq = channel_moments(x)
+  var = jnp.maximum(0.0, mean_sq - mean * mean)
+  inv = lax.rsqrt(var + epsilon)
+  y = (x - mean) * (inv * scale) + bias
+  return (y, mean, var), (x, mean, inv, scale)
+
+
+def _batch_norm_bwd(epsilon, residuals, cotangents):
+  del epsilon
+  x, mean, inv, scale = residuals
+  dy, dmean, dvar = cotangents
+  n = math.prod(x.shape[:-1])
+  centred = x - mean
+  normed = centred * inv
+  dbias, dscale = channel_sums(dy, dy * normed)
+  # d/dx of mean: 1/n; of var: 2 (x - mean) / n.
+  dx = (scale * inv) * (dy - (dbias + normed * dscale) / n)
+  dx = dx + (dmean + 2.0 * centred * dvar) / n
+  return dx.astype(x.dtype), dscale, dbias
+
+
+batch_norm.defvjp(_batch_norm_fwd, _batch_norm_bwd)
+
+
+class BatchNorm(nn.Module):
+  """`flax.linen.BatchNorm` over all axes but the last, computed by
+  `batch_norm` (its sums as matmuls).
+
+  Same variables (params ``scale``, ``bias``; batch_stats ``mean``, ``var``),
+  the same statistics and the same running averages as Flax's, so
+  checkpoints of either load in the other.
+  """
+  use_running_average: bool = False
+  momentum: float = 0.99
+  epsilon: float = 1e-5
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    features = (x.shape[-1],)
+    ra_mean = self.variable("batch_stats", "mean",
+                            lambda: jnp.zeros(features, jnp.float32))
+    ra_var = self.variable("batch_stats", "var",
+                           lambda: jnp.ones(features, jnp.float32))
+    scale = self.param("scale", nn.initializers.ones, features)
+    bias = self.param("bias", nn.initializers.zeros, features)
+    if self.use_running_average:
+      inv = lax.rsqrt(ra_var.value + self.epsilon)
+      return (x - ra_mean.value) * (inv * scale) + bias
+    y, mean, var = batch_norm(x, scale, bias, self.epsilon)
+    if not self.is_initializing():
+      ra_mean.value = self.momentum * ra_mean.value + (1 - self.momentum) * mean
+      ra_var.value = self.momentum * ra_var.value + (1 - self.momentum) * var
+    return y

@@ -110,8 +110,8 @@ def sequence_to_grid(sequence: jax.Array, layout: Sequence[int]) -> jax.Array:
   return sequence.transpose(0, 2, 1, 3).reshape(b, rows, cols, t, c)
 
 
-def _batch_norm(train: bool, name: str) -> nn.BatchNorm:
-  return nn.BatchNorm(use_running_average=not train,
+def _batch_norm(train: bool, name: str) -> layers.BatchNorm:
+  return layers.BatchNorm(use_running_average=not train,
                       momentum=BATCH_NORM_MOMENTUM,
                       epsilon=BATCH_NORM_EPSILON, name=name)
 
@@ -221,7 +221,8 @@ class VisuoTactileNet(nn.Module):
     taxel_layout: (rows, cols) of the taxel grid the decoder's reshape assumes,
       (4, 4) as on the uSkin, or (1, 16) as one row.
     conv_impl: how the convolutions are computed, one of `layers.IMPLS`:
-      ``"gemm"`` (fast on CPU) or ``"reference"``; same function either way.
+      ``"xla"`` (fastest on CPU, one member at a time), ``"gemm"`` (fast
+      vmapped too) or ``"reference"``; the same function every way.
     compute_dtype: dtype of the convolutions' matmul operands, ``"float32"``
       or ``"bfloat16"`` (accumulation, parameters and batch norm stay float32).
   """
@@ -231,7 +232,7 @@ class VisuoTactileNet(nn.Module):
   latent_activation: str = "relu"
   decoder_channels: Sequence[int] = (32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
-  conv_impl: str = "gemm"
+  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
@@ -329,7 +330,7 @@ class ClassificationNet(nn.Module):
   latent_dim: int = 4
   latent_activation: str = "tanh"
   num_classes: int = 15
-  conv_impl: str = "gemm"
+  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
@@ -458,7 +459,7 @@ class LayerRow:
   params: int
 
 
-_LEAF_MODULES = (layers.Conv, layers.ConvTranspose, nn.Dense, nn.BatchNorm)
+_LEAF_MODULES = (layers.Conv, layers.ConvTranspose, nn.Dense, layers.BatchNorm)
 
 
 def summarize(model: nn.Module) -> list[LayerRow]:
