@@ -288,7 +288,9 @@ def member_vmap(fn, in_axes: Sequence[int | None], group: int = 0):
 
   Memory grows with the members computed together (XLA's CPU convolutions
   over many weight sets keep large buffers), so an ensemble larger than
-  `group` runs as a `lax.map` over groups of `group` vmapped members.
+  `group` runs as a `lax.map` over groups of `group` vmapped members. With
+  the "xla" layers, 1 is also the fastest: vmapped over weights, XLA's
+  convolutions become grouped ones, 2-3x slower per member.
   Arguments with axis None are shared. The result is the same as one vmap.
   """
   vmapped = jax.vmap(fn, in_axes=in_axes)
