@@ -43,6 +43,9 @@ def flags(existing: str, jaxlib: tuple[int, int] | None,
 
 
 def apply() -> None:
-  os.environ["XLA_FLAGS"] = flags(os.environ.get("XLA_FLAGS", ""),
-                                  _jaxlib_minor(),
-                                  os.environ.get("VTL_XLA_DEFAULTS", "1"))
+  """Adds vtl's default to this process's ``XLA_FLAGS`` where it applies."""
+  existing = os.environ.get("XLA_FLAGS", "")
+  updated = flags(existing, _jaxlib_minor(),
+                  os.environ.get("VTL_XLA_DEFAULTS", "1"))
+  if updated != existing:
+    os.environ["XLA_FLAGS"] = updated
