@@ -513,9 +513,13 @@ def channel_sums(*arrays: jax.Array, scale: float = 1.0) -> list[jax.Array]:
 
 def channel_moments(x: jax.Array) -> tuple[jax.Array, jax.Array]:
   """Means of ``x`` and ``x ** 2`` per channel (last axis) over all others."""
-  n = math.prod(x.shape[:-1])
-  mean, mean_sq = channel_sums(x, x * x, scale=1.0 / n)
+  mean, mean_sq = channel_sums(x, x * x, scale=1.0 / math.prod(x.shape[:-1]))
   return mean, mean_sq
+
+
+def _normalize(x, mean, var, scale, bias, epsilon):
+  inv = lax.rsqrt(var + epsilon)
+  return (x - mean) * (inv * scale) + bias, inv
 
 
 @jax.custom_vjp
@@ -544,8 +548,7 @@ def batch_norm(x: jax.Array, scale: jax.Array, bias: jax.Array,
 def _batch_norm_fwd(x, scale, bias, epsilon):
   mean, mean_sq = channel_moments(x)
   var = jnp.maximum(0.0, mean_sq - mean * mean)
-  inv = lax.rsqrt(var + epsilon)
-  y = (x - mean) * (inv * scale) + bias
+  y, inv = _normalize(x, mean, var, scale, bias, epsilon)
   return (y, mean, var), (x, mean, inv, scale)
 
 
@@ -588,8 +591,8 @@ class BatchNorm(nn.Module):
     scale = self.param("scale", nn.initializers.ones, features)
     bias = self.param("bias", nn.initializers.zeros, features)
     if self.use_running_average:
-      inv = lax.rsqrt(ra_var.value + self.epsilon)
-      return (x - ra_mean.value) * (inv * scale) + bias
+      return _normalize(x, ra_mean.value, ra_var.value, scale, bias,
+                        self.epsilon)[0]
     y, mean, var = batch_norm(x, scale, bias, self.epsilon)
     if not self.is_initializing():
       ra_mean.value = self.momentum * ra_mean.value + (1 - self.momentum) * mean
