@@ -39,6 +39,9 @@ def get_config(arg=None):
       # Weight of a penalty on correlated latent units (`ensemble.decorrelation`);
       # 0 in the paper.
       latent_decorrelation=0.0,
+      # Weight of the reconstruction's amplitude-spectrum error
+      # (`ensemble.spectral_mse`); 0 in the paper.
+      spectral_loss=0.0,
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.

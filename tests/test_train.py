@@ -1,5 +1,6 @@
 """Training: the vmapped ensemble, determinism, resume, and failure handling."""
 
+import functools
 import json
 import pathlib
 import shutil
@@ -60,8 +61,8 @@ def test_vmapped_step_matches_each_member_alone(ensemble_parts):
   # Plain SGD: Adam's first step divides by |gradient|, which turns float
   # rounding in near-zero gradients into +-learning-rate flips.
   tx = optax.sgd(0.1)
-  state = jax.vmap(lambda m: ensemble_lib.init_state(m, model=ensemble.model,
-                                              tx=tx))(members)
+  state = jax.jit(jax.vmap(functools.partial(
+      ensemble_lib.init_state, model=ensemble.model, tx=tx)))(members)
   ids = jnp.stack([ensemble_lib.epoch_batches(_member(members, i), 0, 15)[0]
                    for i in range(len(infos))])
 
@@ -90,25 +91,51 @@ def test_decorrelation_is_zero_for_independent_units_and_one_for_copies():
       pytest.approx(0.5, abs=1e-4))  # 6 of the 12 ordered pairs are copies
 
 
-def test_the_decorrelation_penalty_adds_to_the_training_loss_only(
-    ensemble_parts):
+def test_spectral_mse_ignores_where_an_oscillation_sits_but_not_its_size():
+  t = np.arange(90)
+  wave = np.sin(2 * np.pi * 6 * t / 90)[None, :, None]
+  shifted = np.roll(wave, 7, axis=1)
+  spectral = lambda a, b: float(ensemble_lib.spectral_mse(  # noqa: E731
+      jnp.asarray(a), jnp.asarray(b)))
+  assert spectral(wave, shifted) < 1e-6
+  assert float(np.mean((wave - shifted)**2)) > 0.5  # the MSE sees the shift
+  # Scaled as the MSE is: against silence, a tone scores about its mean
+  # square (half the bins of the full spectrum, half its energy).
+  assert spectral(wave, 0 * wave) == pytest.approx(np.mean(wave**2),
+                                                   rel=0.03)
+  assert spectral(2 * wave, wave) == pytest.approx(spectral(wave, 0 * wave),
+                                                   rel=1e-3)
+  other = np.sin(2 * np.pi * 11 * t / 90)[None, :, None]
+  assert spectral(wave, other) > 0.4
+
+
+def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):
   ensemble, members, _, _, dataset, _ = ensemble_parts
   member = _member(members, 0)
   tx = optax.sgd(0.1)
-  state = ensemble_lib.init_state(member, model=ensemble.model, tx=tx)
+  state = jax.jit(functools.partial(ensemble_lib.init_state,
+                                    model=ensemble.model, tx=tx))(member)
   ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
-  losses = {}
-  for weight in (0.0, 2.0):
-    task = ensemble_lib.task_for(ensemble.model, weight)
-    _, losses[weight] = ensemble_lib.train_step(
-        state, ids, dataset, member, model=ensemble.model, task=task, tx=tx)
-    assert task.loss_names == ("loss", "mse_x", "mse_y", "mse_z")
-  (images,), _ = task.batch(dataset, member, ids)
-  (_, z), _ = ensemble.model.apply(
-      {"params": state.params, "batch_stats": state.batch_stats}, images,
-      train=True, mutable=["batch_stats"])
-  np.testing.assert_allclose(losses[2.0] - losses[0.0],
-                             2.0 * ensemble_lib.decorrelation(z), rtol=1e-4)
+  task = ensemble_lib.task_for(ensemble.model, decorrelation=2.0, spectral=3.0)
+  assert task.loss_names == ("loss", "mse_x", "mse_y", "mse_z")
+  step = jax.jit(functools.partial(ensemble_lib.train_step,
+                                   model=ensemble.model, task=task, tx=tx))
+  _, loss = step(state, ids, dataset, member)
+
+  @jax.jit
+  def parts(state, ids, dataset, member):
+    (images,), targets = task.batch(dataset, member, ids)
+    outputs, _ = ensemble.model.apply(
+        {"params": state.params, "batch_stats": state.batch_stats}, images,
+        train=True, mutable=["batch_stats"])
+    reconstruction, z = outputs
+    mse = task.losses(outputs, targets, member, ids, dataset)["loss"].mean()
+    return mse, (2.0 * ensemble_lib.decorrelation(z)
+                 + 3.0 * ensemble_lib.spectral_mse(reconstruction, targets))
+
+  mse, terms = parts(state, ids, dataset, member)
+  assert float(terms) > 1e-3
+  np.testing.assert_allclose(loss, mse + terms, rtol=1e-5)
 
 
 def test_members_differ_in_weights_and_data_order(ensemble_parts):

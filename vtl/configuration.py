@@ -83,7 +83,7 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
 
 # Fields added to the configs after runs were written without them, with the
 # value those runs had in effect.
-ADDED_FIELDS = {"train.latent_decorrelation": 0.0}
+ADDED_FIELDS = {"train.latent_decorrelation": 0.0, "train.spectral_loss": 0.0}
 
 
 def with_added_fields(saved: Mapping) -> dict:

@@ -107,23 +107,48 @@ def decorrelation(z: jax.Array, eps: float = 1e-6) -> jax.Array:
   return jnp.sum(off_diagonal**2) / max(units * (units - 1), 1)
 
 
+def spectral_mse(prediction: jax.Array, target: jax.Array) -> jax.Array:
+  """Mean squared difference of the amplitude spectra over time (axis 1) of
+  two (B, L, ...) sequences, scaled as the MSE is (Parseval: the spectrum
+  of a sequence carries its energy times L).
+
+  Blind to where in time an oscillation sits: a sequence and its circular
+  shift score 0, one oscillating at another amplitude or frequency does
+  not. The MSE of a signal whose phase is random is least for a prediction
+  that averages the oscillation away; this term is least for one that
+  oscillates as the signal does.
+  """
+  length = prediction.shape[1]
+  spectrum = lambda a: jnp.abs(jnp.fft.rfft(a, axis=1))  # noqa: E731
+  return jnp.mean((spectrum(prediction) - spectrum(target))**2) / length
+
+
 @dataclasses.dataclass(frozen=True)
 class Reconstruction:
   """The paper's task: edge image -> normalised tactile sequence, MSE.
 
-  With `decorrelation` > 0 the training loss adds that weight times the
-  batch's `decorrelation` of z, pushing the units to carry different
-  directions (evaluation losses stay the MSE).
+  Two optional training-loss terms (evaluation losses stay the MSE), each
+  weight times a batch's value:
+  - `decorrelation`: the `decorrelation` of z, pushing the units to carry
+    different directions;
+  - `spectral`: the `spectral_mse` of the reconstruction, rewarding the
+    oscillations (roughness) the MSE averages away where their phase is
+    random.
   """
   parts: tuple[str, ...] = PARTS
   loss_names: tuple[str, ...] = ("loss", "mse_x", "mse_y", "mse_z")
   decorrelation: float = 0.0
+  spectral: float = 0.0
 
-  def penalty(self, outputs) -> jax.Array:
-    """The batch-level term the training loss adds to the mean MSE."""
-    if not self.decorrelation:
-      return jnp.float32(0)
-    return self.decorrelation * decorrelation(outputs[1])
+  def penalty(self, outputs, targets) -> jax.Array:
+    """The batch-level terms the training loss adds to the mean MSE."""
+    reconstruction, z = outputs
+    total = jnp.float32(0)
+    if self.decorrelation:
+      total += self.decorrelation * decorrelation(z)
+    if self.spectral:
+      total += self.spectral * spectral_mse(reconstruction, targets)
+    return total
 
   def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
     trial, crop = ids // dataset.crops, ids % dataset.crops
@@ -151,8 +176,8 @@ class Classification:
     labels = member.classes[dataset.material[ids // dataset.crops]]
     return (images, tactile), labels
 
-  def penalty(self, outputs) -> jax.Array:
-    del outputs
+  def penalty(self, outputs, labels) -> jax.Array:
+    del outputs, labels
     return jnp.float32(0)
 
   def losses(self, outputs, labels, member: Member, ids, dataset):
@@ -164,10 +189,12 @@ class Classification:
             "accuracy": (jnp.argmax(logits, -1) == safe).astype(jnp.float32)}
 
 
-def task_for(model: nn.Module, decorrelation: float = 0.0):
-  """The task `model` trains on; `decorrelation`: see `Reconstruction`."""
+def task_for(model: nn.Module, decorrelation: float = 0.0,
+             spectral: float = 0.0):
+  """The task `model` trains on; `decorrelation`, `spectral`: the
+  `Reconstruction` loss terms' weights (the classifier has none)."""
   return (Classification() if isinstance(model, models.ClassificationNet)
-          else Reconstruction(decorrelation=decorrelation))
+          else Reconstruction(decorrelation=decorrelation, spectral=spectral))
 
 
 # ----------------------------------------------------------------------------
@@ -195,7 +222,8 @@ def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
         {"params": params, "batch_stats": state.batch_stats}, *inputs,
         train=True, mutable=["batch_stats"])
     losses = task.losses(outputs, targets, member, ids, dataset)
-    return losses["loss"].mean() + task.penalty(outputs), updates["batch_stats"]
+    return (losses["loss"].mean() + task.penalty(outputs, targets),
+            updates["batch_stats"])
 
   (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(
       state.params)
@@ -330,9 +358,9 @@ class Ensemble:
   def __init__(self, model: nn.Module, tx: optax.GradientTransformation,
                batch_size: int, eval_chunk: int, member_group: int = 0,
                mesh: jax.sharding.Mesh | None = None,
-               decorrelation: float = 0.0):
+               decorrelation: float = 0.0, spectral: float = 0.0):
     self.model, self.tx = model, tx
-    self.task = task_for(model, decorrelation)
+    self.task = task_for(model, decorrelation, spectral)
     self.eval_chunk, self.mesh = eval_chunk, mesh
     kwargs = dict(model=model, task=self.task)
 

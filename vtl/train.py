@@ -351,7 +351,8 @@ def make_ensemble(config: ml_collections.ConfigDict) -> Ensemble:
                   optax.adam(config.train.learning_rate),
                   config.train.batch_size, config.train.eval_chunk,
                   config.train.member_group, distributed.ensemble_mesh(),
-                  config.train.latent_decorrelation)
+                  config.train.latent_decorrelation,
+                  config.train.spectral_loss)
 
 
 def build_ensemble(config: ml_collections.ConfigDict,
