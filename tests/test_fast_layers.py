@@ -272,42 +272,6 @@ def test_batch_norm_matches_flax(shape):
       * params["scale"] + params["bias"], rtol=1e-5, atol=1e-5)
 
 
-def test_batch_norm_shift_is_a_bias_before_the_norm():
-  """``BatchNorm(x, shift=b)`` is Flax's batch norm of ``x + b`` (how a conv's
-  bias folds into the norm), in training and evaluation, with the same
-  running statistics, and ``b`` gets a zero gradient in training."""
-  import flax.linen as nn
-  x, shift = _normal(0, (6, 5, 4, 3)) * 3 + 1, _normal(5, (3,))
-  kwargs = dict(momentum=0.9, epsilon=2e-5)
-  params = {"scale": _normal(1, (3,)), "bias": _normal(2, (3,))}
-  stats = {"mean": _normal(3, (3,)), "var": _normal(4, (3,)) ** 2}
-  variables = {"params": params, "batch_stats": stats}
-
-  def ours(x, shift, train):
-    return layers.BatchNorm(use_running_average=not train, **kwargs).apply(
-        variables, x, shift, mutable=["batch_stats"])
-
-  def theirs(x, shift, train):
-    return nn.BatchNorm(use_running_average=not train, **kwargs).apply(
-        variables, x + shift, mutable=["batch_stats"])
-
-  for train in (True, False):
-    (y_ours, s_ours), (y_theirs, s_theirs) = (
-        ours(x, shift, train), theirs(x, shift, train))
-    np.testing.assert_allclose(y_ours, y_theirs, rtol=1e-5, atol=1e-5)
-    for a, b in zip(jax.tree_util.tree_leaves(s_ours),
-                    jax.tree_util.tree_leaves(s_theirs)):
-      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
-  loss = lambda f: lambda x, b: jnp.sum(jnp.sin(f(x, b, True)[0]))  # noqa: E731
-  dx, dshift = jax.grad(loss(ours), argnums=(0, 1))(x, shift)
-  np.testing.assert_allclose(dx, jax.grad(loss(theirs))(x, shift), rtol=1e-4,
-                             atol=1e-4)
-  assert not np.any(np.asarray(dshift))
-  # Evaluation depends on the shift as a bias would.
-  assert float(jnp.abs(ours(x, shift, False)[0] - ours(x, 0 * shift, False)[0]
-                       ).max()) > 0.1
-
-
 def test_xla_defaults_respect_the_users_flags_and_unknown_versions():
   from vtl import _xla_defaults as defaults
   added = f"{defaults.FLAG}={defaults.VALUE}"

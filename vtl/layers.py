@@ -469,39 +469,27 @@ class _ConvBase(nn.Module):
             if self.use_bias else None)
     return kernel, bias
 
-  def _finish(self, y: jax.Array, bias: jax.Array | None, with_bias: bool):
-    if not with_bias:
-      return y, bias
-    return y if bias is None else add_bias(y, bias)
-
 
 class Conv(_ConvBase):
-  """`conv` as a Flax module: params ``kernel`` and ``bias``.
-
-  Called with ``with_bias=False`` it returns ``(y, bias)``, the convolution
-  without its bias and the bias, for a following `BatchNorm` to take as its
-  ``shift``: there it cancels, saving a pass over the output and its
-  gradient.
-  """
+  """`conv` as a Flax module: params ``kernel`` and ``bias``."""
 
   @nn.compact
-  def __call__(self, x: jax.Array, with_bias: bool = True):
+  def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
     y = conv(x, kernel, self.strides, self.padding, impl=self.impl,
              dtype=self.dtype)
-    return self._finish(y, bias, with_bias)
+    return y if bias is None else add_bias(y, bias)
 
 
 class ConvTranspose(_ConvBase):
-  """`conv_transpose` as a Flax module: params ``kernel`` and ``bias``;
-  ``with_bias`` as for `Conv`."""
+  """`conv_transpose` as a Flax module: params ``kernel`` and ``bias``."""
 
   @nn.compact
-  def __call__(self, x: jax.Array, with_bias: bool = True):
+  def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
     y = conv_transpose(x, kernel, self.strides, self.padding, impl=self.impl,
                        dtype=self.dtype)
-    return self._finish(y, bias, with_bias)
+    return y if bias is None else add_bias(y, bias)
 
 
 # ----------------------------------------------------------------------------
@@ -588,19 +576,13 @@ class BatchNorm(nn.Module):
   Same variables (params ``scale``, ``bias``; batch_stats ``mean``, ``var``),
   the same statistics and the same running averages as Flax's, so
   checkpoints of either load in the other.
-
-  ``shift`` (per channel) normalizes ``x + shift`` without computing it: a
-  preceding layer's bias (`Conv` ``with_bias=False``). In training the
-  batch's mean absorbs it, so only the running mean sees it (and its
-  gradient is zero, as it is for ``x + shift``); in evaluation it is
-  subtracted from the running mean.
   """
   use_running_average: bool = False
   momentum: float = 0.99
   epsilon: float = 1e-5
 
   @nn.compact
-  def __call__(self, x: jax.Array, shift: jax.Array | None = None) -> jax.Array:
+  def __call__(self, x: jax.Array) -> jax.Array:
     features = (x.shape[-1],)
     ra_mean = self.variable("batch_stats", "mean",
                             lambda: jnp.zeros(features, jnp.float32))
@@ -609,11 +591,9 @@ class BatchNorm(nn.Module):
     scale = self.param("scale", nn.initializers.ones, features)
     bias = self.param("bias", nn.initializers.zeros, features)
     if self.use_running_average:
-      mean = ra_mean.value if shift is None else ra_mean.value - shift
-      return _normalize(x, mean, ra_var.value, scale, bias, self.epsilon)[0]
+      return _normalize(x, ra_mean.value, ra_var.value, scale, bias,
+                        self.epsilon)[0]
     y, mean, var = batch_norm(x, scale, bias, self.epsilon)
-    if shift is not None:
-      mean = mean + shift
     if not self.is_initializing():
       ra_mean.value = self.momentum * ra_mean.value + (1 - self.momentum) * mean
       ra_var.value = self.momentum * ra_var.value + (1 - self.momentum) * var

@@ -141,14 +141,10 @@ class ConvBlocks(nn.Module):
   def __call__(self, x: jax.Array, train: bool) -> jax.Array:
     layer = layers.ConvTranspose if self.transpose else layers.Conv
     for i, (spec, features) in enumerate(zip(self.specs, self.channels), 1):
-      conv = layer(features, spec.kernel, spec.stride, spec.padding,
-                   impl=self.impl, dtype=self.dtype, name=f"{self.prefix}{i}")
+      x = layer(features, spec.kernel, spec.stride, spec.padding,
+                impl=self.impl, dtype=self.dtype, name=f"{self.prefix}{i}")(x)
       if i < len(self.specs) or self.batch_norm_last:
-        # The bias goes into the norm, where it cancels (`layers.BatchNorm`).
-        x, bias = conv(x, with_bias=False)
-        x = _batch_norm(train, f"bn{i}")(x, shift=bias)
-      else:
-        x = conv(x)
+        x = _batch_norm(train, f"bn{i}")(x)
       x = activation(spec.activation)(x)
     return x
 
@@ -481,9 +477,8 @@ def summarize(model: nn.Module) -> list[LayerRow]:
       if isinstance(module, (layers.Conv, layers.ConvTranspose)):
         geometry = " / ".join("x".join(map(str, v)) for v in (
             module.kernel_size, module.strides, module.padding))
-      y = out[0] if isinstance(out, tuple) else out  # `with_bias=False`
       calls.append((module.path, type(module).__name__, geometry,
-                    tuple(y.shape[1:])))
+                    tuple(out.shape[1:])))
     return out
 
   def init():
