@@ -357,6 +357,23 @@ def test_a_run_saved_before_a_field_existed_reads_and_resumes(tmp_path):
     train.Run(tmp_path, config)
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("model.image_size", 17, r"model.image_size=17 but the data.s edge crops"),
+    ("train.batch_size", 10**6, r"train.batch_size=1000000 exceeds the"),
+    ("train.spectral_loss", -0.3, r"train.spectral_loss=-0.3: .* >= 0"),
+    ("train.latent_decorrelation", float("nan"),
+     r"train.latent_decorrelation=nan: .*finite"),
+])
+def test_check_config_says_which_field_is_wrong(smoke_config, smoke_data,
+                                                 field, value, message):
+  train.check_config(smoke_config, smoke_data)  # the config as it is: fine
+  config = smoke_config.copy_and_resolve_references()
+  section, name = field.split(".")
+  config[section][name] = value
+  with pytest.raises(ValueError, match=message):
+    train.check_config(config, smoke_data)
+
+
 def test_main_rejects_an_unknown_override(tmp_path):
   result = subprocess.run(
       [sys.executable, "-m", "vtl.main", "--config", str(CONFIGS / "smoke.py"),

@@ -153,6 +153,11 @@ def check_config(config: ml_collections.ConfigDict,
   if samples < config.train.batch_size:
     raise ValueError(f"train.batch_size={config.train.batch_size} exceeds the "
                      f"{samples} training samples of a split")
+  for name in ("latent_decorrelation", "spectral_loss"):
+    weight = config.train[name]
+    if not (math.isfinite(weight) and weight >= 0):
+      raise ValueError(f"train.{name}={weight!r}: a loss term's weight must be "
+                       "finite and >= 0 (0 turns the term off)")
 
 
 def restore_latest(checkpoints: ocp.CheckpointManager,
