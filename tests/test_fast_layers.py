@@ -2,8 +2,9 @@
 function, same gradients; vtl's batch norm against Flax's.
 
 Every layer configuration of both networks is checked at its real geometry
-(spatial size, kernel, stride, padding), with small channel counts where the
-channels do not change which code path runs.
+(spatial size, kernel, stride, padding), with small channel counts: the
+first layer's 1 and `layers.DIRECT_STRIDED_MIN_CHANNELS` elsewhere, so the
+"xla" impl's strided layers take both of their paths.
 """
 
 import jax
@@ -17,9 +18,9 @@ from vtl import models
 
 def _layer_configs():
   """(name, transpose, input shape, kernel spec, in and out channels) for
-  every layer, with the networks' channel pattern at width 4."""
+  every layer, with the networks' channel pattern at a small width."""
   configs = []
-  shape, width = (200, 200), 4
+  shape, width = (200, 200), layers.DIRECT_STRIDED_MIN_CHANNELS
   for i, spec in enumerate(models.IMAGE_ENCODER, 1):
     configs.append((f"image_encoder{i}", False, shape, spec,
                     1 if i == 1 else width, width))
@@ -114,8 +115,9 @@ def test_fast_layers_match_reference_at_the_paper_channel_count(index, fast):
 def test_fast_layers_under_vmap_match_reference_per_member(fast):
   """The ensemble axis: vmapped weights, each member its own kernel."""
   _, _, shape, spec, _, _ = LAYER_CONFIGS[1]
-  x = _normal(0, (3, 2, *shape, 4))
-  kernel = _normal(1, (3, *spec.kernel, 4, 5))
+  c = layers.DIRECT_STRIDED_MIN_CHANNELS
+  x = _normal(0, (3, 2, *shape, c))
+  kernel = _normal(1, (3, *spec.kernel, c, 5))
 
   def loss(impl):
     f = lambda x, k: jnp.sum(jnp.sin(_apply(False, x, k, spec, impl)))  # noqa: E731

@@ -31,7 +31,10 @@ argument):
   ``NHWC``/``HWIO`` layout, and so are its two gradients (`xla_correlate`):
   XLA's CPU convolutions run near the matmul rate there, faster than the
   shifted-copy matmuls, and their gradients written as forward convolutions
-  avoid XLA's slow input-dilated and weight-gradient lowerings. Correlations
+  avoid XLA's slow input-dilated and weight-gradient lowerings. A strided
+  convolution with enough input channels (`DIRECT_STRIDED_MIN_CHANNELS`)
+  runs its forward pass as one strided XLA convolution, without the
+  space-to-depth copy; its gradients stay the rewrite's. Correlations
   over 3 axes (the tactile decoder) stay matmuls, where XLA's 3-D convolutions
   are slower. Under `jax.vmap` over weights the convolutions become grouped
   ones, which are slow again: run members one at a time
@@ -338,12 +341,14 @@ correlate.defvjp(_correlate_fwd, _correlate_bwd)
 # axes into place with explicit transposes first.
 
 
-def _canonical_conv(lhs: jax.Array, rhs: jax.Array, dtype: str) -> jax.Array:
-  """Valid, stride-1 ``(B, *S, C) x (*K, C, O) -> (B, *(S - K + 1), O)``."""
+def _canonical_conv(lhs: jax.Array, rhs: jax.Array, dtype: str,
+                    strides: Shape | None = None) -> jax.Array:
+  """Valid ``(B, *S, C) x (*K, C, O) -> (B, *((S - K) // strides + 1), O)``,
+  stride 1 unless given."""
   n = rhs.ndim - 2
   return lax.conv_general_dilated(
       lhs.astype(DTYPES[dtype]), rhs.astype(DTYPES[dtype]),
-      window_strides=(1,) * n, padding="VALID",
+      window_strides=strides or (1,) * n, padding="VALID",
       dimension_numbers=_dimension_numbers(n),
       preferred_element_type=jnp.float32)
 
@@ -409,14 +414,55 @@ def kernel_to_depth(w: jax.Array, block: Sequence[int]) -> jax.Array:
       *[k // s for k, s in zip(kernel_size, block)], math.prod(block) * c, o)
 
 
+# Fewest input channels at which the "xla" impl computes a strided 2-D
+# convolution's forward pass directly rather than by space-to-depth.
+# Measured on the paper's encoder (batch 15): with 32 channels (8x8/2 on
+# 97x97) direct 52-60 ms vs 72-78 ms; with 1 (8x8/2 on the 200x200 image)
+# direct 19-22 ms vs 15-19 ms, where space-to-depth makes 4 channels of 1.
+DIRECT_STRIDED_MIN_CHANNELS = 8
+
+
 def _gemm_conv(x, kernel, strides, padding, out, dtype, impl="gemm"):
   x = jnp.pad(x, [(0, 0)] + [(p, p) for p in padding] + [(0, 0)])
+  if (impl == "xla" and len(strides) == 2 and any(s > 1 for s in strides)
+      and x.shape[-1] >= DIRECT_STRIDED_MIN_CHANNELS):
+    return _xla_strided_conv(x, kernel, strides, dtype)
+  return _space_to_depth_conv(x, kernel, strides, out, dtype, impl)
+
+
+def _space_to_depth_conv(x, kernel, strides, out, dtype, impl):
+  """Valid strided convolution of padded `x` as a stride-1 correlation of
+  its space-to-depth blocks, cropped to `out`."""
   if any(s > 1 for s in strides):
     x = jnp.pad(x, [(0, 0)] + [(0, -n % s) for n, s in
                                zip(x.shape[1:-1], strides)] + [(0, 0)])
     x, kernel = space_to_depth(x, strides), kernel_to_depth(kernel, strides)
   y = _correlation(impl, len(strides))(x, kernel, dtype)
   return y[(slice(None), *(slice(0, o) for o in out))]
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _xla_strided_conv(x, kernel, strides, dtype):
+  """Valid strided 2-D convolution of padded `x`, forward as one XLA
+  convolution (faster than its space-to-depth form, which copies `x`),
+  gradients as the space-to-depth form's (stride-1 convolutions, where
+  XLA's own strided-convolution gradients are slow)."""
+  return _canonical_conv(x, kernel, dtype, strides)
+
+
+def _xla_strided_conv_fwd(x, kernel, strides, dtype):
+  return _xla_strided_conv(x, kernel, strides, dtype), (x, kernel)
+
+
+def _xla_strided_conv_bwd(strides, dtype, residuals, dy):
+  x, kernel = residuals
+  out = dy.shape[1:-1]
+  _, vjp = jax.vjp(lambda x, kernel: _space_to_depth_conv(
+      x, kernel, strides, out, dtype, "xla"), x, kernel)
+  return vjp(dy)
+
+
+_xla_strided_conv.defvjp(_xla_strided_conv_fwd, _xla_strided_conv_bwd)
 
 
 def _gemm_conv_transpose(x, kernel, strides, padding, dtype, impl="gemm"):
