@@ -129,13 +129,18 @@ def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):
         {"params": state.params, "batch_stats": state.batch_stats}, images,
         train=True, mutable=["batch_stats"])
     reconstruction, z = outputs
-    mse = task.losses(outputs, targets, member, ids, dataset)["loss"].mean()
-    return mse, (2.0 * ensemble_lib.decorrelation(z)
-                 + 3.0 * ensemble_lib.spectral_mse(reconstruction, targets))
+    plain = ensemble_lib.task_for(ensemble.model)
+    losses = (task.losses(outputs, targets, member, ids, dataset),
+              plain.losses(outputs, targets, member, ids, dataset))
+    return losses, (2.0 * ensemble_lib.decorrelation(z)
+                    + 3.0 * ensemble_lib.spectral_mse(reconstruction, targets))
 
-  mse, terms = parts(state, ids, dataset, member)
+  (weighted, plain), terms = parts(state, ids, dataset, member)
   assert float(terms) > 1e-3
-  np.testing.assert_allclose(loss, mse + terms, rtol=1e-5)
+  # Training: the paper's MSE plus the terms; evaluation losses: the MSE alone.
+  np.testing.assert_allclose(loss, plain["loss"].mean() + terms, rtol=1e-5)
+  for name in task.loss_names:
+    np.testing.assert_array_equal(weighted[name], plain[name])
 
 
 def test_members_differ_in_weights_and_data_order(ensemble_parts):
