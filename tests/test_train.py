@@ -402,19 +402,28 @@ def test_member_groups_give_the_same_result_as_one_vmap(group):
     np.testing.assert_array_equal(a, b)
 
 
-def test_fast_and_reference_layers_give_the_same_loss_curves(smoke_data,
-                                                             smoke_config,
-                                                             tmp_path):
-  """The same run with each layer implementation: 3 epochs x 2 members."""
+@pytest.fixture(scope="module")
+def loss_curves(smoke_config, tmp_path_factory):
+  """(train, validation, unknown) loss per record of the same run (3 epochs
+  x 2 members) with each layer implementation in float32, and with the
+  "xla" layers' bfloat16 operands."""
   config = smoke_config.copy_and_resolve_references()
   config.data.crops.resize = config.model.image_size = 96  # see ensemble_parts
   data = train.load_data(config)
+  variants = {impl: (impl, "float32") for impl in layers.IMPLS}
+  variants["xla_bfloat16"] = ("xla", "bfloat16")
   curves = {}
-  for impl in layers.IMPLS:
-    config.model.conv_impl = impl
-    train.train(config, tmp_path / impl, data, progress=False)
-    curves[impl] = np.array([[r["train_loss"], r["validation_loss"],
-                              r["unknown_loss"]] for r in _metrics(tmp_path / impl)])
+  for name, (impl, dtype) in variants.items():
+    config.model.update(conv_impl=impl, compute_dtype=dtype)
+    workdir = tmp_path_factory.mktemp(name)
+    train.train(config, workdir, data, progress=False)
+    curves[name] = np.array([[r["train_loss"], r["validation_loss"],
+                              r["unknown_loss"]] for r in _metrics(workdir)])
+  return curves
+
+
+def test_fast_and_reference_layers_give_the_same_loss_curves(loss_curves):
+  curves = loss_curves
   for impl in ("gemm", "xla"):
     assert curves[impl].shape == (6, 3)
     # Adam amplifies float32 rounding differences between them (measured:
@@ -424,3 +433,15 @@ def test_fast_and_reference_layers_give_the_same_loss_curves(smoke_data,
     np.testing.assert_allclose(curves[impl], curves["reference"], rtol=1e-2,
                                err_msg=impl)
     assert not np.array_equal(curves[impl][:2], curves[impl][-2:])
+
+
+def test_bfloat16_operands_follow_the_float32_loss_curves(loss_curves):
+  """float32 parameters, accumulation and batch norm; only the matmul
+  operands are rounded to bfloat16 (8 bits of mantissa)."""
+  bf16, f32 = loss_curves["xla_bfloat16"], loss_curves["xla"]
+  assert bf16.shape == f32.shape == (6, 3)
+  assert not np.array_equal(bf16, f32)  # the operands were rounded
+  # Measured: 0.27% relative in the first epoch's training loss, at most
+  # 0.66% anywhere in the 3 epochs.
+  np.testing.assert_allclose(bf16[:2, 0], f32[:2, 0], rtol=1e-2)
+  np.testing.assert_allclose(bf16, f32, rtol=3e-2)
