@@ -210,6 +210,37 @@ def test_smoke_run_writes_its_files_and_learns(smoke_run):
   assert np.all(np.asarray(result.state.best_epoch) >= 1)
 
 
+def test_best_losses_kept_from_training_equal_evaluating_the_best_parameters(
+    smoke_run):
+  _, result = smoke_run
+  assert result.best_metrics is not None
+  again = result.ensemble.evaluate(result.state.best_params,
+                                   result.state.best_batch_stats,
+                                   result.dataset, result.member_data,
+                                   result.evalsets)
+  assert result.best_metrics.keys() == again.keys() == set(train.PARTS)
+  for part, values in again.items():
+    assert result.best_metrics[part].keys() == values.keys()
+    for name, value in values.items():
+      np.testing.assert_array_equal(result.best_metrics[part][name], value,
+                                    err_msg=f"{part} {name}")
+
+
+def test_best_metrics_hold_each_members_best_evaluation_only():
+  from types import SimpleNamespace as State
+  best = train.BestMetrics(3)
+  best.update({"validation": {"loss": np.array([3., 3., 3.], np.float32)}},
+              State(epoch=np.array([1, 1, 1]), best_epoch=np.array([1, 1, 1])))
+  # Epoch 2 improves members 0 and 2 only.
+  best.update({"validation": {"loss": np.array([2., 9., 1.], np.float32)}},
+              State(epoch=np.array([2, 2, 2]), best_epoch=np.array([2, 1, 2])))
+  held = best.of(State(best_epoch=np.array([2, 1, 2])))
+  np.testing.assert_array_equal(held["validation"]["loss"], [2., 3., 1.])
+  # A best epoch this object never saw (before a resume): nothing to offer.
+  assert best.of(State(best_epoch=np.array([2, 0, 2]))) is None
+  assert train.BestMetrics(3).of(State(best_epoch=np.array([1, 1, 1]))) is None
+
+
 def test_same_config_gives_identical_metrics(smoke_run, smoke_config,
                                              smoke_data, tmp_path):
   workdir, _ = smoke_run
@@ -245,6 +276,10 @@ def test_interrupted_run_resumes_to_the_same_parameters(
                   jax.tree_util.tree_leaves(uninterrupted.state.params)):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
   assert [r["epoch"] for r in _metrics(tmp_path)] == [1, 1, 2, 2, 3, 3]
+  # Losses kept from the resumed epochs only for members whose best came
+  # after the resume.
+  best_epoch = np.asarray(resumed.state.best_epoch)
+  assert (resumed.best_metrics is not None) == bool(np.all(best_epoch == 3))
 
 
 def test_resume_with_a_changed_config_is_refused(smoke_run, smoke_config,

@@ -274,6 +274,43 @@ class TrainResult:
   # Wall seconds of each epoch's training call (the first includes
   # compilation) and of each evaluation.
   timings: dict[str, list[float]]
+  # {part: {loss: (E,)}} of each member's best parameters, from the
+  # evaluation that made them the best; None when that evaluation ran before
+  # this call (a resumed run) for some member.
+  best_metrics: dict[str, dict[str, np.ndarray]] | None = None
+
+
+class BestMetrics:
+  """Each member's losses at its best evaluation so far.
+
+  The evaluation that makes a member's parameters its best has just scored
+  exactly those parameters, so keeping its losses spares evaluating the
+  best parameters again after training.
+  """
+
+  def __init__(self, members: int):
+    self.epoch = np.full(members, -1)  # whose losses are held, per member
+    self.metrics: dict[str, dict[str, np.ndarray]] = {}
+
+  def update(self, metrics: Mapping[str, Mapping[str, np.ndarray]],
+             state: TrainState) -> None:
+    """Takes `metrics` (of `state`'s current parameters) for the members
+    whose best parameters they now are."""
+    best_epoch, epoch = distributed.to_host((state.best_epoch, state.epoch))
+    improved = best_epoch == epoch
+    for part, values in metrics.items():
+      held = self.metrics.setdefault(part, {})
+      for name, value in values.items():
+        old = held.get(name, np.full(len(improved), np.nan, np.float32))
+        held[name] = np.where(improved, value, old)
+    self.epoch = np.where(improved, epoch, self.epoch)
+
+  def of(self, state: TrainState) -> dict[str, dict[str, np.ndarray]] | None:
+    """The held losses if they are of every member's best parameters in
+    `state`, else None."""
+    if not np.array_equal(self.epoch, distributed.to_host(state.best_epoch)):
+      return None
+    return {part: dict(values) for part, values in self.metrics.items()}
 
 
 def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
@@ -312,6 +349,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
                   disable=not progress or not distributed.is_main_process(),
                   desc="training", unit="epoch")
   timings = {"epochs_s": [], "evaluations_s": []}
+  best_metrics = BestMetrics(len(infos))
   try:
     for epoch in range(start + 1, epochs + 1):
       tick = time.perf_counter()
@@ -333,6 +371,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
                                     members, evalsets)
         state = keep_best(state, distributed.put_members(
             metrics["validation"]["loss"], mesh))
+        best_metrics.update(metrics, state)
         timings["evaluations_s"].append(time.perf_counter() - tick)
         records = _records(epoch, infos, train_loss, metrics, state)
         run.log(records)
@@ -346,7 +385,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
     bar.close()
     run.close()
   return TrainResult(state, infos, records, ensemble, dataset, members, evalsets,
-                     timings)
+                     timings, best_metrics.of(state))
 
 
 def make_ensemble(config: ml_collections.ConfigDict) -> Ensemble:
@@ -471,7 +510,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                        allow_config_change: bool = False) -> TrainResult:
   """The main job: load the data, train the ensemble, evaluate the best members.
 
-  Writes best_losses.json, then (``config.evaluation.run``) the latent-space
+  Writes best_losses.json (the losses `train` kept from each member's best
+  evaluation, `BestMetrics`), then (``config.evaluation.run``) the latent-space
   evaluation (`vtl.evaluate`), and last timings.json: a workdir with
   timings.json holds a finished run.
   """
@@ -488,9 +528,12 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                data.nbytes / 2**20, data_s)
   result = train(config, workdir, data, allow_config_change)
   tick = time.perf_counter()
-  best = result.ensemble.evaluate(result.state.best_params,
-                                  result.state.best_batch_stats, result.dataset,
-                                  result.member_data, result.evalsets)
+  best = result.best_metrics
+  if best is None:  # some member's best evaluation predates a resume
+    best = result.ensemble.evaluate(result.state.best_params,
+                                    result.state.best_batch_stats,
+                                    result.dataset, result.member_data,
+                                    result.evalsets)
   summary = {part: {name: {"mean": float(np.mean(v)), "std": float(np.std(v)),
                            "per_member": [float(x) for x in v]}
                     for name, v in values.items()}
