@@ -1,7 +1,9 @@
 """The benchmark's arithmetic and its command line (the timings are not tested)."""
 
+import os
 import re
 
+import jax
 import pytest
 
 from vtl import bench
@@ -32,6 +34,48 @@ def test_table_gives_ratios_against_torch_and_the_gemm_bound():
   vtl1 = next(line for line in table.splitlines() if line.split()[:2] == ["vtl", "1"])
   assert vtl1.split()[5] == "-"  # no torch record at E = 1
   assert "= 100 samples/s" in table
+  assert "versions" not in table  # the records name none
+
+
+def test_table_ends_with_the_versions_and_cores_of_its_records():
+  def record(impl, versions):
+    return {"impl": impl, "members": 1, "samples_per_s": 10.0,
+            "samples_per_s_min": 9.0, "samples_per_s_max": 11.0,
+            "samples_per_s_per_member": 10.0, "peak_rss_mb": 100.0,
+            "cpus": 2, "versions": versions}
+
+  table = bench.format_table(
+      [record("vtl", {"jax": "0.10.2", "numpy": "2.3.0"}),
+       record("torch", {"jax": "0.10.2", "numpy": "2.3.0", "torch": "2.13.0"})],
+      10 * bench.training_flops())
+  assert table.splitlines()[-1] == (
+      "jax 0.10.2, numpy 2.3.0, torch 2.13.0; 2 CPU cores")
+
+
+def test_main_job_phases_add_up_to_its_wall_time():
+  timings = {"data_s": 30.0, "epochs_s": [60.0, 45.0, 50.0, 47.0],
+             "evaluations_s": [20.0, 12.0, 12.0, 15.0],
+             "final_evaluation_s": 0.5, "total_s": 580.0,
+             "latent_evaluation_s": 280.0}
+  latent = {"classification_s": 225.0, "pca_s": 9.0, "untrained_s": 19.5,
+            "total_s": 280.0}
+  phases = bench.phases(timings, latent, wall_s=590.0)
+  assert phases["compile_s_estimate"] == 60.0 - 47.0  # over the median epoch
+  assert phases["training_s"] == 202.0 and phases["evaluation_s"] == 59.5
+  assert (phases["latent_classification_s"], phases["latent_pca_s"],
+          phases["latent_untrained_s"]) == (225.0, 9.0, 19.5)
+  assert "latent_total_s" not in phases
+  assert phases["other_s"] == pytest.approx(590.0 - (30 + 202 + 59.5 + 280))
+
+
+def test_main_job_phases_without_a_latent_evaluation():
+  timings = {"data_s": 1.0, "epochs_s": [3.0], "evaluations_s": [1.0],
+             "final_evaluation_s": 0.0, "total_s": 5.0}
+  phases = bench.phases(timings, {}, wall_s=6.0)
+  assert phases["compile_s_estimate"] is None
+  assert phases["epoch_s_median"] is None
+  assert phases["latent_evaluation_s"] == 0.0
+  assert phases["other_s"] == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("args,message", [
@@ -53,3 +97,6 @@ def test_one_vtl_record_on_the_paper_network():
   assert (record["impl"], record["members"], record["batch_size"]) == ("vtl", 2, 15)
   assert record["samples_per_s"] > 0 and record["peak_rss_mb"] > 0
   assert record["samples_per_s_per_member"] == record["samples_per_s"] / 2
+  assert record["versions"]["jax"] == jax.__version__
+  assert "torch" not in record["versions"]  # only torch's records name it
+  assert 1 <= record["cpus"] <= os.cpu_count()

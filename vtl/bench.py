@@ -22,10 +22,12 @@ is that record's own) compiles and warms up, then times ``--repeats`` calls of
 ``--steps`` steps for every member. Throughput is aggregate samples per second
 over the ensemble; the record holds its median, min and max. The GEMM bound is
 the model's training FLOPs (3x the forward multiply-adds, x2) at the float32
-matmul rate measured in the same run. ``--json`` writes the list of records;
-with ``--main`` the last one (``"impl": "main_job"``) holds the main job's
-wall time and phases (data build/load, compile estimate, training,
-evaluation), from a cold compile.
+matmul rate measured in the same run. Each record names the library versions
+and CPU cores it ran with, and so does the table's last line. ``--json``
+writes the list of records; with ``--main`` the last one (``"impl":
+"main_job"``) holds the main job's wall time and phases (data build/load,
+compile estimate, training, evaluations during training, the latent-space
+evaluation and each of its baselines), from a cold compile.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from importlib import metadata
 
 import numpy as np
 
@@ -51,6 +54,8 @@ JAX_IMPLS = {"vtl": ("xla", 1), "vtl_bf16": ("xla", 1), "vtl_gemm": ("gemm", 8),
              "reference": ("reference", 8)}
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
+# Distributions whose versions every record names (torch's too, in its own).
+VERSIONED = ("jax", "jaxlib", "flax", "optax", "numpy")
 
 
 def paper_network():
@@ -97,6 +102,24 @@ def _peak_rss_mb() -> float:
   return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def library_versions(names: Sequence[str] = VERSIONED) -> dict[str, str]:
+  """Installed versions of the distributions `names` (those not installed
+  are left out)."""
+  out = {}
+  for name in names:
+    try:
+      out[name] = metadata.version(name)
+    except metadata.PackageNotFoundError:
+      pass
+  return out
+
+
+def usable_cpus() -> int:
+  """CPU cores this process may run on."""
+  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+      else os.cpu_count()
+
+
 def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict:
   rates = [members * steps * BATCH_SIZE / t for t in times]
   return {"impl": impl, "members": members,
@@ -104,7 +127,9 @@ def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict
           "samples_per_s_min": min(rates), "samples_per_s_max": max(rates),
           "samples_per_s_per_member": statistics.median(rates) / members,
           "repeats": len(times), "steps": steps, "batch_size": BATCH_SIZE,
-          "peak_rss_mb": _peak_rss_mb()}
+          "peak_rss_mb": _peak_rss_mb(), "cpus": usable_cpus(),
+          "versions": library_versions(
+              VERSIONED + (("torch",) if impl == "torch" else ()))}
 
 
 def bench_jax(impl: str, members: int, steps: int, repeats: int,
@@ -281,23 +306,43 @@ def _run_worker(argv: Sequence[str]) -> dict:
 
 
 def main_job_phases(config: str) -> dict:
-  """Runs ``python -m vtl.main --config CONFIG`` in a fresh workdir and
-  returns its phase timings (timings.json) and wall time."""
+  """Runs ``python -m vtl.main --config CONFIG`` in a fresh workdir, with a
+  cold compilation cache, and returns `phases` of its timings."""
   with tempfile.TemporaryDirectory() as workdir:
     env = {**os.environ, "VTL_COMPILATION_CACHE": ""}  # a cold compile
     tick = time.perf_counter()
     subprocess.run([sys.executable, "-m", "vtl.main", "--config", config,
                     "--workdir", workdir], check=True, env=env)
     wall = time.perf_counter() - tick
-    timings = json.loads((pathlib.Path(workdir) / "timings.json").read_text())
+    workdir = pathlib.Path(workdir)
+    timings = json.loads((workdir / "timings.json").read_text())
+    latent = workdir / "evaluation_timings.json"
+    latent = json.loads(latent.read_text()) if latent.exists() else {}
+  return {"config": config, **phases(timings, latent, wall)}
+
+
+def phases(timings: dict, evaluation_timings: dict, wall_s: float) -> dict:
+  """The main job's phases from its timings.json and evaluation_timings.json.
+
+  The first epoch's excess over the median of the others estimates the
+  compile time; ``other_s`` is the wall time no phase accounts for (process
+  start, imports, writing the run).
+  """
   epochs = timings["epochs_s"]
-  steady = statistics.median(epochs[1:]) if len(epochs) > 1 else 0.0
-  evals = timings["evaluations_s"]
-  return {"config": config, "wall_s": wall, "data_s": timings["data_s"],
-          "compile_s_estimate": epochs[0] - steady if len(epochs) > 1 else None,
-          "training_s": sum(epochs), "epoch_s_median": steady,
-          "evaluation_s": sum(evals) + timings["final_evaluation_s"],
-          "epochs": len(epochs)}
+  steady = statistics.median(epochs[1:]) if len(epochs) > 1 else None
+  out = {"wall_s": wall_s, "data_s": timings["data_s"],
+         "compile_s_estimate": None if steady is None else epochs[0] - steady,
+         "training_s": sum(epochs), "epoch_s_median": steady,
+         "evaluation_s": (sum(timings["evaluations_s"])
+                          + timings["final_evaluation_s"]),
+         "latent_evaluation_s": timings.get("latent_evaluation_s", 0.0),
+         "epochs": len(epochs)}
+  # Each baseline of the latent-space evaluation (classification_s, ...).
+  out.update({f"latent_{k}": v for k, v in evaluation_timings.items()
+              if k != "total_s"})
+  out["other_s"] = wall_s - (out["data_s"] + out["training_s"]
+                             + out["evaluation_s"] + out["latent_evaluation_s"])
+  return out
 
 
 def format_table(records: Sequence[dict], gemm: float) -> str:
@@ -318,11 +363,16 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
                  f"{r['peak_rss_mb']:.0f}"))
   widths = [max(len(c) for c in col) for col in zip(header, *rows)]
   line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
-  return "\n".join([line(header), "-" * len(line(header)),
-                    *(line(r) for r in rows),
-                    f"GEMM bound: {gemm / 1e9:.0f} GFLOP/s float32 matmul x "
-                    f"{training_flops() / 1e9:.2f} GFLOP per training sample = "
-                    f"{bound:.0f} samples/s"])
+  lines = [line(header), "-" * len(line(header)), *(line(r) for r in rows),
+           f"GEMM bound: {gemm / 1e9:.0f} GFLOP/s float32 matmul x "
+           f"{training_flops() / 1e9:.2f} GFLOP per training sample = "
+           f"{bound:.0f} samples/s"]
+  versions = {k: v for r in records for k, v in r.get("versions", {}).items()}
+  cpus = sorted({r["cpus"] for r in records if "cpus" in r})
+  if versions:
+    lines.append(", ".join(f"{k} {v}" for k, v in versions.items())
+                 + "".join(f"; {c} CPU cores" for c in cpus))
+  return "\n".join(lines)
 
 
 def _int_list(text: str) -> list[int]:
