@@ -437,6 +437,24 @@ def test_member_groups_give_the_same_result_as_one_vmap(group):
     np.testing.assert_array_equal(a, b)
 
 
+def test_an_ensemble_initialised_in_member_groups_equals_one_vmap(
+    smoke_config, smoke_data):
+  states = []
+  for group in (0, 1):
+    config = smoke_config.copy_and_resolve_references()
+    config.train.member_group = group
+    runner, members, _, infos = train.build_ensemble(config, smoke_data)
+    states.append(runner.init(members))
+  assert len(infos) > 1
+  leaves = [jax.tree_util.tree_leaves(s) for s in states]
+  assert len(leaves[0]) == len(leaves[1])
+  for a, b in zip(*leaves):
+    np.testing.assert_array_equal(a, b)
+  # Members do differ: the comparison is not of identical copies.
+  kernel = next(x for x in leaves[0] if x.ndim > 2)
+  assert not np.array_equal(kernel[0], kernel[1])
+
+
 @pytest.fixture(scope="module")
 def loss_curves(smoke_config, tmp_path_factory):
   """(train, validation, unknown) loss per record of the same run (3 epochs

@@ -368,8 +368,10 @@ class Ensemble:
       fn = member_vmap(fn, in_axes, group)
       return fn if mesh is None else distributed.shard_members(fn, mesh, in_axes)
 
+    # In groups too: the same parameters as one vmap, and with one member at
+    # a time its compile (Flax's initialisers, threefry fusions) halves.
     self.init = jax.jit(over_members(
-        functools.partial(init_state, model=model, tx=tx), (0,), 0))
+        functools.partial(init_state, model=model, tx=tx), (0,), member_group))
     self.epoch = jax.jit(over_members(
         functools.partial(train_epoch, tx=tx, batch_size=batch_size, **kwargs),
         (0, None, 0), member_group), donate_argnums=0)
