@@ -325,8 +325,9 @@ def phases(timings: dict, evaluation_timings: dict, wall_s: float) -> dict:
   """The main job's phases from its timings.json and evaluation_timings.json.
 
   The first epoch's excess over the median of the others estimates the
-  compile time; ``other_s`` is the wall time no phase accounts for (process
-  start, imports, writing the run).
+  compile time; ``other_s`` is the wall time no phase accounts for: process
+  start and imports, initialising the ensemble (its compile included),
+  checkpoints and TensorBoard, writing the run.
   """
   epochs = timings["epochs_s"]
   steady = statistics.median(epochs[1:]) if len(epochs) > 1 else None
