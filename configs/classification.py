@@ -8,14 +8,14 @@ ensemble as configs/default.py: the same seeds, splits, crops and network
 size, so every comparison is seed-for-seed and split-for-split. Reports
 validation and test cross entropy and accuracy on the known materials, then
 evaluates its latent space (report.md). It is the baseline that the default
-run's evaluation trains itself (`vtl.evaluate.classification_config`).
+run's evaluation trains itself (`vtl.defaults.classification_config`).
 """
 
 from vtl import configuration
-from vtl import evaluate
+from vtl import defaults
 
 default = configuration.sibling(__file__, "default")
 
 
 def get_config(arg=None):
-  return evaluate.classification_config(default.get_config(arg))
+  return defaults.classification_config(default.get_config(arg))

@@ -11,7 +11,7 @@ Arguments: seeds, epochs, model (visuo_tactile or classification), evaluate
 """
 
 from vtl import configuration
-from vtl import models
+from vtl import defaults
 
 default = configuration.sibling(__file__, "default")
 
@@ -19,15 +19,15 @@ default = configuration.sibling(__file__, "default")
 def get_config(arg=None):
   arg = configuration.parse_arg(arg, seeds=1, epochs=3, model="visuo_tactile",
                                 evaluate=True)
-  if arg.model not in models.MODELS:
-    raise ValueError(f"model must be one of {sorted(models.MODELS)}, got "
+  if arg.model not in defaults.MODELS:
+    raise ValueError(f"model must be one of {sorted(defaults.MODELS)}, got "
                      f"{arg.model!r}")
   config = default.get_config(f"seeds={arg.seeds},splits=2,epochs={arg.epochs}")
   config.data.name = "synthetic_vt/small"
   config.data.split.num_known = 3
   config.data.crops.update(num_crops=4, resize=64)
   if arg.model == "classification":
-    config.model = models.model_config("classification")
+    config.model = defaults.model_config("classification")
     config.model.update(num_classes=3, tactile_channels=(4,) * 4,
                         feature_dim=4)
     config.evaluation.baselines = ()

@@ -15,7 +15,6 @@ Arguments: smoke (each point is configs/smoke.py; sobel and laplacian at
 import pathlib
 
 from vtl import configuration
-from vtl import sweep
 
 
 def get_config(arg=None):
@@ -28,7 +27,7 @@ def get_config(arg=None):
   # Smoke points skip the latent-space evaluation: they check the machinery.
   args = ",".join((["evaluate=False"] if arg.smoke else []) +
                   ([f"epochs={arg.epochs}"] if arg.epochs else []))
-  return sweep.sweep_config(
+  return configuration.sweep_config(
       f"{base}:{args}" if args else str(base),
       {"data": {"edges": {"operator": operators},
                 "crops": {"max_rotation": rotations}}})

@@ -14,7 +14,6 @@ Arguments: smoke (each point is configs/smoke.py, sizes 2 and 4), epochs
 import pathlib
 
 from vtl import configuration
-from vtl import sweep
 
 
 def get_config(arg=None):
@@ -25,6 +24,6 @@ def get_config(arg=None):
   # Smoke points skip the latent-space evaluation: they check the machinery.
   args = ",".join((["evaluate=False"] if arg.smoke else []) +
                   ([f"epochs={arg.epochs}"] if arg.epochs else []))
-  return sweep.sweep_config(
+  return configuration.sweep_config(
       f"{base}:{args}" if args else str(base),
       {"model": {"latent_dim": sizes}})

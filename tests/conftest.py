@@ -8,7 +8,12 @@ import pytest
 
 from vtl import configuration
 from vtl import data as data_lib
-from vtl import train
+from vtl import main
+from vtl import runtime
+
+# The library's XLA flags, before any test touches a device (as every entry
+# point applies them).
+runtime.apply_xla_flags()
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
@@ -52,5 +57,5 @@ def main_job(small_data_dir, tmp_path_factory):
   config.data.data_dir = str(small_data_dir)
   config.evaluation.classification_epochs = 2
   workdir = tmp_path_factory.mktemp("main_job")
-  result = train.train_and_evaluate(config, workdir)
+  result = main.train_and_evaluate(config, workdir)
   return workdir, config, result

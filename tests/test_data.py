@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vtl import data as data_lib
+from vtl import defaults
 from vtl import preprocess as P
 from vtl.data import __main__ as data_cli
 from vtl.data import files
@@ -18,7 +19,7 @@ from fakes import raw_recording, texture, write_png, write_vt_folder
 
 
 def small_config(directory, **overrides):
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.name = "synthetic_vt/small"
   config.data_dir = str(directory)
   config.split.kind = "random"
@@ -51,7 +52,7 @@ def test_load_gives_compact_arrays_and_splits(small_data):
   for m in range(6):
     np.testing.assert_array_equal(data.role[data.material == m][np.argsort(
         data.trial[data.material == m])], [0, 0, 1, 2])
-  edges = data_lib.decode_edges(data.edges)
+  edges = P.decode_edges(data.edges)
   assert edges.min() >= -1 and edges.max() <= 1
 
 
@@ -76,7 +77,7 @@ def test_split_parts_never_mix_known_and_unknown(small_data):
 
 def test_unknown_materials_are_not_fitted(tmp_path):
   # Two folders that differ only in the unknown materials' recordings.
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.name = "vt_folder"
   config.split.update(kind="random", num_known=2, seed=5)
   split = splits.material_splits([1, 2, 3, 4], "random", 1, 2, 5)[0]
@@ -97,7 +98,7 @@ def test_unknown_materials_are_not_fitted(tmp_path):
 def test_vt_folder_loads_with_properties_and_other_lengths(tmp_path):
   root = write_vt_folder(tmp_path / "mine", num_materials=3, num_trials=3,
                          steps=650)
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="vt_folder", data_dir=str(tmp_path / "build"),
                 manual_dir=str(root))
   config.split.update(kind="random", num_known=2)
@@ -112,7 +113,7 @@ def test_vt_folder_loads_with_properties_and_other_lengths(tmp_path):
 def test_vt_folder_with_other_taxel_counts_needs_a_matching_layout(tmp_path):
   root = write_vt_folder(tmp_path / "eight", num_materials=3, num_trials=3,
                          taxels=8)
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="vt_folder", data_dir=str(tmp_path / "build"),
                 manual_dir=str(root))
   config.split.update(kind="random", num_known=2)
@@ -124,7 +125,7 @@ def test_vt_folder_with_other_taxel_counts_needs_a_matching_layout(tmp_path):
 
 def test_changed_vt_folder_is_refused_until_rebuilt(tmp_path):
   root = write_vt_folder(tmp_path / "mine", num_materials=3, num_trials=3)
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="vt_folder", data_dir=str(tmp_path / "build"),
                 manual_dir=str(root))
   config.split.update(kind="random", num_known=2)
@@ -165,7 +166,7 @@ def test_fake_pfn_vt_zip_loads(tmp_path, layout):
   manual = tmp_path / "manual"
   manual.mkdir()
   write_fake_pfn_zip(manual / pfn_vt.ARCHIVE_NAME, layout=layout)
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="pfn_vt", data_dir=str(tmp_path / "build"),
                 manual_dir=str(manual))
   config.update_from_flattened_dict({"validation_trials": 0, "test_trials": 1})
@@ -206,7 +207,7 @@ def test_unrecognised_pfn_vt_layout_says_what_it_found(tmp_path):
   with zipfile.ZipFile(manual / "other.zip", "w") as archive:
     archive.writestr("stuff/photo.png", b"x")
     archive.writestr("stuff/recording.npy", b"x")
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="pfn_vt", data_dir=str(tmp_path / "build"),
                 manual_dir=str(manual))
   with pytest.raises(files.DataError) as error:
@@ -218,7 +219,7 @@ def test_unrecognised_pfn_vt_layout_says_what_it_found(tmp_path):
 
 
 def test_missing_manual_directory_says_where_to_get_the_archive(tmp_path):
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="pfn_vt", data_dir=str(tmp_path / "build"),
                 manual_dir=str(tmp_path / "nowhere"))
   with pytest.raises(FileNotFoundError, match="(?s)does not exist or is "
@@ -230,7 +231,7 @@ def test_missing_manual_directory_says_where_to_get_the_archive(tmp_path):
 
 
 def _vt_folder_config(tmp_path, root):
-  config = data_lib.data_config()
+  config = defaults.data_config()
   config.update(name="vt_folder", data_dir=str(tmp_path / "build"),
                 manual_dir=str(root))
   config.split.update(kind="random", num_known=2)
@@ -263,9 +264,9 @@ def test_bad_files_give_errors_naming_the_file(tmp_path, damage, message):
 def test_unknown_data_config_field_and_dataset_fail_loudly(tmp_path):
   with pytest.raises(ValueError, match=r"unknown data config field\(s\) "
                      r"\['crop'\]"):
-    data_lib.load({**data_lib.data_config().to_dict(), "crop": {}})
+    data_lib.load({**defaults.data_config().to_dict(), "crop": {}})
   with pytest.raises(ValueError, match="unknown dataset 'synthetic'"):
-    data_lib.load({**data_lib.data_config().to_dict(), "name": "synthetic",
+    data_lib.load({**defaults.data_config().to_dict(), "name": "synthetic",
                    "data_dir": str(tmp_path)})
 
 

@@ -29,7 +29,9 @@ import orbax.checkpoint as ocp
 import pytest
 
 from vtl import configuration
+from vtl import defaults
 from vtl import distributed
+from vtl import rundir
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "configs" / "smoke.py"
@@ -100,13 +102,13 @@ def assert_same_members(workdir, reference, rtol=2e-2):
                              ref_best["unknown"]["loss"]["per_member"], rtol=rtol)
   # The checkpoint holds the 2 members' states, restorable on one device.
   abstract = distributed.with_member_sharding(
-      jax.eval_shape(result.ensemble.init, result.member_data),
+      jax.eval_shape(result.run.ensemble.init, result.run.members),
       distributed.ensemble_mesh())
   with ocp.CheckpointManager((workdir / "checkpoints").absolute()) as manager:
     assert manager.latest_step() == 2
     state = manager.restore(2, args=ocp.args.StandardRestore(abstract))
   for a, b in zip(jax.tree_util.tree_leaves(state.best_params),
-                  jax.tree_util.tree_leaves(result.state.best_params)):
+                  jax.tree_util.tree_leaves(result.run.state.best_params)):
     assert a.shape[0] == 2
     np.testing.assert_allclose(a, b, atol=2e-2)
 
@@ -120,7 +122,7 @@ def test_four_devices_give_each_member_its_unsharded_numbers(
   assert run.returncode == 0, run.stderr[-3000:]
   assert "ensemble of 2 members (1 seed(s) x 2 split(s)), VisuoTactileNet, on 4 device(s)" in run.stderr
   assert_same_members(tmp_path, unsharded)
-  assert (tmp_path / "timings.json").exists()
+  assert rundir.RunDir(tmp_path).is_finished()
 
 
 def _free_port() -> int:
@@ -160,12 +162,12 @@ def test_two_processes_train_one_ensemble(unsharded, small_data_dir, tmp_path):
 def test_distributed_settings_that_cannot_work_say_what_to_set(monkeypatch):
   for name in [k for k in os.environ if k.startswith(("SLURM_", "JAX_COORD"))]:
     monkeypatch.delenv(name)
-  config = distributed.distributed_config()
+  config = defaults.distributed_config()
   assert distributed.initialize(config) is False  # one process, nothing to do
   config.num_processes, config.process_id = 2, 1
   with pytest.raises(ValueError, match="set distributed.coordinator_address"):
     distributed.initialize(config)
-  config = distributed.distributed_config()
+  config = defaults.distributed_config()
   config.coordinator_address = "127.0.0.1:1234"
   with pytest.raises(ValueError, match="distributed.num_processes=N and "
                                        "distributed.process_id=I"):

@@ -9,9 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
+from vtl import baselines
 from vtl import configuration
 from vtl import evaluate
+from vtl import main as main_lib
 from vtl import report
+from vtl import rundir
 from vtl import train
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
@@ -135,10 +138,10 @@ def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
 
 def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
                                                    tmp_path):
-  with pytest.raises(train.RunNotFoundError, match="holds no vtl run"):
+  with pytest.raises(rundir.RunNotFoundError, match="holds no vtl run"):
     evaluate.main(["--workdir", str(tmp_path)])
-  (tmp_path / "config.json").write_text(configuration.to_json(main_job[1]))
-  with pytest.raises(train.RunNotFoundError, match="has no checkpoint"):
+  rundir.RunDir(tmp_path).start(main_job[1])  # a run that never trained
+  with pytest.raises(rundir.RunNotFoundError, match="has no checkpoint"):
     train.load_run(tmp_path, smoke_data)
 
 
@@ -148,7 +151,7 @@ def test_an_unknown_baseline_is_refused_before_training(small_data_dir,
   config.data.data_dir = str(small_data_dir)
   config.evaluation.baselines = ("pca", "knn")
   with pytest.raises(ValueError, match=r"unknown \['knn'\]; choose from"):
-    train.train_and_evaluate(config, tmp_path)
+    main_lib.train_and_evaluate(config, tmp_path)
   assert list(tmp_path.iterdir()) == []
 
 
@@ -205,12 +208,12 @@ def test_perturbing_unknown_recordings_leaves_every_fit_unchanged(
   edges[unknown_trials] = 255 - edges[unknown_trials]
   changed = dataclasses.replace(data, tactile=tactile, edges=edges)
   split = [s.name for s in data.splits].index(info["split"])
-  pca = evaluate.pca_latents(data, split, 4)
-  pca_changed = evaluate.pca_latents(changed, split, 4)
+  pca = baselines.pca_latents(data, split, 4)
+  pca_changed = baselines.pca_latents(changed, split, 4)
   np.testing.assert_allclose(pca_changed[~unknown_trials],
                              pca[~unknown_trials], atol=1e-9)
   assert not np.allclose(pca_changed[unknown_trials], pca[unknown_trials])
-  latents = evaluate.material_latents(pca, data.material, len(known))
+  latents = baselines.material_latents(pca, data.material, len(known))
   probes = []
   for d in (data, changed):
     ref = evaluate.references(d)["proxies"]
@@ -228,7 +231,7 @@ def test_pca_finds_the_directions_of_largest_variance():
   axes = np.linalg.qr(rng.normal(size=(50, 2)))[0].T  # orthonormal rows
   x = rng.normal(size=(200, 2)) * [10.0, 3.0] @ axes + 0.01 * rng.normal(
       size=(200, 50)) + 5.0
-  mean, found = evaluate.fit_pca(x, 2)
+  mean, found = baselines.fit_pca(x, 2)
   np.testing.assert_allclose(mean, x.mean(axis=0))
   np.testing.assert_allclose(np.abs(np.sum(found * axes, axis=1)), 1.0,
                              atol=1e-3)
@@ -238,7 +241,7 @@ def test_pca_finds_the_directions_of_largest_variance():
 def test_material_latents_average_trials_and_crops():
   sample = np.arange(2 * 4 * 3 * 2, dtype=float).reshape(2, 4, 3, 2)
   material = np.array([1, 0, 1, 0])
-  out = evaluate.material_latents(sample, material, 2)
+  out = baselines.material_latents(sample, material, 2)
   assert out.shape == (2, 2, 2)
   np.testing.assert_allclose(out[0, 0], sample[0, [1, 3]].mean(axis=(0, 1)))
   np.testing.assert_allclose(out[1, 1], sample[1, [0, 2]].mean(axis=(0, 1)))
@@ -246,7 +249,7 @@ def test_material_latents_average_trials_and_crops():
 
 def test_comparisons_subtract_member_by_member():
   def model(values):
-    stat = report.stat(values)
+    stat = report.over_members(values)
     return {"properties": {"unknown": {"ground_truth": {
         p: {"best_abs_rho": stat, "probe_r2": stat} for p in report.HEADLINE}}}}
   out = report.comparisons({"proposed": model([0.9, 0.7]),

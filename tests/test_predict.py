@@ -11,6 +11,7 @@ import pytest
 from vtl import data as data_lib
 from vtl import predict
 from vtl import preprocess
+from vtl import rundir
 from vtl import train
 
 
@@ -49,7 +50,7 @@ def test_the_training_preprocessing_gives_the_datasets_own_crops(
                                 seed=(crops.seed, material_id, 0))
   assert notes == ()
   np.testing.assert_array_equal(
-      mine, data_lib.decode_edges(smoke_data.edges[trial]))
+      mine, preprocess.decode_edges(smoke_data.edges[trial]))
 
 
 def test_the_dataset_crops_give_the_evaluations_material_latents(
@@ -57,7 +58,7 @@ def test_the_dataset_crops_give_the_evaluations_material_latents(
   # Every trial's crops of material 2 through the loaded members: the
   # evaluation's latent of that material (mean over trials and crops).
   trials = np.flatnonzero(smoke_data.material == 2)
-  crops = data_lib.decode_edges(smoke_data.edges[trials]).reshape(
+  crops = preprocess.decode_edges(smoke_data.edges[trials]).reshape(
       -1, *smoke_data.edges.shape[2:])
   z = predictor.encode(crops)
   assert z.shape == (2, len(crops), 4)
@@ -69,15 +70,17 @@ def test_decoding_an_encoding_is_the_networks_reconstruction(
     predictor, main_job, smoke_data):
   _, _, result = main_job
   ids = np.arange(3) * smoke_data.edges.shape[1]
-  reconstruction = result.ensemble.infer(
-      result.state.best_params, result.state.best_batch_stats, result.dataset,
-      result.member_data, ids, "prediction")
-  crops = data_lib.decode_edges(smoke_data.edges[:3, 0])
+  run = result.run
+  reconstruction = run.ensemble.infer(
+      run.state.best_params, run.state.best_batch_stats, run.dataset,
+      run.members, ids, "prediction")
+  crops = preprocess.decode_edges(smoke_data.edges[:3, 0])
   counts = predictor.decode(predictor.encode(crops))
   assert counts.shape == (2, 3, *smoke_data.tactile.shape[1:])
-  for e, info in enumerate(predictor.members):
-    scale = preprocess.TactileScale(np.array(info.scale_center),
-                                    np.array(info.scale_half_range))
+  members = json.loads((main_job[0] / "members.json").read_text())
+  for e, member in enumerate(members):
+    scale = preprocess.TactileScale(np.array(member["scale_center"]),
+                                    np.array(member["scale_half_range"]))
     np.testing.assert_allclose(
         preprocess.normalize_tactile(counts[e], scale), reconstruction[e],
         rtol=1e-4, atol=1e-4)
@@ -202,7 +205,7 @@ def test_bad_inputs_say_what_is_wrong(main_job, capsys, tmp_path):
 
 def test_a_workdir_that_cannot_predict_says_why(main_job, photos, tmp_path):
   _write(tmp_path / "a.png", photos[1])
-  with pytest.raises(train.RunNotFoundError, match="holds no vtl run"):
+  with pytest.raises(rundir.RunNotFoundError, match="holds no vtl run"):
     predict.Predictor.load(tmp_path)
   copy = tmp_path / "run"
   shutil.copytree(main_job[0], copy)
@@ -220,7 +223,7 @@ def test_a_workdir_that_cannot_predict_says_why(main_job, photos, tmp_path):
     predict.Predictor.load(copy)
   (copy / "predictor.json").write_text(original)
   shutil.rmtree(copy / "checkpoints")
-  with pytest.raises(train.RunNotFoundError, match="has no checkpoint"):
+  with pytest.raises(rundir.RunNotFoundError, match="has no checkpoint"):
     predict.Predictor.load(copy)
   with pytest.raises(predict.PredictorNotFoundError, match="needs tactile"):
     predict.Predictor.load(main_job[0] / "baselines" / "classification")

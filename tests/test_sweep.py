@@ -12,6 +12,7 @@ import pytest
 from test_distributed import subprocess_env
 
 from vtl import configuration
+from vtl import rundir
 from vtl import sweep
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -36,7 +37,7 @@ def _table(path):
 
 
 def test_points_of_a_product_and_a_zip(tmp_path):
-  config = sweep.sweep_config(f"{CONFIGS / 'smoke.py'}",
+  config = configuration.sweep_config(f"{CONFIGS / 'smoke.py'}",
                               {"model": {"latent_dim": (2, 4)},
                                "data": {"edges": {"operator": ("sobel", "canny")}}})
   points = sweep.expand(config, tmp_path)
@@ -61,7 +62,7 @@ def test_points_of_a_product_and_a_zip(tmp_path):
                         ({"data": {"split": {"count": (1, 2)}}}, "not swept"),
                         ({"model": {"latent_dims": (2,)}}, "cannot take")]:
     with pytest.raises(ValueError, match=message):
-      sweep.expand(sweep.sweep_config(str(CONFIGS / "smoke.py"), axes), tmp_path)
+      sweep.expand(configuration.sweep_config(str(CONFIGS / "smoke.py"), axes), tmp_path)
 
 
 def test_every_sweep_config_takes_smoke():
@@ -85,16 +86,16 @@ def test_summaries_of_either_file_become_the_same_columns(tmp_path):
   assert sweep.flatten_stats(best_losses) == {
       "validation/loss/mean": 0.1, "validation/loss/std": 0.01,
       "unknown/loss/mean": 0.2, "unknown/loss/std": 0.02}
-  config = sweep.sweep_config(str(CONFIGS / "smoke.py"),
+  config = configuration.sweep_config(str(CONFIGS / "smoke.py"),
                               {"model": {"latent_dim": (2, 4, 8)}})
   points = sweep.expand(config, tmp_path)
   for point, contents in zip(points, [best_losses, summary, None]):
     point.workdir.mkdir(parents=True)
-    (point.workdir / sweep.FINISHED).write_text("{}\n")
+    (point.workdir / rundir.FINISHED_FILE).write_text("{}\n")
     if contents is not None:
       name = "summary.json" if "members" in contents else "best_losses.json"
       (point.workdir / name).write_text(json.dumps(contents))
-  (points[0].workdir / sweep.FINISHED).unlink()  # not finished: left out
+  (points[0].workdir / rundir.FINISHED_FILE).unlink()  # not finished: left out
   rows = sweep.collect(points, tmp_path / "sweep_summary.csv")
   table = _table(tmp_path / "sweep_summary.csv")
   assert [r["run"] for r in table] == ["model.latent_dim=4"] == [
@@ -132,12 +133,12 @@ def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
   assert (local / "sweep_summary.png").stat().st_size > 0
 
   # Relaunched: both runs are finished, nothing runs again.
-  marks = [(local / "runs" / r["run"] / sweep.FINISHED).stat().st_mtime_ns
+  marks = [(local / "runs" / r["run"] / rundir.FINISHED_FILE).stat().st_mtime_ns
            for r in table]
   again = _sweep(local, "local", small_data_dir)
   assert again.returncode == 0, again.stderr[-3000:]
   assert "2 point(s), 0 to run" in again.stderr
-  assert marks == [(local / "runs" / r["run"] / sweep.FINISHED).stat().st_mtime_ns
+  assert marks == [(local / "runs" / r["run"] / rundir.FINISHED_FILE).stat().st_mtime_ns
                    for r in table]
   assert _table(local / "sweep_summary.csv") == table
 

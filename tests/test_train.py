@@ -13,11 +13,13 @@ import numpy as np
 import optax
 import pytest
 
+import vtl
 from vtl import configuration
 from vtl import ensemble as ensemble_lib
 from vtl import evaluate
 from vtl import layers
 from vtl import models
+from vtl import rundir
 from vtl import train
 
 CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "configs"
@@ -48,8 +50,8 @@ def ensemble_parts(smoke_config):
   data = train.load_data(config)
   model = models.model_from_config(config.model)
   ensemble = ensemble_lib.Ensemble(model, optax.adam(1e-3), 15, 16)
-  members, evalsets, infos = train.make_members(data, 2, 0, 16)
-  return ensemble, members, evalsets, infos, train.device_dataset(data), data
+  members, evalsets, records = train.make_members(data, 2, 0, 16)
+  return ensemble, members, evalsets, records, train.device_dataset(data), data
 
 
 def _member(tree, i):
@@ -57,21 +59,21 @@ def _member(tree, i):
 
 
 def test_vmapped_step_matches_each_member_alone(ensemble_parts):
-  ensemble, members, _, infos, dataset, _ = ensemble_parts
+  ensemble, members, _, records, dataset, _ = ensemble_parts
   # Plain SGD: Adam's first step divides by |gradient|, which turns float
   # rounding in near-zero gradients into +-learning-rate flips.
   tx = optax.sgd(0.1)
   state = jax.jit(jax.vmap(functools.partial(
       ensemble_lib.init_state, model=ensemble.model, tx=tx)))(members)
   ids = jnp.stack([ensemble_lib.epoch_batches(_member(members, i), 0, 15)[0]
-                   for i in range(len(infos))])
+                   for i in range(len(records))])
 
   def step(s, i, m):
     return ensemble_lib.train_step(s, i, dataset, m, model=ensemble.model,
                             task=ensemble.task, tx=tx)
 
   together, losses = jax.jit(jax.vmap(step))(state, ids, members)
-  for i in range(len(infos)):
+  for i in range(len(records)):
     alone, loss = jax.jit(step)(_member(state, i), ids[i], _member(members, i))
     np.testing.assert_allclose(losses[i], loss, rtol=1e-5, atol=1e-6)
     for a, b in zip(jax.tree_util.tree_leaves(_member(together, i)),
@@ -144,12 +146,12 @@ def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):
 
 
 def test_members_differ_in_weights_and_data_order(ensemble_parts):
-  ensemble, members, _, infos, _, _ = ensemble_parts
-  assert [(i.seed, i.split) for i in infos] == [
+  ensemble, members, _, records, _, _ = ensemble_parts
+  assert [(i.seed, i.split) for i in records] == [
       (0, "random-0"), (1, "random-0"), (0, "random-1"), (1, "random-1")]
   state = ensemble.init(members)
   kernel = state.params["encoder"]["conv1"]["kernel"]
-  for i in range(1, len(infos)):
+  for i in range(1, len(records)):
     assert not np.allclose(kernel[0], kernel[i])
   # Same split, other seed: the same training samples in another order.
   a = ensemble_lib.epoch_batches(_member(members, 0), 0, 8)
@@ -161,8 +163,8 @@ def test_members_differ_in_weights_and_data_order(ensemble_parts):
 
 
 def test_members_never_see_their_unknown_materials(ensemble_parts):
-  ensemble, members, evalsets, infos, dataset, smoke_data = ensemble_parts
-  for i, info in enumerate(infos):
+  ensemble, members, evalsets, records, dataset, smoke_data = ensemble_parts
+  for i, info in enumerate(records):
     seen = set()
     for epoch in range(3):
       ids = np.ravel(ensemble_lib.epoch_batches(_member(members, i), epoch, 8))
@@ -207,18 +209,19 @@ def test_smoke_run_writes_its_files_and_learns(smoke_run):
   assert list((workdir / "tensorboard").glob("events.out.tfevents.*"))
   members = json.loads((workdir / "members.json").read_text())
   assert [m["split"] for m in members] == ["random-0", "random-1"]
-  assert np.all(np.asarray(result.state.best_epoch) >= 1)
+  assert np.all(np.asarray(result.run.state.best_epoch) >= 1)
 
 
 def test_best_losses_kept_from_training_equal_evaluating_the_best_parameters(
     smoke_run):
   _, result = smoke_run
   assert result.best_metrics is not None
-  again = result.ensemble.evaluate(result.state.best_params,
-                                   result.state.best_batch_stats,
-                                   result.dataset, result.member_data,
-                                   result.evalsets)
-  assert result.best_metrics.keys() == again.keys() == set(train.PARTS)
+  run = result.run
+  again = run.ensemble.evaluate(run.state.best_params,
+                                run.state.best_batch_stats, run.dataset,
+                                run.members, run.evalsets)
+  assert (result.best_metrics.keys() == again.keys()
+          == set(ensemble_lib.EVALUATED_PARTS))
   for part, values in again.items():
     assert result.best_metrics[part].keys() == values.keys()
     for name, value in values.items():
@@ -272,13 +275,13 @@ def test_interrupted_run_resumes_to_the_same_parameters(
   monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", original)
   assert max(r["epoch"] for r in _metrics(tmp_path)) == 2
   resumed = train.train(smoke_config, tmp_path, smoke_data, progress=False)
-  for a, b in zip(jax.tree_util.tree_leaves(resumed.state.params),
-                  jax.tree_util.tree_leaves(uninterrupted.state.params)):
+  for a, b in zip(jax.tree_util.tree_leaves(resumed.run.state.params),
+                  jax.tree_util.tree_leaves(uninterrupted.run.state.params)):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
   assert [r["epoch"] for r in _metrics(tmp_path)] == [1, 1, 2, 2, 3, 3]
   # Losses kept from the resumed epochs only for members whose best came
   # after the resume.
-  best_epoch = np.asarray(resumed.state.best_epoch)
+  best_epoch = np.asarray(resumed.run.state.best_epoch)
   assert (resumed.best_metrics is not None) == bool(np.all(best_epoch == 3))
 
 
@@ -287,7 +290,7 @@ def test_resume_with_a_changed_config_is_refused(smoke_run, smoke_config,
   workdir, _ = smoke_run
   changed = smoke_config.copy_and_resolve_references()
   changed.train.learning_rate = 0.01
-  with pytest.raises(train.ConfigMismatchError,
+  with pytest.raises(rundir.ConfigMismatchError,
                      match=r"train.learning_rate: 0.001 -> 0.01"):
     train.train(changed, workdir, smoke_data, progress=False)
 
@@ -345,7 +348,7 @@ def test_classifier_trains_through_the_same_machinery(main_job, tmp_path):
   first, last = records[:2], records[-2:]
   assert [r["epoch"] for r in first + last] == [1, 1, 2, 2]
   assert all(b["train_loss"] < a["train_loss"] for a, b in zip(first, last))
-  config = train.read_config(tmp_path)
+  config = rundir.RunDir(tmp_path).read_config()
   data = train.load_data(config)
   run = train.load_run(tmp_path, data)
   assert isinstance(run.ensemble.model, models.ClassificationNet)
@@ -370,31 +373,30 @@ def test_config_arguments_and_unknown_overrides():
     paper.get_config("seeds=many")
   assert configuration.differences({"a": {"b": 1}}, {"a": {"b": 2}}) == [
       "a.b: 1 -> 2"]
-  # A run saved before a field existed had its neutral value.
-  old = configuration.to_dict(config)
-  del old["train"]["latent_decorrelation"]
-  assert configuration.differences(old, config) == [
-      "train.latent_decorrelation: '<absent>' -> 0.0"]
-  assert configuration.differences(configuration.with_added_fields(old),
-                                   config) == []
-  config.train.latent_decorrelation = 0.5
-  assert configuration.differences(configuration.with_added_fields(old),
-                                   config) == [
-      "train.latent_decorrelation: 0.0 -> 0.5"]
 
 
-def test_a_run_saved_before_a_field_existed_reads_and_resumes(tmp_path):
-  config = smoke.get_config()
-  old = configuration.to_dict(config)
-  del old["train"]["latent_decorrelation"]
-  (tmp_path / "config.json").write_text(json.dumps(old))
-  assert train.read_config(tmp_path).train.latent_decorrelation == 0.0
-  train.Run(tmp_path, config).close()  # the same config: no mismatch
-  config.train.latent_decorrelation = 0.5
-  (tmp_path / "config.json").write_text(json.dumps(old))
-  with pytest.raises(train.ConfigMismatchError,
-                     match=r"train.latent_decorrelation: 0.0 -> 0.5"):
-    train.Run(tmp_path, config)
+def test_a_run_directory_of_another_format_is_refused(smoke_config, smoke_data,
+                                                      tmp_path):
+  # A vtl 0.1.0 run: config.json without run.json.
+  (tmp_path / "config.json").write_text(configuration.to_json(smoke_config))
+  message = r"format 1 \(written by vtl 0.1.0\); this vtl .* reads format 2"
+  with pytest.raises(rundir.RunFormatError, match=message):
+    rundir.RunDir(tmp_path).read_config()
+  with pytest.raises(rundir.RunFormatError, match=message):
+    train.train(smoke_config, tmp_path, smoke_data, progress=False)
+  (tmp_path / "run.json").write_text('{"format_version": 3, '
+                                     '"vtl_version": "9.0"}')
+  with pytest.raises(rundir.RunFormatError,
+                     match=r"format 3 \(written by vtl 9.0\).*Retrain"):
+    rundir.RunDir(tmp_path).read_config()
+
+
+def test_a_new_run_directory_records_its_format_and_version(smoke_run):
+  workdir, _ = smoke_run
+  assert json.loads((workdir / "run.json").read_text()) == {
+      "format_version": rundir.FORMAT_VERSION, "vtl_version": vtl.__version__}
+  assert rundir.RunDir(workdir).read_config().seeds == 1
+  assert not rundir.RunDir(workdir).is_finished()  # train alone: not the main job
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -443,9 +445,9 @@ def test_an_ensemble_initialised_in_member_groups_equals_one_vmap(
   for group in (0, 1):
     config = smoke_config.copy_and_resolve_references()
     config.train.member_group = group
-    runner, members, _, infos = train.build_ensemble(config, smoke_data)
+    runner, members, _, records = train.build_ensemble(config, smoke_data)
     states.append(runner.init(members))
-  assert len(infos) > 1
+  assert len(records) > 1
   leaves = [jax.tree_util.tree_leaves(s) for s in states]
   assert len(leaves[0]) == len(leaves[1])
   for a, b in zip(*leaves):

@@ -1,7 +1,7 @@
-"""vtl: deep visuo-tactile learning in JAX."""
+"""vtl: deep visuo-tactile learning in JAX.
 
-from vtl import _xla_defaults
+Importing vtl changes no process settings: entry points apply them through
+`vtl.runtime.setup`.
+"""
 
-_xla_defaults.apply()
-
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -308,16 +308,16 @@ def _run_worker(argv: Sequence[str]) -> dict:
 def main_job_phases(config: str) -> dict:
   """Runs ``python -m vtl.main --config CONFIG`` in a fresh workdir, with a
   cold compilation cache, and returns `phases` of its timings."""
+  from vtl import rundir  # noqa: PLC0415  JAX and orbax only when needed
   with tempfile.TemporaryDirectory() as workdir:
     env = {**os.environ, "VTL_COMPILATION_CACHE": ""}  # a cold compile
     tick = time.perf_counter()
     subprocess.run([sys.executable, "-m", "vtl.main", "--config", config,
                     "--workdir", workdir], check=True, env=env)
     wall = time.perf_counter() - tick
-    workdir = pathlib.Path(workdir)
-    timings = json.loads((workdir / "timings.json").read_text())
-    latent = workdir / "evaluation_timings.json"
-    latent = json.loads(latent.read_text()) if latent.exists() else {}
+    run_dir = rundir.RunDir(workdir)
+    timings = run_dir.read_timings()
+    latent = run_dir.read_evaluation_timings()
   return {"config": config, **phases(timings, latent, wall)}
 
 

@@ -1,4 +1,5 @@
-"""Config helpers: big_vision style config arguments, JSON round trips, diffs.
+"""Config helpers: big_vision style config arguments, config files, JSON
+round trips, diffs, and sweep configs.
 
 A config file's ``get_config(arg)`` receives the text after the colon of
 ``--config configs/paper.py:dataset=synthetic_vt,seeds=8``; `parse_arg`
@@ -12,7 +13,7 @@ import json
 import os
 import pathlib
 import types
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import ml_collections
@@ -81,24 +82,6 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
   return flat
 
 
-# Fields added to the configs after runs were written without them, with the
-# value those runs had in effect.
-ADDED_FIELDS = {"train.latent_decorrelation": 0.0, "train.spectral_loss": 0.0}
-
-
-def with_added_fields(saved: Mapping) -> dict:
-  """A config saved by an older vtl (a run's config.json) with every
-  `ADDED_FIELDS` entry it lacks set to the value it ran with."""
-  tree = to_dict(saved)
-  for name, value in ADDED_FIELDS.items():
-    *parents, leaf = name.split(".")
-    node = tree
-    for key in parents:
-      node = node.setdefault(key, {})
-    node.setdefault(leaf, value)
-  return tree
-
-
 def differences(old: Mapping, new: Mapping) -> list[str]:
   """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``."""
   a, b = flatten(to_dict(old)), flatten(to_dict(new))
@@ -133,3 +116,30 @@ def load_config(spec: str) -> ml_collections.ConfigDict:
   """
   path, _, arg = spec.partition(":")
   return config_module(path).get_config(arg or None)
+
+
+def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
+                 headline: Sequence[str] = ("validation/loss", "unknown/loss")
+                 ) -> ml_collections.ConfigDict:
+  """A sweep config: what `vtl.sweep.expand` turns into runs.
+
+  Args:
+    base: a main-job config file with its arguments, e.g.
+      ``"/path/configs/default.py:epochs=10"``.
+    axes: the swept fields nested as in the config, each leaf a tuple of
+      values, e.g. ``{"model": {"latent_dim": (2, 4, 8)}}``; they are taken
+      in the order of their dotted names (a ConfigDict sorts its fields),
+      the last varying fastest in a product.
+    kind: "product" (every combination) or "zip" (the i-th values together).
+    headline: summary paths plotted per point (each with "mean" and "std").
+  """
+  config = ml_collections.ConfigDict()
+  # The main job's config file that every point starts from, with arguments.
+  config.base = base
+  # "product": every combination of the axes' values; "zip": i-th with i-th.
+  config.kind = kind
+  # The swept fields, nested as in the base config, each with its values.
+  config.axes = ml_collections.ConfigDict(axes)
+  # Summary paths drawn per point, e.g. "validation/loss" (its mean and std).
+  config.headline = tuple(headline)
+  return config

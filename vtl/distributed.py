@@ -46,21 +46,6 @@ AXIS = "ensemble"
 log = logging.getLogger("vtl")
 
 
-def distributed_config() -> ml_collections.ConfigDict:
-  """The distributed section of a run's config: where it runs, not what."""
-  return ml_collections.ConfigDict(dict(
-      # host:port of process 0's coordinator; empty: $JAX_COORDINATOR_ADDRESS,
-      # a Slurm step of several tasks, or else a single process.
-      coordinator_address="",
-      # Processes in the run (0: from the environment) and this one's index
-      # in [0, num_processes) (-1: from the environment).
-      num_processes=0,
-      process_id=-1,
-      # How CPU devices of different processes exchange data: "gloo" or "mpi".
-      cpu_collectives="gloo",
-  ))
-
-
 def _slurm_tasks() -> int:
   """Tasks of the enclosing Slurm job step (1 outside Slurm)."""
   if "SLURM_JOB_ID" not in os.environ or "SLURM_PROCID" not in os.environ:

@@ -29,11 +29,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from vtl import data as data_lib
 from vtl import distributed
 from vtl import models
+from vtl import preprocess
 
-PARTS = ("validation", "test", "unknown")
+# The sample sets a reconstruction is evaluated on: the known materials'
+# validation and test trials, and every trial of the unknown materials.
+EVALUATED_PARTS = ("validation", "test", "unknown")
 
 
 # ----------------------------------------------------------------------------
@@ -66,16 +68,37 @@ class Member:
     init_key: key of the initial weights.
     data_key: key of the data order (folded with the epoch).
     train: (n,) int32 training sample ids, trial * crops + crop.
-    center, half_range: (3,) its tactile scale (`preprocess.TactileScale`).
+    scale: its tactile scale, center and half_range (3,) each.
     classes: (M,) int32 class of each material for the classifier, -1 for
       the unknown materials.
   """
   init_key: jax.Array
   data_key: jax.Array
   train: jax.Array
-  center: jax.Array
-  half_range: jax.Array
+  scale: preprocess.TactileScale
   classes: jax.Array
+
+  @classmethod
+  def placeholders(cls, count: int) -> Member:
+    """`count` members of the right shapes for a checkpoint's abstract state
+    (only shapes are read: nothing is initialised or trained from them)."""
+    zeros = np.zeros((count, 1), np.int32)
+    return cls(init_key=jax.random.split(jax.random.key(0), count),
+               data_key=jax.random.split(jax.random.key(1), count),
+               train=zeros,
+               scale=preprocess.TactileScale(np.zeros((count, 3), np.float32),
+                                             np.ones((count, 3), np.float32)),
+               classes=zeros)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSet:
+  """Per-member sample ids of one evaluation part, padded, with a mask.
+
+  ids and mask are (E, n); n is a multiple of the evaluation chunk.
+  """
+  ids: np.ndarray
+  mask: np.ndarray
 
 
 @flax.struct.dataclass
@@ -135,7 +158,7 @@ class Reconstruction:
     oscillations (roughness) the MSE averages away where their phase is
     random.
   """
-  parts: tuple[str, ...] = PARTS
+  parts: tuple[str, ...] = EVALUATED_PARTS
   loss_names: tuple[str, ...] = ("loss", "mse_x", "mse_y", "mse_z")
   decorrelation: float = 0.0
   spectral: float = 0.0
@@ -152,8 +175,8 @@ class Reconstruction:
 
   def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
     trial, crop = ids // dataset.crops, ids % dataset.crops
-    images = data_lib.decode_edges(dataset.edges[trial, crop])[..., None]
-    targets = (dataset.tactile[trial] - member.center) / member.half_range
+    images = preprocess.decode_edges(dataset.edges[trial, crop])[..., None]
+    targets = preprocess.normalize_tactile(dataset.tactile[trial], member.scale)
     return (images,), targets
 
   def losses(self, outputs, targets, member: Member, ids, dataset):
@@ -390,6 +413,11 @@ class Ensemble:
     self._decode = jax.jit(over_members(
         functools.partial(decode, model=model), (0, 0, 0), member_group))
 
+  def abstract_state(self, members: Member) -> TrainState:
+    """The shapes and shardings of `init(members)`, computing nothing."""
+    return distributed.with_member_sharding(
+        jax.eval_shape(self.init, members), self.mesh)
+
   def evaluate(self, params, batch_stats, dataset: Dataset, members: Member,
                evalsets: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
     """{part: {loss name: (E,) values}} for every part the task evaluates.
@@ -466,3 +494,15 @@ def keep_best(state: TrainState, validation_loss: jax.Array) -> TrainState:
                                               state.best_batch_stats),
       best_loss=jnp.where(better, validation_loss, state.best_loss),
       best_epoch=jnp.where(better, state.epoch, state.best_epoch))
+
+
+def from_config(config) -> Ensemble:
+  """The run config's model and optimiser (its ``model`` and ``train``
+  sections), jitted over members split across every device of every process
+  (`distributed.ensemble_mesh`)."""
+  return Ensemble(models.model_from_config(config.model),
+                  optax.adam(config.train.learning_rate),
+                  config.train.batch_size, config.train.eval_chunk,
+                  config.train.member_group, distributed.ensemble_mesh(),
+                  config.train.latent_decorrelation,
+                  config.train.spectral_loss)

@@ -1,28 +1,39 @@
 """The main job: ``python -m vtl.main --config CONFIG --workdir DIR``.
 
 Loads (and on first use builds) the config's dataset, trains its ensemble of
-seeds x held-out-material splits, and writes everything to DIR: the resolved
-config, metrics.jsonl, TensorBoard events, orbax checkpoints, the members'
-splits and scales, and their best losses. Rerunning on DIR resumes from its
+seeds x held-out-material splits (`vtl.train`), writes the best parameters'
+losses, then evaluates the latent space (`vtl.evaluate`, unless
+``config.evaluation.run`` is False), and marks the run finished. Everything
+goes to DIR (`vtl.rundir` lists the files). Rerunning on DIR resumes from its
 last checkpoint. Launched as several processes (Slurm, or
 ``--config.distributed.coordinator_address`` with ``num_processes`` and
-``process_id``), they train one ensemble together. Compiled programs are cached on disk (``VTL_COMPILATION_CACHE``,
-default ``~/.cache/vtl/jax``; empty to disable), so a second run of the same
-config skips compilation. Config arguments and overrides::
+``process_id``), they train one ensemble together. Compiled programs are
+cached on disk (``VTL_COMPILATION_CACHE``, default ``~/.cache/vtl/jax``;
+empty to disable), so a second run of the same config skips compilation.
+Config arguments and overrides::
 
     python -m vtl.main --config configs/paper.py:dataset=synthetic_vt,seeds=8 \\
         --config.train.epochs=50 --workdir runs/paper
 """
 
-import logging
+from __future__ import annotations
 
+import logging
+import pathlib
+import time
+
+import ml_collections
 from absl import app
 from absl import flags
 from ml_collections import config_flags
 
 from vtl import distributed
+from vtl import evaluate
+from vtl import rundir
 from vtl import runtime
 from vtl import train
+
+log = logging.getLogger("vtl")
 
 _CONFIG = config_flags.DEFINE_config_file(
     "config", None, "Config file, with arguments after a colon.",
@@ -31,20 +42,64 @@ _WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the run.")
 _ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
     "allow_config_change", False,
     "Continue a run in --workdir although its config differs.")
-flags.mark_flags_as_required(["config", "workdir"])
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict,
+                       workdir: str | pathlib.Path,
+                       allow_config_change: bool = False) -> train.TrainResult:
+  """The main job: load the data, train the ensemble, evaluate its latent space.
+
+  Writes best_losses.json (the losses `train` kept from each member's best
+  evaluation), then (``config.evaluation.run``) the latent-space evaluation,
+  timings.json, and last the finished marker (`vtl.rundir.RunDir.is_finished`).
+  """
+  evaluate.check_settings(config.evaluation)  # fails before training
+  run_dir = rundir.RunDir(workdir)
+  start = time.perf_counter()
+  # Process 0 first: it builds the dataset if it is not there yet.
+  data = distributed.main_process_first(lambda: train.load_data(config),
+                                        "vtl: data loaded")
+  data_s = time.perf_counter() - start
+  log.info("loaded %s: %d trials of %d materials, %.0f MiB, in %.1f s",
+           data.info["dataset"], data.num_trials, len(data.material_ids),
+           data.nbytes / 2**20, data_s)
+  result = train.train(config, workdir, data, allow_config_change)
+  tick = time.perf_counter()
+  best = train.best_losses(result)
+  summary = train.best_loss_summary(
+      best, distributed.to_host(result.run.state.best_epoch))
+  timings = {"data_s": data_s, **result.timings,
+             "final_evaluation_s": time.perf_counter() - tick,
+             "total_s": time.perf_counter() - start}
+  writes = distributed.is_main_process()
+  if writes:
+    run_dir.write_best_losses(summary)
+  log.info("best validation loss %.4f +- %.4f over %d members (%s)",
+           summary["validation"]["loss"]["mean"],
+           summary["validation"]["loss"]["std"],
+           len(result.run.member_records), workdir)
+  if config.evaluation.run:
+    tick = time.perf_counter()
+    evaluate.evaluate_run(workdir, data, result.run, best)
+    timings["latent_evaluation_s"] = time.perf_counter() - tick
+    timings["total_s"] = time.perf_counter() - start
+  if writes:
+    run_dir.write_timings(timings)
+    run_dir.mark_finished(result.run.epochs_done)
+  return result
 
 
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  log = runtime.configure_logging()
-  runtime.enable_compilation_cache()
+  log = runtime.setup()
   distributed.initialize(_CONFIG.value.distributed)
   if not distributed.is_main_process():
     log.setLevel(logging.WARNING)  # process 0 reports for all
-  train.train_and_evaluate(_CONFIG.value, _WORKDIR.value,
-                           allow_config_change=_ALLOW_CONFIG_CHANGE.value)
+  train_and_evaluate(_CONFIG.value, _WORKDIR.value,
+                     allow_config_change=_ALLOW_CONFIG_CHANGE.value)
 
 
 if __name__ == "__main__":
+  flags.mark_flags_as_required(["config", "workdir"])
   app.run(main)

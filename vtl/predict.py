@@ -48,69 +48,23 @@ import jax
 import ml_collections
 import numpy as np
 
-from vtl import data as data_lib
 from vtl import distributed
+from vtl import ensemble as ensemble_lib
 from vtl import metrics
 from vtl import preprocess
+from vtl import rundir
 from vtl import runtime
-from vtl import train as train_lib
 from vtl.data import files
 from vtl.ensemble import Ensemble
 from vtl.ensemble import Member
+from vtl.rundir import PredictorNotFoundError
 
 log = logging.getLogger("vtl")
 
-PREDICTOR_FILE = "predictor.json"
-PREDICTOR_VERSION = 1
 # Crop geometry of predictions: the dataset's crop seed with this stream, so
 # an image of a given size always gets the same crops.
 _CROP_STREAM = 7_100_000
 FORMATS = ("jsonl", "csv")
-
-
-class PredictorNotFoundError(FileNotFoundError):
-  """A workdir whose run cannot predict (unfinished, unevaluated, stale)."""
-
-
-# ----------------------------------------------------------------------------
-# predictor.json: written by the evaluation, read here.
-
-
-def predictor_record(*, epochs_done: int, material_ids: Sequence[int],
-                     material_names: Sequence[str], latents: np.ndarray,
-                     known: np.ndarray, references: Mapping,
-                     probes: Sequence[Mapping[str, metrics.Probe]],
-                     headline: str) -> dict:
-  """predictor.json's content.
-
-  Args:
-    epochs_done: epochs of the checkpoint whose best parameters gave `latents`.
-    material_ids, material_names: the M materials.
-    latents: (E, M, U) material latents of every member.
-    known: (E, M) bool, the materials each member trained on.
-    references: {name: `vtl.evaluate.Reference`} property values per material.
-    probes: per member, {reference name: its probe fitted on its known
-      materials}.
-    headline: the reference estimates default to.
-  """
-  def probe(p: metrics.Probe) -> dict:
-    return {"mean": p.mean.tolist(), "std": p.std.tolist(),
-            "coef": p.coef.tolist(), "intercept": p.intercept.tolist()}
-
-  return {
-      "version": PREDICTOR_VERSION,
-      "epochs_done": int(epochs_done),
-      "headline_reference": headline,
-      "materials": {"ids": [int(m) for m in material_ids],
-                    "names": list(material_names)},
-      "latents": np.asarray(latents, np.float64).tolist(),
-      "known": np.asarray(known, bool).tolist(),
-      "references": {
-          name: {"properties": list(ref.property_names),
-                 "units": dict(ref.units), "values": ref.values.tolist(),
-                 "probes": [probe(p[name]) for p in probes]}
-          for name, ref in references.items()},
-  }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -319,7 +273,7 @@ class Predictor:
   """
   workdir: pathlib.Path
   config: ml_collections.ConfigDict
-  members: list[train_lib.MemberInfo]
+  members: list[rundir.MemberRecord]
   ensemble: Ensemble
   params: object
   batch_stats: object
@@ -336,49 +290,37 @@ class Predictor:
     """Reads a finished, evaluated run from `workdir`; writes nothing.
 
     Raises:
-      vtl.train.RunNotFoundError: no run or no checkpoint there.
+      vtl.rundir.RunNotFoundError: no run or no checkpoint there.
       PredictorNotFoundError: the run cannot predict (not a visuo-tactile
         run; no predictor.json; probes from another checkpoint).
     """
-    workdir = pathlib.Path(workdir)
-    config = train_lib.read_config(workdir)
+    runtime.apply_xla_flags()
+    run_dir = rundir.RunDir(workdir)
+    workdir = run_dir.path
+    config = run_dir.read_config()
     if config.model.name != "visuo_tactile":
       raise PredictorNotFoundError(
           f"{workdir} trains {config.model.name}, which needs tactile input; "
           "prediction from images needs a visuo_tactile run")
-    infos = train_lib.read_members(workdir)
-    path = workdir / PREDICTOR_FILE
-    if not path.is_file():
-      raise PredictorNotFoundError(
-          f"{path} does not exist: the run's latent-space evaluation, which "
-          "fits the property probes, has not run. Finish training with "
-          f"python -m vtl.main --config CONFIG --workdir {workdir}, or run "
-          f"python -m vtl.evaluate --workdir {workdir}")
-    record = json.loads(path.read_text())
-    if record.get("version") != PREDICTOR_VERSION:
-      raise PredictorNotFoundError(
-          f"{path} has version {record.get('version')}, this vtl reads "
-          f"{PREDICTOR_VERSION}; rewrite it with python -m vtl.evaluate "
-          f"--workdir {workdir}")
-    ensemble = train_lib.make_ensemble(config)
-    state = train_lib.restore_checkpoint(workdir, ensemble,
-                                         _placeholder_members(len(infos)))
+    member_records = run_dir.read_members()
+    record = run_dir.read_predictor()
+    ensemble = ensemble_lib.from_config(config)
+    state = run_dir.restore_state(ensemble,
+                                  Member.placeholders(len(member_records)))
     epochs_done = int(distributed.to_host(state.epoch)[0])
     if epochs_done != record["epochs_done"]:
       raise PredictorNotFoundError(
-          f"{path} was fitted on the checkpoint of epoch "
-          f"{record['epochs_done']}, but the run's latest checkpoint is of "
-          f"epoch {epochs_done}; refit it with python -m vtl.evaluate "
-          f"--workdir {workdir}")
+          f"{run_dir.path / rundir.PREDICTOR_FILE} was fitted on the "
+          f"checkpoint of epoch {record['epochs_done']}, but the run's latest "
+          f"checkpoint is of epoch {epochs_done}; refit it with python -m "
+          f"vtl.evaluate --workdir {workdir}")
     references = {
         name: PropertyModel(
             name, tuple(ref["properties"]), dict(ref["units"]),
             np.asarray(ref["values"], np.float64),
-            tuple(metrics.Probe(*(np.asarray(p[k], np.float64) for k in
-                                  ("mean", "std", "coef", "intercept")))
-                  for p in ref["probes"]))
+            tuple(rundir.predictor_probes(record, name)))
         for name, ref in record["references"].items()}
-    return cls(workdir, config, infos, ensemble, state.best_params,
+    return cls(workdir, config, member_records, ensemble, state.best_params,
                state.best_batch_stats,
                np.asarray(record["materials"]["ids"], np.int64),
                tuple(record["materials"]["names"]),
@@ -451,7 +393,7 @@ class Predictor:
         num_crops, crops.size, crops.max_rotation, crops.resize,
         centre=num_crops == 1, **dict(self.config.data.edges))
     # Stored as the dataset stores its crops (8 bits), so inputs match.
-    return data_lib.decode_edges(data_lib.encode_edges(out)), notes
+    return preprocess.decode_edges(preprocess.encode_edges(out)), notes
 
   # -- the ensemble ----------------------------------------------------------
 
@@ -473,9 +415,8 @@ class Predictor:
                        f"U={self.latent_dim}), (n, U) or (U,), got shape "
                        f"{np.shape(latents)}")
     normalised = self.ensemble.decode(self.params, self.batch_stats, z)
-    center = np.array([m.scale_center for m in self.members], np.float32)
-    half = np.array([m.scale_half_range for m in self.members], np.float32)
-    return normalised * half[:, None, None, None] + center[:, None, None, None]
+    return np.stack([preprocess.denormalize_tactile(n, m.scale)
+                     for n, m in zip(normalised, self.members)])
 
   @property
   def latent_dim(self) -> int:
@@ -563,16 +504,6 @@ class Predictor:
                           None if sequences is None else sequences[:, i],
                           prepared[i][1], times[i]))
     return out
-
-
-def _placeholder_members(count: int) -> Member:
-  """Members of the right shapes for a checkpoint's abstract state (only
-  shapes are read: nothing is initialised or trained from them)."""
-  zeros = np.zeros((count, 1), np.int32)
-  return Member(init_key=jax.random.split(jax.random.key(0), count),
-                data_key=jax.random.split(jax.random.key(1), count),
-                train=zeros, center=np.zeros((count, 3), np.float32),
-                half_range=np.ones((count, 3), np.float32), classes=zeros)
 
 
 # ----------------------------------------------------------------------------
@@ -702,8 +633,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.error("give image files, --video, --camera or --benchmark")
   if args.images and (args.video or args.camera is not None):
     parser.error("give image files or --video / --camera, not both")
-  runtime.configure_logging()
-  runtime.enable_compilation_cache()
+  runtime.setup()
   try:
     _run(args)
   except (FileNotFoundError, files.DataError, ValueError) as e:

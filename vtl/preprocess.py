@@ -36,14 +36,15 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from vtl.defaults import CALIBRATION_STEPS  # noqa: F401 -- the paper's numbers
+from vtl.defaults import CROP_SIZE  # noqa: F401
+from vtl.defaults import NUM_CROPS  # noqa: F401
+from vtl.defaults import SEQUENCE_LENGTH  # noqa: F401
+
 RAW_COUNT_MAX = 65535  # uSkin counts are 16-bit
 NUM_TAXELS = 16
 NUM_AXES = 3
 AXIS_NAMES = ("x", "y", "z")
-CALIBRATION_STEPS = 50
-SEQUENCE_LENGTH = 90
-CROP_SIZE = 200
-NUM_CROPS = 8
 EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny")
 # Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
 # brightness per pixel for the gradients, per pixel squared for the Laplacian,
@@ -548,3 +549,17 @@ def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
             crop_params(edges.shape, seed, num_crops, crop_size, max_rotation))
   crops = extract_crops(edges, params, crop_size)
   return resize_crops(crops, resize) if resize else crops
+
+
+# ----------------------------------------------------------------------------
+# Edge crops as the datasets store them.
+
+
+def encode_edges(edges: np.ndarray) -> np.ndarray:
+  """Edge values in [-1, 1] -> uint8 (0 for -1, 255 for 1)."""
+  return np.round((np.asarray(edges) + 1) * 127.5).astype(np.uint8)
+
+
+def decode_edges(encoded):
+  """uint8 from `encode_edges` -> float32 in [-1, 1]; numpy or jax arrays."""
+  return encoded.astype("float32") / 127.5 - 1

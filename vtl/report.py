@@ -230,7 +230,7 @@ def validate(summary: Mapping) -> None:
 # Comparisons and tables.
 
 
-def stat(values: Sequence[float]) -> dict:
+def over_members(values: Sequence[float]) -> dict:
   """A metric over members: mean, std, 95% interval and the values (STAT)."""
   i = metrics.interval(np.asarray(values, np.float64))
   return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n,
@@ -252,14 +252,15 @@ def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
       for metric in GOALS:
         diff = np.subtract(mine[prop][metric]["per_member"],
                            theirs[prop][metric]["per_member"])
-        stat_ = stat(diff)
+        difference = over_members(diff)
         out.append({"baseline": baseline, "reference": reference,
-                    "property": prop, "metric": metric, "difference": stat_,
-                    "ahead": bool(stat_["mean"] >= MARGIN)})
+                    "property": prop, "metric": metric, "difference": difference,
+                    "ahead": bool(difference["mean"] >= MARGIN)})
   return out
 
 
-def _pm(stat: Mapping | None, digits: int = 2) -> str:
+def _mean_std(stat: Mapping | None, digits: int = 2) -> str:
+  """A STAT as "mean ± std"; "-" for None."""
   if stat is None:
     return "-"
   return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
@@ -279,23 +280,24 @@ def property_table(summary: Mapping, part: str, reference: str,
     values = s["properties"][part].get(reference)
     if values is None:
       continue
-    cells = ([_pm(values[p]["best_abs_rho"]) for p in names]
-             + [_pm(values[p]["probe_r2"]) for p in names])
+    cells = ([_mean_std(values[p]["best_abs_rho"]) for p in names]
+             + [_mean_std(values[p]["probe_r2"]) for p in names])
     lines.append(f"| {_title(model)} | " + " | ".join(cells) + " |")
   return "\n".join(lines)
 
 
 def headline_table(summary: Mapping) -> str:
-  h = summary["headline"]
-  return property_table(summary, h["part"], h["reference"], h["properties"])
+  headline = summary["headline"]
+  return property_table(summary, headline["part"], headline["reference"],
+                        headline["properties"])
 
 
 def markdown(summary: Mapping) -> str:
   """report.md: the headline, the comparisons, then every other table."""
-  run, h = summary["run"], summary["headline"]
+  run, headline = summary["run"], summary["headline"]
   members = run["members"]
   splits = sorted({m["split"] for m in members})
-  ref = h["reference"]
+  ref = headline["reference"]
   unknown = len(summary["references"][ref]["material_ids"]) - len(
       members[0]["known"])
   out = [f"# Evaluation of `{run['workdir']}`", "",
@@ -354,9 +356,9 @@ def markdown(summary: Mapping) -> str:
           "|---" * (3 + len(summary["references"])) + "|"]
   for model, s in summary["models"].items():
     out.append(f"| {_title(model)} | " + " | ".join(
-        _pm(s["retrieval"][r]) for r in summary["references"])
-               + f" | {_pm(s['dead_units'], 1)} of {s['latent_dim']} | "
-               f"{_pm(s['effective_dim'])} of {s['latent_dim']} |")
+        _mean_std(s["retrieval"][r]) for r in summary["references"])
+               + f" | {_mean_std(s['dead_units'], 1)} of {s['latent_dim']} | "
+               f"{_mean_std(s['effective_dim'])} of {s['latent_dim']} |")
   out.append("")
   if summary["reconstruction"]:
     out += ["## Reconstruction (proposed model, best parameters)", "",
@@ -365,7 +367,7 @@ def markdown(summary: Mapping) -> str:
             "| part | all axes | x | y | z |", "|---|---|---|---|---|"]
     for part, losses in summary["reconstruction"].items():
       out.append(f"| {part} | " + " | ".join(
-          _pm(losses.get(k), 4) for k in ("loss", "mse_x", "mse_y", "mse_z"))
+          _mean_std(losses.get(k), 4) for k in ("loss", "mse_x", "mse_y", "mse_z"))
                  + " |")
     out.append("")
   if summary["deceptive"]:
@@ -380,8 +382,8 @@ def markdown(summary: Mapping) -> str:
     for d in summary["deceptive"]:
       out.append(f"| {d['material_id']} {d['name']} | {d['why']} | "
                  f"{d['property']} | {d['members_unknown']} | "
-                 f"{_pm(d['abs_error_std'])} | "
-                 f"{_pm(d['median_other_abs_error_std'])} |")
+                 f"{_mean_std(d['abs_error_std'])} | "
+                 f"{_mean_std(d['median_other_abs_error_std'])} |")
     out.append("")
   out += ["## Definitions", "",
           "- Material latent: the mean of the latent z over all of a "
@@ -411,17 +413,17 @@ def _top_units(latents: np.ndarray, values: np.ndarray) -> tuple[int, int]:
   return tuple(sorted((int(first), int(second))))
 
 
-def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
+def write_plots(out_dir: pathlib.Path, summary: Mapping, latents: Mapping,
                 known: np.ndarray, refs: Mapping, data,
-                model_key: str, tactile: tuple | None = None
-                ) -> list[pathlib.Path]:
-  """Every figure of the evaluation into workdir/plots; returns the paths.
+                model_key: str, tactile: tuple | None = None,
+                records: Sequence[Mapping] = ()) -> list[pathlib.Path]:
+  """Every figure of the evaluation into the folder `out_dir`; returns the paths.
 
   `tactile`: (sequences, labels) of true and reconstructed sequences
-  (`vtl.evaluate.tactile_examples`), plotted when given.
+  (`vtl.evaluate.tactile_examples`), plotted when given; `records`: the run's
+  metrics.jsonl records, for the training curves.
   """
-  out_dir = pathlib.Path(workdir) / "plots"
-  out_dir.mkdir(exist_ok=True)
+  out_dir = pathlib.Path(out_dir)
   written = []
   ids = [int(m) for m in data.material_ids]
   lat = latents[model_key].material[0]
@@ -452,9 +454,6 @@ def write_plots(workdir: pathlib.Path, summary: Mapping, latents: Mapping,
         *tactile[:1], out_dir / "tactile_reconstruction.png", tactile[1],
         title=f"true vs reconstructed tactile sequences, {who}, crop 0 (16 "
         "taxels each)", ylim=None))
-  records = [json.loads(line) for line in
-             (pathlib.Path(workdir) / "metrics.jsonl").read_text().splitlines()
-             if line] if (pathlib.Path(workdir) / "metrics.jsonl").exists() else []
   if records:
     written.append(plots.training_curves(
         records, out_dir / "training_curves.png",

@@ -1,11 +1,28 @@
-"""Process-level settings shared by the command-line entry points.
+"""Process settings: XLA's CPU flags, logging, the compilation cache.
 
-`python -m vtl.main`, `python -m vtl.evaluate` and the benchmark call these
-once at start; library code never does.
+Every entry point (`python -m vtl.main`, `vtl.evaluate`, `vtl.predict`,
+`vtl.bench`, `vtl.models`), `vtl.predict.Predictor.load`, the tests'
+``conftest.py`` and the notebook call `setup` once, before JAX touches a
+device; library code never changes process settings, and ``import vtl``
+changes none.
+
+**XLA's CPU flags** (`xla_flags`). jaxlib 0.10 hands convolutions, and
+reductions with their producers, to YNNPACK fusions by default. On this
+project's networks those run 5-7x slower than XLA's own (Eigen)
+convolutions: the paper network's second encoder convolution takes ~160 ms
+forward on a batch of 15 as a YNNPACK fusion and ~25 ms without
+(docs/performance.md); a convolution followed by a reduction (batch norm's
+statistics) is pulled into such a fusion too. YNNPACK's matmul fusions stay
+on: they are the fast ones. The flag is added to ``XLA_FLAGS`` only if the
+user has not set ``--xla_cpu_experimental_ynn_fusion_type`` there, only for
+the jaxlib minor versions it was measured on (an unknown XLA flag is a fatal
+error), and only before JAX creates its CPU backend, which reads
+``XLA_FLAGS`` once. Set ``VTL_XLA_DEFAULTS=0`` to leave XLA's defaults alone.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import logging
 import os
 import pathlib
@@ -13,6 +30,11 @@ import sys
 
 import jax
 from absl import logging as absl_logging
+
+XLA_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
+XLA_FLAG_VALUE = "-individual_convolution,-reduce"
+# jaxlib (major, minor) versions known to have the flag and to be faster with it.
+XLA_FLAG_MEASURED = {(0, 10)}
 
 
 def enable_compilation_cache() -> str | None:
@@ -57,3 +79,41 @@ def configure_logging() -> logging.Logger:
   log.setLevel(logging.INFO)
   log.propagate = False
   return log
+
+
+def _jaxlib_minor() -> tuple[int, int] | None:
+  try:
+    major, minor = importlib.metadata.version("jaxlib").split(".")[:2]
+    return int(major), int(minor)
+  except (importlib.metadata.PackageNotFoundError, ValueError):
+    return None
+
+
+def xla_flags(existing: str, jaxlib: tuple[int, int] | None,
+              enabled: str = "1") -> str:
+  """``XLA_FLAGS`` with vtl's CPU flag added where it applies."""
+  if enabled == "0" or jaxlib not in XLA_FLAG_MEASURED or XLA_FLAG in existing:
+    return existing
+  return f"{existing} {XLA_FLAG}={XLA_FLAG_VALUE}".strip()
+
+
+def apply_xla_flags() -> None:
+  """Adds vtl's CPU flag to this process's ``XLA_FLAGS`` where it applies.
+
+  Takes effect only before JAX creates its CPU backend (its first device use).
+  """
+  existing = os.environ.get("XLA_FLAGS", "")
+  updated = xla_flags(existing, _jaxlib_minor(),
+                      os.environ.get("VTL_XLA_DEFAULTS", "1"))
+  if updated != existing:
+    os.environ["XLA_FLAGS"] = updated
+
+
+def setup(compilation_cache: bool = True) -> logging.Logger:
+  """An entry point's process settings: XLA's flags, vtl's logging and
+  (unless `compilation_cache` is False) the on-disk compilation cache.
+  Returns vtl's logger."""
+  apply_xla_flags()
+  if compilation_cache:
+    enable_compilation_cache()
+  return configure_logging()

@@ -1,13 +1,13 @@
 """Sweeps: main-job runs over a grid of config fields, and their summary.
 
-A sweep config (``configs/sweep_*.py``, see `sweep_config`) names a base
+A sweep config (``configs/sweep_*.py``, see `vtl.configuration.sweep_config`) names a base
 config (a normal ``vtl.main`` config file) and the fields to vary, as a
 product or a zip of their values. Each point becomes one run of
 ``python -m vtl.main`` in ``<workdir>/runs/<point name>`` (an ensemble of
 seeds x splits, as always; seeds and splits are never swept), started here
 one after another or N at a time (`run_local`), or submitted to Slurm with
-submitit (`run_submitit`). A run whose workdir holds the main job's last
-file (`FINISHED`) is skipped, so relaunching a sweep runs only what is
+submitit (`run_submitit`). A run the main job marked finished
+(`vtl.rundir.RunDir.is_finished`) is skipped, so relaunching a sweep runs only what is
 missing. `collect` then reads every run's ``summary.json`` (or, before the
 main job writes one, ``best_losses.json``) into ``sweep_summary.csv``, one
 row per point, and `plot_headline` draws the headline columns per point
@@ -21,7 +21,6 @@ import concurrent.futures
 import csv
 import dataclasses
 import itertools
-import json
 import logging
 import math
 import os
@@ -35,41 +34,12 @@ from typing import Any
 import ml_collections
 
 from vtl import configuration
+from vtl import rundir
 
 log = logging.getLogger("vtl")
 
 # Fields that make up each point's ensemble, never swept.
 ENSEMBLE_FIELDS = ("seed", "seeds", "data.split")
-SUMMARY_FILES = ("summary.json", "best_losses.json")  # the first present is read
-# What `train.train_and_evaluate` writes last: a run holding it is finished.
-FINISHED = "timings.json"
-
-
-def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
-                 headline: Sequence[str] = ("validation/loss", "unknown/loss")
-                 ) -> ml_collections.ConfigDict:
-  """A sweep config: what `expand` turns into runs.
-
-  Args:
-    base: a main-job config file with its arguments, e.g.
-      ``"/path/configs/default.py:epochs=10"``.
-    axes: the swept fields nested as in the config, each leaf a tuple of
-      values, e.g. ``{"model": {"latent_dim": (2, 4, 8)}}``; they are taken
-      in the order of their dotted names (a ConfigDict sorts its fields),
-      the last varying fastest in a product.
-    kind: "product" (every combination) or "zip" (the i-th values together).
-    headline: summary paths plotted per point (each with "mean" and "std").
-  """
-  config = ml_collections.ConfigDict()
-  # The main job's config file that every point starts from, with arguments.
-  config.base = base
-  # "product": every combination of the axes' values; "zip": i-th with i-th.
-  config.kind = kind
-  # The swept fields, nested as in the base config, each with its values.
-  config.axes = ml_collections.ConfigDict(axes)
-  # Summary paths drawn per point, e.g. "validation/loss" (its mean and std).
-  config.headline = tuple(headline)
-  return config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +122,7 @@ def main_command(config: ml_collections.ConfigDict, point: Point) -> list[str]:
 
 
 def is_finished(point: Point) -> bool:
-  return (point.workdir / FINISHED).exists()
+  return rundir.RunDir(point.workdir).is_finished()
 
 
 def run_main(command: Sequence[str], workdir: str | pathlib.Path) -> str:
@@ -265,12 +235,15 @@ def flatten_stats(tree: Mapping, prefix: str = "") -> dict[str, float]:
 
 
 def read_summary(workdir: str | pathlib.Path) -> tuple[str, dict] | None:
-  """(file name, contents) of a run's summary file, or None if it has none."""
-  for name in SUMMARY_FILES:
-    path = pathlib.Path(workdir) / name
-    if path.exists():
-      return name, json.loads(path.read_text())
-  return None
+  """(file name, contents) of a run's summary: its summary.json, else (a
+  run without the latent-space evaluation) its best_losses.json; None if it
+  has neither."""
+  run_dir = rundir.RunDir(workdir)
+  summary = run_dir.read_summary()
+  if summary is not None:
+    return rundir.SUMMARY_FILE, summary
+  best = run_dir.read_best_losses()
+  return None if best is None else (rundir.BEST_LOSSES_FILE, best)
 
 
 def collect(points: Sequence[Point], path: str | pathlib.Path) -> list[dict]:

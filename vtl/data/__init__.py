@@ -3,19 +3,19 @@
 Each is a TFDS builder (array_record files, built and read without
 TensorFlow); `load` turns any of them into in-memory arrays with splits.
 ``python -m vtl.data build NAME`` builds one ahead of time.
+
+The names below come from `vtl.data.loading`, which imports TFDS; they are
+resolved on first use, so importing a light submodule (``vtl.data.materials``)
+or the package itself does not import TFDS.
 """
 
-from vtl.data.loading import DATASETS
-from vtl.data.loading import Split
-from vtl.data.loading import VisuoTactileData
-from vtl.data.loading import build
-from vtl.data.loading import data_config
-from vtl.data.loading import decode_edges
-from vtl.data.loading import default_data_dir
-from vtl.data.loading import encode_edges
-from vtl.data.loading import load
-from vtl.data.loading import material_images
+import importlib
 
-__all__ = ["DATASETS", "Split", "VisuoTactileData", "build", "data_config",
-           "decode_edges", "default_data_dir", "encode_edges", "load",
-           "material_images"]
+__all__ = ["DATASETS", "Split", "VisuoTactileData", "build", "default_data_dir",
+           "load", "material_images"]
+
+
+def __getattr__(name: str):
+  if name in __all__:
+    return getattr(importlib.import_module("vtl.data.loading"), name)
+  raise AttributeError(f"module 'vtl.data' has no attribute {name!r}")

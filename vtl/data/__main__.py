@@ -21,12 +21,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vtl import defaults
 from vtl import preprocess
 from vtl.data import loading
 
 
 def _config(args) -> dict:
-  config = loading.data_config().to_dict()
+  config = defaults.data_config().to_dict()
   config.update(name=args.name, data_dir=args.data_dir or "",
                 manual_dir=args.manual_dir or "")
   config["split"].update(kind=args.split, num_known=args.num_known)
@@ -67,7 +68,7 @@ def _show(args) -> None:
                               out / "contact_sheet.png",
                               title=f"{data.info['dataset']}: trial 0 of each "
                               "material")
-  edges = [loading.decode_edges(data.edges[np.flatnonzero(
+  edges = [preprocess.decode_edges(data.edges[np.flatnonzero(
       data.material == list(data.material_ids).index(m))[0], 0]) for m in ids]
   edge_sheet = plots.contact_sheet(edges, [f"({m}) edges" for m in ids],
                                    out / "edge_crops.png",

@@ -4,7 +4,7 @@
 arrays ready for training (`VisuoTactileData`):
 
 - edge crops of every trial's image, stored compactly as uint8
-  (`encode_edges` / `decode_edges`), from seeded rotated crops;
+  (`preprocess.encode_edges` / `decode_edges`), from seeded rotated crops;
 - each trial's tactile sequence, calibrated and resampled but *not*
   normalised, because each held-out-material split has its own scale, fitted
   on its known materials' training trials (`Split.scale`);
@@ -24,11 +24,10 @@ import os
 import pathlib
 from collections.abc import Mapping
 
-import ml_collections
 import numpy as np
 import tensorflow_datasets as tfds
-from ml_collections import config_dict
 
+from vtl import defaults
 from vtl import preprocess
 from vtl import properties
 from vtl.data import files
@@ -45,48 +44,6 @@ def default_data_dir() -> pathlib.Path:
   """``$VTL_DATA_DIR`` if set, else ``~/tensorflow_datasets``."""
   return pathlib.Path(os.environ.get("VTL_DATA_DIR")
                       or pathlib.Path.home() / "tensorflow_datasets")
-
-
-def data_config() -> ml_collections.ConfigDict:
-  """The data section of a run's config, at the paper's settings."""
-  return ml_collections.ConfigDict(dict(
-      # synthetic_vt, synthetic_vt/small, pfn_vt or vt_folder.
-      name="synthetic_vt",
-      # Where builds are cached; empty: $VTL_DATA_DIR or ~/tensorflow_datasets.
-      data_dir="",
-      # pfn_vt: where the archive is; vt_folder: the folder. Empty:
-      # <data_dir>/downloads/manual.
-      manual_dir="",
-      # Trials per material that validate and test; the rest train (8/1/1).
-      validation_trials=1,
-      test_trials=1,
-      # Held-out materials: "paper" (1-15 known) or "random" (count seeded
-      # partitions with num_known known materials).
-      split=dict(kind="paper", count=1, num_known=15, seed=0),
-      # Image augmentation: rotated crops per trial (paper: 8 of 200x200),
-      # area-resampled to `resize` pixels if not 0 (a smaller network input
-      # with the same field of view).
-      crops=dict(num_crops=preprocess.NUM_CROPS, size=preprocess.CROP_SIZE,
-                 max_rotation=180.0, resize=0, seed=0),
-      # Edge extraction (`preprocess.edge_image`); scale None: the operator's
-      # default.
-      edges=dict(operator="sobel", blur_sigma=1.0,
-                 scale=config_dict.placeholder(float),
-                 canny_thresholds=(40.0, 120.0)),
-      # Tactile: calibration steps and resampled length.
-      tactile=dict(calibration_steps=preprocess.CALIBRATION_STEPS,
-                   length=preprocess.SEQUENCE_LENGTH),
-  ))
-
-
-def encode_edges(edges: np.ndarray) -> np.ndarray:
-  """Edge values in [-1, 1] -> uint8 (0 for -1, 255 for 1)."""
-  return np.round((np.asarray(edges) + 1) * 127.5).astype(np.uint8)
-
-
-def decode_edges(encoded):
-  """uint8 from `encode_edges` -> float32 in [-1, 1]; numpy or jax arrays."""
-  return encoded.astype("float32") / 127.5 - 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,7 +65,7 @@ class VisuoTactileData:
   """A whole dataset in memory: N trials of M materials.
 
   Attributes:
-    edges: (N, crops, S, S) uint8 edge crops (`decode_edges` -> [-1, 1]);
+    edges: (N, crops, S, S) uint8 edge crops (`preprocess.decode_edges` -> [-1, 1]);
       S is the crop size, or its resize.
     tactile: (N, L, taxels, 3) float32 calibrated, resampled counts (raw
       datasets) or values (already-normalised datasets), not normalised.
@@ -168,7 +125,7 @@ class VisuoTactileData:
 
 
 def _check_fields(config: Mapping) -> None:
-  expected = set(data_config())
+  expected = set(defaults.data_config())
   unknown = sorted(set(config) - expected)
   if unknown:
     raise ValueError(f"unknown data config field(s) {unknown}; the fields are "
@@ -271,7 +228,7 @@ def _prepare_trial(example: Mapping, kind: str, config: Mapping,
                / (0.6745 * np.sqrt(2)) / np.sqrt(max(len(tactile) / length, 1)))
   except ValueError as e:
     raise ValueError(f"{name}: {e}") from None
-  return encode_edges(edge_crops), sequence, noise.astype(np.float32)
+  return preprocess.encode_edges(edge_crops), sequence, noise.astype(np.float32)
 
 
 def load(config: Mapping | None = None, num_taxels: int = 16,
@@ -286,7 +243,7 @@ def load(config: Mapping | None = None, num_taxels: int = 16,
   Returns:
     The dataset in memory.
   """
-  config = data_config() if config is None else config
+  config = defaults.data_config() if config is None else config
   config = config.to_dict() if hasattr(config, "to_dict") else dict(config)
   _check_fields(config)
   dataset = build(config, overwrite)

@@ -1,0 +1,187 @@
+"""Every config section's defaults, at the paper's settings.
+
+A run's config has the sections ``data``, ``model``, ``train``, ``evaluation``
+and ``distributed``, plus ``seed`` and ``seeds``. The config files in
+``configs/`` and the library's own checks (the data loader's field check, the
+classification baseline's config) read them from here, so loading a config
+imports nothing heavier than ``ml_collections``: no JAX, TFDS or matplotlib.
+One comment per field says what reads it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import ml_collections
+from ml_collections import config_dict
+
+# The paper's preprocessing (Sec. IV-A); `vtl.preprocess` uses the same.
+CALIBRATION_STEPS = 50  # 0.5 s at 100 Hz, pressed but not yet stroking
+SEQUENCE_LENGTH = 90  # the 900 stroking steps averaged in windows of 10
+CROP_SIZE = 200  # pixels of a square crop
+NUM_CROPS = 8  # rotated crops per image
+
+MODELS = ("visuo_tactile", "classification")
+# What the latent-space evaluation can score beside the proposed model
+# (`vtl.baselines.BASELINES` computes each).
+BASELINES = ("classification", "pca", "untrained")
+
+
+def data_config() -> ml_collections.ConfigDict:
+  """The data section (`vtl.data.load`)."""
+  return ml_collections.ConfigDict(dict(
+      # synthetic_vt, synthetic_vt/small, pfn_vt or vt_folder.
+      name="synthetic_vt",
+      # Where builds are cached; empty: $VTL_DATA_DIR or ~/tensorflow_datasets.
+      data_dir="",
+      # pfn_vt: where the archive is; vt_folder: the folder. Empty:
+      # <data_dir>/downloads/manual.
+      manual_dir="",
+      # Trials per material that validate and test; the rest train (8/1/1).
+      validation_trials=1,
+      test_trials=1,
+      # Held-out materials: "paper" (1-15 known) or "random" (count seeded
+      # partitions with num_known known materials).
+      split=dict(kind="paper", count=1, num_known=15, seed=0),
+      # Image augmentation: rotated crops per trial (paper: 8 of 200x200),
+      # area-resampled to `resize` pixels if not 0 (a smaller network input
+      # with the same field of view).
+      crops=dict(num_crops=NUM_CROPS, size=CROP_SIZE, max_rotation=180.0,
+                 resize=0, seed=0),
+      # Edge extraction (`preprocess.edge_image`); scale None: the operator's
+      # default.
+      edges=dict(operator="sobel", blur_sigma=1.0,
+                 scale=config_dict.placeholder(float),
+                 canny_thresholds=(40.0, 120.0)),
+      # Tactile: calibration steps and resampled length.
+      tactile=dict(calibration_steps=CALIBRATION_STEPS,
+                   length=SEQUENCE_LENGTH),
+  ))
+
+
+def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
+  """The model section: every field of model `name` (`vtl.models.MODELS`,
+  whose attributes document them) at the paper's value."""
+  common = dict(image_size=CROP_SIZE, encoder_channels=(32, 32, 32, 32),
+                taxel_layout=(4, 4), latent_dim=4, compute_dtype="float32")
+  if name == "visuo_tactile":  # Table I
+    fields = dict(common, latent_activation="relu",
+                  decoder_channels=(32, 32, 32))
+  elif name == "classification":  # Table II
+    fields = dict(common, latent_activation="tanh",
+                  tactile_channels=(32, 32, 32, 32),
+                  sequence_length=SEQUENCE_LENGTH, feature_dim=10,
+                  num_classes=15)
+  else:
+    raise ValueError(f"unknown model {name!r}; choose one of {list(MODELS)}")
+  return ml_collections.ConfigDict({"name": name, **fields})
+
+
+def train_config() -> ml_collections.ConfigDict:
+  """The train section (`vtl.train`)."""
+  return ml_collections.ConfigDict(dict(
+      epochs=100,
+      batch_size=15,
+      learning_rate=1e-3,
+      # Weight of a penalty on correlated latent units (`ensemble.decorrelation`);
+      # 0 in the paper.
+      latent_decorrelation=0.0,
+      # Weight of the reconstruction's amplitude-spectrum error
+      # (`ensemble.spectral_mse`); 0 in the paper.
+      spectral_loss=0.0,
+      # Evaluate (and keep each member's best) every this many epochs.
+      eval_every=1,
+      # Save the whole ensemble every this many epochs, and at the end.
+      checkpoint_every=5,
+      keep_checkpoints=3,
+      # Samples per evaluation chunk, and members computed together (0: all);
+      # both bound memory, neither changes results. The layers run fastest
+      # one member at a time (vmapped, XLA's convolutions become grouped
+      # ones, 2-3x slower per member).
+      eval_chunk=15,
+      member_group=1,
+  ))
+
+
+def evaluation_config() -> ml_collections.ConfigDict:
+  """The evaluation section (`vtl.evaluate`)."""
+  return ml_collections.ConfigDict(dict(
+      # Evaluate the latent space after training in the main job.
+      run=True,
+      # Baselines scored beside the run's model, a subset of `BASELINES`.
+      baselines=BASELINES,
+      # Epochs of the classification baseline; 0: the run's train.epochs.
+      classification_epochs=0,
+      # Its batch size (the paper's: 96).
+      classification_batch_size=96,
+      # L2 penalty of the ridge probe on standardised latents.
+      probe_alpha=1.0,
+      # Retrieval: hit if the nearest known material in latent space is among
+      # this many nearest in property space.
+      retrieval_k=3,
+      # Write plots/*.png.
+      plots=True,
+  ))
+
+
+def distributed_config() -> ml_collections.ConfigDict:
+  """The distributed section (`vtl.distributed`): where a run executes, not
+  what it computes."""
+  return ml_collections.ConfigDict(dict(
+      # host:port of process 0's coordinator; empty: $JAX_COORDINATOR_ADDRESS,
+      # a Slurm step of several tasks, or else a single process.
+      coordinator_address="",
+      # Processes in the run (0: from the environment) and this one's index
+      # in [0, num_processes) (-1: from the environment).
+      num_processes=0,
+      process_id=-1,
+      # How CPU devices of different processes exchange data: "gloo" or "mpi".
+      cpu_collectives="gloo",
+  ))
+
+
+def run_config() -> ml_collections.ConfigDict:
+  """A whole run's config: the paper's settings on the simulated data, one
+  model on the paper's split."""
+  config = ml_collections.ConfigDict()
+  # Base seed: member (seed s, split k) folds s and k into it.
+  config.seed = 0
+  # Models per held-out-material split; the ensemble is seeds x splits.
+  config.seeds = 1
+  config.model = model_config("visuo_tactile")
+  config.data = data_config()
+  config.train = train_config()
+  # After training: the latent space against the baselines (vtl.evaluate).
+  config.evaluation = evaluation_config()
+  # Where it runs: the processes of a multi-host run (vtl.distributed).
+  config.distributed = distributed_config()
+  return config
+
+
+def classification_config(config: ml_collections.ConfigDict
+                          ) -> ml_collections.ConfigDict:
+  """The paper's classification network trained on `config`'s data and members.
+
+  The same seeds, splits, crops and encoder size, so every comparison is
+  seed-for-seed and split-for-split; batch `evaluation.classification_batch_size`
+  (the paper's 96). It evaluates its own latent space without baselines.
+  """
+  # Through JSON, as a run's config.json holds it (tuples become lists).
+  config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
+  proposed = config.model
+  config.model = model_config("classification")
+  config.model.update(image_size=proposed.image_size,
+                      encoder_channels=proposed.encoder_channels,
+                      tactile_channels=proposed.encoder_channels,
+                      taxel_layout=proposed.taxel_layout,
+                      compute_dtype=proposed.compute_dtype,
+                      num_classes=config.data.split.num_known)
+  parent = config.evaluation
+  config.train.batch_size = parent.classification_batch_size
+  if parent.classification_epochs:
+    config.train.epochs = parent.classification_epochs
+  # Its own evaluation: defaults, so the parent's evaluation settings (which
+  # do not change this training) never make its workdir refuse a resume.
+  config.evaluation = evaluation_config()
+  config.evaluation.baselines = ()
+  return config
