@@ -181,76 +181,6 @@ def read_image(path: str | pathlib.Path) -> np.ndarray:
   return files.read_image(path)
 
 
-def video_frames(path: str | pathlib.Path, fps: float,
-                 max_frames: int = 0) -> Iterator[tuple[float, np.ndarray]]:
-  """(time in s, RGB frame) of a video file, `fps` frames per second of video.
-
-  Raises:
-    vtl.data.files.DataError: the file cannot be opened as a video.
-  """
-  import cv2  # noqa: PLC0415
-  if not fps > 0:
-    raise ValueError(f"fps must be > 0, got {fps}")
-  if not pathlib.Path(path).is_file():
-    raise files.DataError(f"{path}: no such video file")
-  capture = cv2.VideoCapture(str(path))
-  if not capture.isOpened():
-    raise files.DataError(f"{path}: OpenCV cannot open it as a video (corrupt, "
-                          "or a codec this OpenCV build lacks); convert it to "
-                          "MP4 (H.264) or MJPEG AVI")
-  native = capture.get(cv2.CAP_PROP_FPS) or 0.0
-  step = max(native / fps, 1.0) if native > 0 else 1.0
-  index, emitted, next_index = 0, 0, 0.0
-  try:
-    while not max_frames or emitted < max_frames:
-      ok, frame = capture.read()
-      if not ok:
-        break
-      if index + 1e-9 >= next_index:
-        yield (index / native if native > 0 else float(index),
-               cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-        emitted += 1
-        next_index += step
-      index += 1
-  finally:
-    capture.release()
-  if emitted == 0:
-    raise files.DataError(f"{path}: the video has no readable frames")
-
-
-def camera_frames(index: int, fps: float, max_frames: int = 0
-                  ) -> Iterator[tuple[float, np.ndarray]]:
-  """(seconds since opening, RGB frame) from camera `index`, at most `fps`
-  frames per second, until `max_frames` (0: until interrupted).
-
-  Raises:
-    vtl.data.files.DataError: the camera cannot be opened or stops sending.
-  """
-  import cv2  # noqa: PLC0415
-  if not fps > 0:
-    raise ValueError(f"fps must be > 0, got {fps}")
-  capture = cv2.VideoCapture(int(index))
-  if not capture.isOpened():
-    raise files.DataError(
-        f"camera {index} cannot be opened: no such device, or another program "
-        "holds it. On Linux the cameras are /dev/video*; try another --camera "
-        "index, or check the user may read the device")
-  start, emitted = time.perf_counter(), 0
-  try:
-    while not max_frames or emitted < max_frames:
-      due = start + emitted / fps
-      ok, frame = capture.read()
-      if not ok:
-        raise files.DataError(f"camera {index} stopped sending frames")
-      now = time.perf_counter()
-      if now + 1e-3 < due:
-        continue  # read on to keep the camera's buffer fresh
-      yield now - start, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-      emitted += 1
-  finally:
-    capture.release()
-
-
 # ----------------------------------------------------------------------------
 # The predictor.
 
@@ -589,10 +519,10 @@ def benchmark(predictor: Predictor, batch: int = 16, repeats: int = 5,
 def _frames(args) -> Iterator[tuple[str, float | None, np.ndarray]]:
   """(source, time, RGB) of every input the command line names."""
   if args.video:
-    for t, frame in video_frames(args.video, args.fps, args.frames):
+    for t, frame in files.video_frames(args.video, args.fps, args.frames):
       yield f"{args.video}#t={t:.3f}", t, frame
   elif args.camera is not None:
-    for t, frame in camera_frames(args.camera, args.fps, args.frames):
+    for t, frame in files.camera_frames(args.camera, args.fps, args.frames):
       yield f"camera:{args.camera}#t={t:.3f}", t, frame
 
 

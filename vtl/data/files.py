@@ -1,4 +1,5 @@
-"""Reading images and tactile arrays from disk or a zip, with errors that name the file."""
+"""Reading images, videos, camera frames and tactile arrays from disk or a
+zip, with errors that name the file."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import hashlib
 import io
 import os
 import pathlib
+import time
 import zipfile
 from collections.abc import Iterator
 
@@ -126,3 +128,71 @@ def fingerprint(path: str | os.PathLike) -> str:
     digest.update(f"{p.relative_to(path.parent)}|{stat.st_size}|"
                   f"{stat.st_mtime_ns}\n".encode())
   return digest.hexdigest()[:16]
+
+
+def video_frames(path: str | pathlib.Path, fps: float,
+                 max_frames: int = 0) -> Iterator[tuple[float, np.ndarray]]:
+  """(time in s, RGB frame) of a video file, `fps` frames per second of video.
+
+  Raises:
+    DataError: the file cannot be opened as a video.
+  """
+  if not fps > 0:
+    raise ValueError(f"fps must be > 0, got {fps}")
+  if not pathlib.Path(path).is_file():
+    raise DataError(f"{path}: no such video file")
+  capture = cv2.VideoCapture(str(path))
+  if not capture.isOpened():
+    raise DataError(f"{path}: OpenCV cannot open it as a video (corrupt, "
+                          "or a codec this OpenCV build lacks); convert it to "
+                          "MP4 (H.264) or MJPEG AVI")
+  native = capture.get(cv2.CAP_PROP_FPS) or 0.0
+  step = max(native / fps, 1.0) if native > 0 else 1.0
+  index, emitted, next_index = 0, 0, 0.0
+  try:
+    while not max_frames or emitted < max_frames:
+      ok, frame = capture.read()
+      if not ok:
+        break
+      if index + 1e-9 >= next_index:
+        yield (index / native if native > 0 else float(index),
+               cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+        emitted += 1
+        next_index += step
+      index += 1
+  finally:
+    capture.release()
+  if emitted == 0:
+    raise DataError(f"{path}: the video has no readable frames")
+
+
+def camera_frames(index: int, fps: float, max_frames: int = 0
+                  ) -> Iterator[tuple[float, np.ndarray]]:
+  """(seconds since opening, RGB frame) from camera `index`, at most `fps`
+  frames per second, until `max_frames` (0: until interrupted).
+
+  Raises:
+    DataError: the camera cannot be opened or stops sending.
+  """
+  if not fps > 0:
+    raise ValueError(f"fps must be > 0, got {fps}")
+  capture = cv2.VideoCapture(int(index))
+  if not capture.isOpened():
+    raise DataError(
+        f"camera {index} cannot be opened: no such device, or another program "
+        "holds it. On Linux the cameras are /dev/video*; try another --camera "
+        "index, or check the user may read the device")
+  start, emitted = time.perf_counter(), 0
+  try:
+    while not max_frames or emitted < max_frames:
+      due = start + emitted / fps
+      ok, frame = capture.read()
+      if not ok:
+        raise DataError(f"camera {index} stopped sending frames")
+      now = time.perf_counter()
+      if now + 1e-3 < due:
+        continue  # read on to keep the camera's buffer fresh
+      yield now - start, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+      emitted += 1
+  finally:
+    capture.release()
