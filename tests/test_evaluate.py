@@ -11,6 +11,7 @@ import pytest
 
 from vtl import baselines
 from vtl import configuration
+from vtl import defaults
 from vtl import evaluate
 from vtl import main as main_lib
 from vtl import report
@@ -143,6 +144,17 @@ def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
   rundir.RunDir(tmp_path).start(main_job[1])  # a run that never trained
   with pytest.raises(rundir.RunNotFoundError, match="has no checkpoint"):
     train.load_run(tmp_path, smoke_data)
+
+
+def test_every_default_baseline_is_in_the_registry():
+  # The config's default list (vtl.defaults, light) names what the
+  # registry (vtl.baselines) computes.
+  assert tuple(baselines.BASELINES) == defaults.BASELINES
+  evaluation = defaults.evaluation_config()
+  evaluate.check_settings(evaluation)
+  evaluation.baselines = ("pca", "knn")
+  with pytest.raises(ValueError, match=r"unknown \['knn'\]; choose from"):
+    evaluate.check_settings(evaluation)
 
 
 def test_an_unknown_baseline_is_refused_before_training(small_data_dir,
