@@ -80,6 +80,9 @@ def test_main_job_phases_without_a_latent_evaluation():
 
 @pytest.mark.parametrize("args,message", [
     (["--impl", "vtl,jax"], "unknown implementation.*'jax'"),
+    # The layers are vtl's one implementation; their definition is the tests'.
+    (["--impl", "vtl_gemm,reference"],
+     r"unknown implementation.*\['vtl_gemm', 'reference'\]"),
     (["--members", "1,0"], "ensemble sizes must be >= 1"),
     (["--members", "eight"], "comma-separated integers"),
     (["--steps", "0"], "at least 1"),

@@ -1,10 +1,10 @@
-"""The fast layers ("gemm", "xla") against the "reference" layers: same
+"""vtl's layers against their definition (the oracle, `oracle_layers`): same
 function, same gradients; vtl's batch norm against Flax's.
 
 Every layer configuration of both networks is checked at its real geometry
 (spatial size, kernel, stride, padding), with small channel counts: the
 first layer's 1 and `layers.DIRECT_STRIDED_MIN_CHANNELS` elsewhere, so the
-"xla" impl's strided layers take both of their paths.
+strided layers take both of their paths.
 """
 
 import jax
@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import oracle_layers as oracle
 from vtl import layers
 from vtl import models
 
@@ -44,11 +45,10 @@ def _layer_configs():
   return configs
 
 
-# Between them these cover both sides of `correlate` (in <= out channels and
-# in > out, after space-to-depth) in the forward and backward passes, and
-# `xla_correlate` on every 2-D layer.
+# Between them these cover both sides of `matmul_correlate` (in <= out
+# channels and in > out, after space-to-depth) in the forward and backward
+# passes, and `conv_correlate` on every 2-D layer.
 LAYER_CONFIGS = _layer_configs()
-FAST = [impl for impl in layers.IMPLS if impl != "reference"]
 
 
 def _normal(seed, shape):
@@ -57,25 +57,30 @@ def _normal(seed, shape):
                      jnp.float32)
 
 
-def _apply(transpose, x, kernel, spec, impl, dtype="float32"):
-  fn = layers.conv_transpose if transpose else layers.conv
-  return fn(x, kernel, spec.stride, spec.padding, impl=impl, dtype=dtype)
+# The layers' computation ("fast", `vtl.layers`) and their definition.
+LAYERS = {"fast": layers, "oracle": oracle}
 
 
-def _compare(transpose, x, kernel, spec, dtype="float32", fast="gemm"):
-  """Outputs and VJPs (for a random cotangent) of "reference" and `fast`,
-  keyed "reference" and "fast"."""
+def _apply(transpose, x, kernel, spec, which="fast", dtype="float32"):
+  module = LAYERS[which]
+  fn = module.conv_transpose if transpose else module.conv
+  return fn(x, kernel, spec.stride, spec.padding, dtype=dtype)
 
-  f = lambda x, k, impl: _apply(transpose, x, k, spec, impl, dtype)  # noqa: E731
-  out = jax.eval_shape(lambda x, k: f(x, k, "reference"), x, kernel)
+
+def _compare(transpose, x, kernel, spec, dtype="float32"):
+  """Outputs and VJPs (for a random cotangent) of the oracle and the fast
+  layers, keyed "oracle" and "fast"."""
+
+  f = lambda x, k, which: _apply(transpose, x, k, spec, which, dtype)  # noqa: E731
+  out = jax.eval_shape(lambda x, k: f(x, k, "oracle"), x, kernel)
   cotangent = _normal(7, out.shape)
 
   @jax.jit
   def both(x, kernel, cotangent):
     results = {}
-    for key, impl in (("reference", "reference"), ("fast", fast)):
-      y, vjp = jax.vjp(lambda x, k, impl=impl: f(x, k, impl), x, kernel)
-      results[key] = (y, *vjp(cotangent))
+    for which in LAYERS:
+      y, vjp = jax.vjp(lambda x, k, which=which: f(x, k, which), x, kernel)
+      results[which] = (y, *vjp(cotangent))
     return results
 
   return both(x, kernel, cotangent)
@@ -83,7 +88,7 @@ def _compare(transpose, x, kernel, spec, dtype="float32", fast="gemm"):
 
 def _assert_close(results, rtol):
   for name, a, b in zip(("output", "input gradient", "kernel gradient"),
-                        results["reference"], results["fast"]):
+                        results["oracle"], results["fast"]):
     assert a.shape == b.shape, name
     assert a.dtype == b.dtype == jnp.float32, name
     scale = float(jnp.max(jnp.abs(a)))
@@ -92,38 +97,36 @@ def _assert_close(results, rtol):
     assert error < rtol, f"{name}: relative error {error:.2e}"
 
 
-@pytest.mark.parametrize("fast", FAST)
 @pytest.mark.parametrize("name,transpose,shape,spec,c_in,c_out", LAYER_CONFIGS,
                          ids=[c[0] for c in LAYER_CONFIGS])
-def test_fast_layers_match_reference_for_every_layer(name, transpose, shape,
-                                                     spec, c_in, c_out, fast):
+def test_fast_layers_match_the_definition_for_every_layer(name, transpose,
+                                                          shape, spec, c_in,
+                                                          c_out):
   x = _normal(0, (2, *shape, c_in))
   kernel = _normal(1, (*spec.kernel, c_in, c_out))
-  _assert_close(_compare(transpose, x, kernel, spec, fast=fast), rtol=2e-5)
+  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
 
 
-@pytest.mark.parametrize("fast", FAST)
 @pytest.mark.parametrize("index", [1, 4], ids=["encoder2", "decoder3"])
-def test_fast_layers_match_reference_at_the_paper_channel_count(index, fast):
+def test_fast_layers_match_the_definition_at_the_paper_channel_count(index):
   name, transpose, shape, spec, _, _ = LAYER_CONFIGS[index]
   x = _normal(0, (2, *shape, 32))
   kernel = _normal(1, (*spec.kernel, 32, 32)) * 0.1
-  _assert_close(_compare(transpose, x, kernel, spec, fast=fast), rtol=2e-5)
+  _assert_close(_compare(transpose, x, kernel, spec), rtol=2e-5)
 
 
-@pytest.mark.parametrize("fast", FAST)
-def test_fast_layers_under_vmap_match_reference_per_member(fast):
+def test_fast_layers_under_vmap_match_the_definition_per_member():
   """The ensemble axis: vmapped weights, each member its own kernel."""
   _, _, shape, spec, _, _ = LAYER_CONFIGS[1]
   c = layers.DIRECT_STRIDED_MIN_CHANNELS
   x = _normal(0, (3, 2, *shape, c))
   kernel = _normal(1, (3, *spec.kernel, c, 5))
 
-  def loss(impl):
-    f = lambda x, k: jnp.sum(jnp.sin(_apply(False, x, k, spec, impl)))  # noqa: E731
+  def loss(which):
+    f = lambda x, k: jnp.sum(jnp.sin(_apply(False, x, k, spec, which)))  # noqa: E731
     return jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1))))(x, kernel)
 
-  (ref_value, ref_grads), (value, grads) = loss("reference"), loss(fast)
+  (ref_value, ref_grads), (value, grads) = loss("oracle"), loss("fast")
   np.testing.assert_allclose(value, ref_value, rtol=1e-5, atol=1e-3)
   for a, b in zip(ref_grads, grads):
     np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-4 * float(jnp.abs(a).max()))
@@ -134,22 +137,21 @@ def test_bfloat16_compute_stays_close_to_float32(index):
   name, transpose, shape, spec, c_in, c_out = LAYER_CONFIGS[index]
   x = _normal(0, (2, *shape, c_in))
   kernel = _normal(1, (*spec.kernel, c_in, c_out))
-  exact = _compare(transpose, x, kernel, spec)["reference"]
-  for impl in layers.IMPLS:
-    y = jax.jit(lambda x, k, impl=impl: _apply(transpose, x, k, spec, impl,
-                                               "bfloat16"))(x, kernel)
+  exact = _compare(transpose, x, kernel, spec)["oracle"]
+  for which in LAYERS:
+    y = jax.jit(lambda x, k, which=which: _apply(transpose, x, k, spec, which,
+                                                 "bfloat16"))(x, kernel)
     assert y.dtype == jnp.float32
     error = float(jnp.max(jnp.abs(y - exact[0])) / jnp.max(jnp.abs(exact[0])))
     # bfloat16 keeps 8 bits of mantissa: ~0.4% per operand.
-    assert 1e-5 < error < 2e-2, f"{impl}: {error:.2e}"
+    assert 1e-5 < error < 2e-2, f"{which}: {error:.2e}"
 
 
-@pytest.mark.parametrize("fast", FAST)
-def test_stride_larger_than_kernel_leaves_zero_phases(fast):
+def test_stride_larger_than_kernel_leaves_zero_phases():
   x = _normal(0, (2, 5, 6, 3))
   kernel = _normal(1, (2, 1, 3, 4))
   spec = models.LayerSpec((2, 1), (3, 1), (0, 0), "linear")
-  results = _compare(True, x, kernel, spec, fast=fast)
+  results = _compare(True, x, kernel, spec)
   _assert_close(results, rtol=2e-5)
   assert float(jnp.abs(results["fast"][0][:, 2::3]).max()) == 0.0
 
@@ -162,30 +164,35 @@ def test_space_to_depth_round_trips_a_strided_conv():
   np.testing.assert_array_equal(blocks[0, 1, 0].reshape(2, 3, 2), x[0, 2:4, 0:3])
 
 
-@pytest.mark.parametrize("fast_impl", FAST)
 @pytest.mark.parametrize("net", ["visuo_tactile", "classification"])
-def test_networks_agree_across_implementations(net, fast_impl):
+def test_networks_agree_with_their_definition(net):
   config = models.model_config(net)
-  config.update(image_size=96, encoder_channels=(4,) * 4, conv_impl=fast_impl)
+  config.update(image_size=96, encoder_channels=(4,) * 4)
   if net == "classification":
     config.tactile_channels = (4,) * 4
-  fast = models.model_from_config(config)
-  config.conv_impl = "reference"
-  reference = models.model_from_config(config)
+  model = models.model_from_config(config)
   inputs = [jnp.tanh(_normal(i, x.shape))
-            for i, x in enumerate(models.example_inputs(fast, 4))]
-  variables = jax.jit(fast.init)(jax.random.key(3), *inputs)
+            for i, x in enumerate(models.example_inputs(model, 4))]
+  variables = jax.jit(model.init)(jax.random.key(3), *inputs)
 
-  def loss(model, params):
-    (out, z), _ = model.apply({"params": params,
-                               "batch_stats": variables["batch_stats"]},
-                              *inputs, train=True, mutable=["batch_stats"])
-    return jnp.mean(out**2) + jnp.mean(z**2)
+  def value_and_grad():
+    # A fresh function each call: a trace made outside `definition_layers`
+    # would be reused inside it (and the other way round).
+    def loss(params):
+      (out, z), _ = model.apply({"params": params,
+                                 "batch_stats": variables["batch_stats"]},
+                                *inputs, train=True, mutable=["batch_stats"])
+      return jnp.mean(out**2) + jnp.mean(z**2)
+    return jax.jit(jax.value_and_grad(loss))(variables["params"])
 
-  grad = jax.jit(jax.value_and_grad(loss, argnums=1), static_argnums=0)
-  ref_loss, ref_grads = grad(reference, variables["params"])
-  fast_loss, fast_grads = grad(fast, variables["params"])
+  with oracle.definition_layers():
+    ref_loss, ref_grads = value_and_grad()
+  fast_loss, fast_grads = value_and_grad()
   np.testing.assert_allclose(fast_loss, ref_loss, rtol=1e-5)
+  # Two computations, equal up to rounding: not one trace run twice.
+  leaves = jax.tree_util.tree_leaves
+  assert not all(np.array_equal(a, b)
+                 for a, b in zip(leaves(ref_grads), leaves(fast_grads)))
   # Relative to the largest gradient: biases before batch norm have
   # gradients that are zero up to rounding.
   scale = max(float(jnp.abs(g).max()) for g in jax.tree_util.tree_leaves(ref_grads))
@@ -196,18 +203,48 @@ def test_networks_agree_across_implementations(net, fast_impl):
                                err_msg=jax.tree_util.keystr(path))
 
 
-def test_unknown_impl_and_dtype_are_refused():
-  with pytest.raises(ValueError, match="unknown convolution impl 'fast'.*gemm"):
-    models.VisuoTactileNet(conv_impl="fast")
+def test_unknown_dtype_is_refused():
   with pytest.raises(ValueError, match="unknown compute dtype 'float16'.*bfloat16"):
     models.ClassificationNet(compute_dtype="float16")
+  with pytest.raises(ValueError, match="unknown compute dtype 'float16'.*bfloat16"):
+    models.VisuoTactileNet(compute_dtype="float16")
   x, kernel = jnp.zeros((1, 8, 8, 1)), jnp.zeros((2, 2, 1, 1))
-  with pytest.raises(ValueError, match="unknown convolution impl"):
-    layers.conv(x, kernel, (1, 1), (0, 0), impl="cudnn")
+  for fn in (layers.conv, layers.conv_transpose):
+    with pytest.raises(ValueError, match="unknown compute dtype 'int8'"):
+      fn(x, kernel, (1, 1), (0, 0), dtype="int8")
 
 
-@pytest.mark.parametrize("correlate", [layers.correlate, layers.xla_correlate],
-                         ids=["gemm", "xla"])
+def test_replaced_convolutions_reach_traces_inside_the_context_only():
+  calls = []
+
+  def conv(x, kernel, strides, padding, dtype):
+    calls.append(("conv", strides, padding, dtype))
+    return oracle.conv(x, kernel, strides, padding, dtype)
+
+  def conv_transpose(x, kernel, strides, padding, dtype):
+    calls.append(("conv_transpose", strides, padding, dtype))
+    return oracle.conv_transpose(x, kernel, strides, padding, dtype)
+
+  x, kernel = _normal(0, (1, 9, 8, 2)), _normal(1, (3, 2, 2, 3))
+  fast = layers.conv(x, kernel, [2, 1], [1, 0])
+  with pytest.raises(RuntimeError):
+    with layers.replaced_convolutions(conv, conv_transpose):
+      replaced = layers.conv(x, kernel, [2, 1], [1, 0])
+      layers.conv_transpose(x, kernel, [2, 1], [1, 0], dtype="bfloat16")
+      # The checks stay the library's.
+      with pytest.raises(ValueError, match="unknown compute dtype"):
+        layers.conv(x, kernel, (1, 1), (0, 0), dtype="float16")
+      raise RuntimeError  # the context still ends
+  assert calls == [("conv", (2, 1), (1, 0), "float32"),
+                   ("conv_transpose", (2, 1), (1, 0), "bfloat16")]
+  np.testing.assert_allclose(replaced, fast, rtol=1e-5, atol=1e-5)
+  layers.conv(x, kernel, (2, 1), (1, 0))
+  assert len(calls) == 2  # the fast layers again
+
+
+@pytest.mark.parametrize("correlate",
+                         [layers.matmul_correlate, layers.conv_correlate],
+                         ids=["matmul", "conv"])
 @pytest.mark.parametrize("channels", [(2, 4), (4, 2)], ids=["input_side", "output_side"])
 def test_correlate_gradients_keep_the_input_dtypes(channels, correlate):
   c_in, c_out = channels
@@ -220,12 +257,12 @@ def test_correlate_gradients_keep_the_input_dtypes(channels, correlate):
   assert float(dx[0, 4, 4, 0]) == 4 * c_out
 
 
-def test_xla_correlate_inside_scan_keeps_its_gradients():
+def test_conv_correlate_inside_scan_keeps_its_gradients():
   """The training epoch is a `lax.scan`; the convolutions' gradients there
   must be the same as outside (XLA lowers them differently in a loop)."""
   x = _normal(0, (2, 7, 6, 3))
   w0 = _normal(1, (3, 2, 3, 4))
-  loss = lambda w: jnp.sum(jnp.sin(layers.xla_correlate(x, w)))  # noqa: E731
+  loss = lambda w: jnp.sum(jnp.sin(layers.conv_correlate(x, w)))  # noqa: E731
 
   def steps(w):
     def body(w, _):
@@ -235,7 +272,7 @@ def test_xla_correlate_inside_scan_keeps_its_gradients():
   want = w0
   for _ in range(3):
     want = want - 0.1 * jax.grad(lambda w: jnp.sum(jnp.sin(
-        layers.correlate(x, w))))(want)
+        layers.matmul_correlate(x, w))))(want)
   np.testing.assert_allclose(jax.jit(steps)(w0), want, rtol=1e-5, atol=1e-5)
 
 

@@ -1,12 +1,18 @@
-"""Convolutions against direct numpy implementations of their definitions."""
+"""Convolutions against direct numpy implementations of their definitions:
+vtl's layers, and the tests' oracle (`oracle_layers`) too."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import oracle_layers
 from vtl import layers
 from vtl import models
+
+# Both are checked against the numpy loops below.
+LAYERS = pytest.mark.parametrize("impl", [layers, oracle_layers],
+                                 ids=["fast", "oracle"])
 
 
 def conv_reference(x, kernel, strides, padding):
@@ -48,13 +54,14 @@ def _decoder_inputs():
                                                spec.padding)
 
 
+@LAYERS
 @pytest.mark.parametrize("in_shape, c_in, c_out, spec", list(_decoder_inputs()))
-def test_conv_transpose_matches_definition(in_shape, c_in, c_out, spec):
+def test_conv_transpose_matches_definition(in_shape, c_in, c_out, spec, impl):
   rng = np.random.default_rng(0)
   x = rng.normal(size=(2, *in_shape, c_in)).astype(np.float32)
   kernel = rng.normal(size=(*spec.kernel, c_in, c_out)).astype(np.float32)
-  got = layers.conv_transpose(jnp.asarray(x), jnp.asarray(kernel), spec.stride,
-                              spec.padding)
+  got = impl.conv_transpose(jnp.asarray(x), jnp.asarray(kernel), spec.stride,
+                            spec.padding)
   want = conv_transpose_reference(x.astype(np.float64),
                                   kernel.astype(np.float64), spec.stride,
                                   spec.padding)
@@ -62,19 +69,22 @@ def test_conv_transpose_matches_definition(in_shape, c_in, c_out, spec):
   np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-4)
 
 
+@LAYERS
 @pytest.mark.parametrize("stride, padding", [((2, 2), (0, 0)), ((1, 2), (1, 0)),
                                              ((3, 1), (2, 2))])
-def test_conv_transpose_matches_definition_with_other_geometry(stride, padding):
+def test_conv_transpose_matches_definition_with_other_geometry(stride, padding,
+                                                               impl):
   rng = np.random.default_rng(1)
   x = rng.normal(size=(1, 5, 4, 3)).astype(np.float32)
   kernel = rng.normal(size=(3, 4, 3, 2)).astype(np.float32)
-  got = layers.conv_transpose(jnp.asarray(x), jnp.asarray(kernel), stride,
-                              padding)
+  got = impl.conv_transpose(jnp.asarray(x), jnp.asarray(kernel), stride,
+                            padding)
   want = conv_transpose_reference(x.astype(np.float64),
                                   kernel.astype(np.float64), stride, padding)
   np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
+@LAYERS
 @pytest.mark.parametrize("in_shape, kernel_size, stride, padding", [
     ((37, 37), (8, 8), (2, 2), (0, 0)),
     ((21, 21), (4, 4), (2, 2), (0, 0)),
@@ -82,11 +92,11 @@ def test_conv_transpose_matches_definition_with_other_geometry(stride, padding):
     ((4, 4, 30), (2, 2, 4), (1, 1, 2), (0, 0, 0)),
     ((2, 2, 10), (1, 1, 3), (1, 1, 1), (0, 0, 1)),
 ])
-def test_conv_matches_definition(in_shape, kernel_size, stride, padding):
+def test_conv_matches_definition(in_shape, kernel_size, stride, padding, impl):
   rng = np.random.default_rng(2)
   x = rng.normal(size=(2, *in_shape, 3)).astype(np.float32)
   kernel = rng.normal(size=(*kernel_size, 3, 4)).astype(np.float32)
-  got = layers.conv(jnp.asarray(x), jnp.asarray(kernel), stride, padding)
+  got = impl.conv(jnp.asarray(x), jnp.asarray(kernel), stride, padding)
   want = conv_reference(x.astype(np.float64), kernel.astype(np.float64),
                         stride, padding)
   assert got.shape == want.shape

@@ -190,6 +190,17 @@ def test_model_config_round_trip_and_unknown_field():
   assert isinstance(classifier, models.ClassificationNet)
 
 
+@pytest.mark.parametrize("name", sorted(models.MODELS))
+def test_layers_are_not_a_model_field(name):
+  """One layer implementation: no config field chooses another, and a config
+  that still names the removed ``conv_impl`` is refused, not ignored."""
+  config = models.model_config(name)
+  assert "conv_impl" not in config and config.compute_dtype == "float32"
+  config.conv_impl = "xla"
+  with pytest.raises(ValueError, match=r"no field\(s\) \['conv_impl'\]"):
+    models.model_from_config(config)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     # 58 -> 26 -> 10 -> 4 -> 1 through the four encoder layers.
     (dict(image_size=57), "image_size=57 is too small.*smallest is 58"),

@@ -1,5 +1,6 @@
 """Training: the vmapped ensemble, determinism, resume, and failure handling."""
 
+import contextlib
 import functools
 import json
 import pathlib
@@ -13,10 +14,10 @@ import numpy as np
 import optax
 import pytest
 
+import oracle_layers
 from vtl import configuration
 from vtl import ensemble as ensemble_lib
 from vtl import evaluate
-from vtl import layers
 from vtl import models
 from vtl import train
 
@@ -458,40 +459,43 @@ def test_an_ensemble_initialised_in_member_groups_equals_one_vmap(
 @pytest.fixture(scope="module")
 def loss_curves(smoke_config, tmp_path_factory):
   """(train, validation, unknown) loss per record of the same run (3 epochs
-  x 2 members) with each layer implementation in float32, and with the
-  "xla" layers' bfloat16 operands."""
+  x 2 members): with vtl's layers in float32, with their definition (the
+  tests' oracle) and with vtl's layers on bfloat16 operands."""
   config = smoke_config.copy_and_resolve_references()
   config.data.crops.resize = config.model.image_size = 96  # see ensemble_parts
   data = train.load_data(config)
-  variants = {impl: (impl, "float32") for impl in layers.IMPLS}
-  variants["xla_bfloat16"] = ("xla", "bfloat16")
+  # Each run traces its own functions (a new ensemble), so the oracle's run
+  # does not reuse the others' traces or they its.
+  variants = {"oracle": (oracle_layers.definition_layers, "float32"),
+              "fast": (contextlib.nullcontext, "float32"),
+              "fast_bfloat16": (contextlib.nullcontext, "bfloat16")}
   curves = {}
-  for name, (impl, dtype) in variants.items():
-    config.model.update(conv_impl=impl, compute_dtype=dtype)
+  for name, (layers_context, dtype) in variants.items():
+    config.model.compute_dtype = dtype
     workdir = tmp_path_factory.mktemp(name)
-    train.train(config, workdir, data, progress=False)
+    with layers_context():
+      train.train(config, workdir, data, progress=False)
     curves[name] = np.array([[r["train_loss"], r["validation_loss"],
                               r["unknown_loss"]] for r in _metrics(workdir)])
   return curves
 
 
-def test_fast_and_reference_layers_give_the_same_loss_curves(loss_curves):
-  curves = loss_curves
-  for impl in ("gemm", "xla"):
-    assert curves[impl].shape == (6, 3)
-    # Adam amplifies float32 rounding differences between them (measured:
-    # 2e-4 relative in the first epoch's mean loss, 0.2% after 3 epochs).
-    np.testing.assert_allclose(curves[impl][:2, 0], curves["reference"][:2, 0],
-                               rtol=1e-3, err_msg=impl)
-    np.testing.assert_allclose(curves[impl], curves["reference"], rtol=1e-2,
-                               err_msg=impl)
-    assert not np.array_equal(curves[impl][:2], curves[impl][-2:])
+def test_fast_layers_and_their_definition_give_the_same_loss_curves(
+    loss_curves):
+  fast, oracle = loss_curves["fast"], loss_curves["oracle"]
+  assert fast.shape == oracle.shape == (6, 3)
+  # Adam amplifies float32 rounding differences between them (measured:
+  # 2e-4 relative in the first epoch's mean loss, 0.2% after 3 epochs).
+  np.testing.assert_allclose(fast[:2, 0], oracle[:2, 0], rtol=1e-3)
+  np.testing.assert_allclose(fast, oracle, rtol=1e-2)
+  assert not np.array_equal(fast, oracle)  # two computations, not one twice
+  assert not np.array_equal(fast[:2], fast[-2:])
 
 
 def test_bfloat16_operands_follow_the_float32_loss_curves(loss_curves):
   """float32 parameters, accumulation and batch norm; only the matmul
   operands are rounded to bfloat16 (8 bits of mantissa)."""
-  bf16, f32 = loss_curves["xla_bfloat16"], loss_curves["xla"]
+  bf16, f32 = loss_curves["fast_bfloat16"], loss_curves["fast"]
   assert bf16.shape == f32.shape == (6, 3)
   assert not np.array_equal(bf16, f32)  # the operands were rounded
   # Measured: 0.27% relative in the first epoch's training loss, at most

@@ -1,19 +1,15 @@
-"""Training throughput of the paper's network: vtl vs reference layers vs PyTorch.
+"""Training throughput of the paper's network: vtl vs PyTorch.
 
     python -m vtl.bench                                  # the README's table
-    python -m vtl.bench --impl vtl,reference,torch --members 1,8 --json FILE
+    python -m vtl.bench --impl vtl,torch --members 1,8 --json FILE
     python -m vtl.bench --main configs/default.py        # the main job's phases
 
 Implementations (``--impl``), all training `VisuoTactileNet` (paper defaults:
 200x200 input, Table I) with Adam and the MSE loss on batches of 15:
 
 - ``vtl``: vtl's training epoch (`ensemble.Ensemble`) as `configs/paper.py`
-  runs it: the "xla" layers in float32, members one at a time
-  (``member_group=1``); ``vtl_bf16``: the same with bfloat16 operands;
-- ``vtl_gemm``: the "gemm" layers, members vmapped in groups of 8 (the
-  previous default, kept for comparison);
-- ``reference``: the same epoch with the "reference" layers
-  (`lax.conv_general_dilated`);
+  runs it: float32, members one at a time (``member_group=1``);
+  ``vtl_bf16``: the same with bfloat16 operands;
 - ``torch``: the same network in PyTorch (eager, CPU; the ``bench`` extra),
   the E models trained one after another.
 
@@ -48,10 +44,12 @@ from importlib import metadata
 
 import numpy as np
 
-IMPLS = ("vtl", "vtl_bf16", "vtl_gemm", "reference", "torch")
-# conv_impl and member_group of each JAX implementation.
-JAX_IMPLS = {"vtl": ("xla", 1), "vtl_bf16": ("xla", 1), "vtl_gemm": ("gemm", 8),
-             "reference": ("reference", 8)}
+IMPLS = ("vtl", "vtl_bf16", "torch")
+# The compute dtype of each JAX implementation.
+JAX_DTYPES = {"vtl": "float32", "vtl_bf16": "bfloat16"}
+# Members computed together, as configs/paper.py trains them (the fastest
+# on CPU: vmapped over weights, XLA's convolutions become grouped ones).
+MEMBER_GROUP = 1
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 # Distributions whose versions every record names (torch's too, in its own).
@@ -141,9 +139,7 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
 
   from vtl import ensemble, models
 
-  conv_impl, member_group = JAX_IMPLS[impl]
-  dtype = "bfloat16" if impl == "vtl_bf16" else "float32"
-  model = paper_network().clone(conv_impl=conv_impl, compute_dtype=dtype)
+  model = paper_network().clone(compute_dtype=JAX_DTYPES[impl])
   size = model.image_size
   rng = np.random.default_rng(0)
   n = steps * BATCH_SIZE
@@ -164,7 +160,7 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
       center=jnp.zeros((members, 3)), half_range=jnp.ones((members, 3)),
       classes=jnp.zeros((members, 8), jnp.int32))
   runner = ensemble.Ensemble(model, optax.adam(LEARNING_RATE), BATCH_SIZE,
-                             eval_chunk=BATCH_SIZE, member_group=member_group)
+                             eval_chunk=BATCH_SIZE, member_group=MEMBER_GROUP)
   state = runner.init(member)
   times = []
   for i in range(warmup + repeats):

@@ -124,7 +124,6 @@ def classification_config(config: ml_collections.ConfigDict
                       encoder_channels=proposed.encoder_channels,
                       tactile_channels=proposed.encoder_channels,
                       taxel_layout=proposed.taxel_layout,
-                      conv_impl=proposed.conv_impl,
                       compute_dtype=proposed.compute_dtype,
                       num_classes=config.data.split.num_known)
   parent = evaluation_settings(config)

@@ -13,46 +13,47 @@ Arrays are channels-last, ``(batch, *spatial, channels)``; kernels are
 ``(*kernel_size, in_channels, out_channels)``. Any number of spatial axes works
 (2 for the image encoder, 3 for the tactile decoder).
 
-Three implementations compute the same function (`IMPLS`, the ``impl``
-argument):
+XLA's CPU backend lowers strided and transposed convolutions (and, under
+`jax.vmap` over an ensemble's weights, grouped ones) to slow generic loops, so
+every layer here is rewritten as stride-1 correlations, with their gradients
+written out as the same kind of correlations (custom VJPs):
 
-- ``"reference"``: `lax.conv_general_dilated`, the definition as XLA states it.
-  Clear, but slow on CPU: XLA lowers strided and transposed convolutions, and
-  under `jax.vmap` over an ensemble's weights grouped convolutions, to slow
-  generic loops.
-- ``"gemm"``: every layer rewritten as stride-1 correlations computed with
-  matrix multiplications (`correlate`). A strided convolution becomes
-  space-to-depth of the input and kernel; a transposed convolution becomes
-  one correlation per output phase, interleaved. A vmapped ensemble axis
-  becomes a batch axis of the matmuls. Its gradients are written out as the
-  same kind of correlations (a custom VJP).
-- ``"xla"``: the same rewrite, but each stride-1 correlation over 2 spatial
-  axes (the image encoder) is one XLA convolution in the canonical
-  ``NHWC``/``HWIO`` layout, and so are its two gradients (`xla_correlate`):
-  XLA's CPU convolutions run near the matmul rate there, faster than the
-  shifted-copy matmuls, and their gradients written as forward convolutions
-  avoid XLA's slow input-dilated and weight-gradient lowerings. A strided
-  convolution with enough input channels (`DIRECT_STRIDED_MIN_CHANNELS`)
-  runs its forward pass as one strided XLA convolution, without the
-  space-to-depth copy; its gradients stay the rewrite's. Correlations
-  over 3 axes (the tactile decoder) stay matmuls, where XLA's 3-D convolutions
-  are slower. Under `jax.vmap` over weights the convolutions become grouped
-  ones, which are slow again: run members one at a time
-  (``train.member_group = 1``).
+- A strided convolution becomes a stride-1 correlation of the space-to-depth
+  blocks of its input and kernel (`space_to_depth`, `kernel_to_depth`). With
+  enough input channels (`DIRECT_STRIDED_MIN_CHANNELS`) a 2-D one runs its
+  forward pass as one strided XLA convolution instead, without the
+  space-to-depth copy; its gradients stay the rewrite's.
+- A transposed convolution becomes one full correlation per output phase
+  (the kernel taps that reach it), interleaved.
+- A stride-1 correlation over 2 spatial axes (the image encoder) is one XLA
+  convolution in the canonical ``NHWC``/``HWIO`` layout, and so are its two
+  gradients (`conv_correlate`): XLA's CPU convolutions run near the matmul
+  rate there, and gradients written as forward convolutions avoid XLA's slow
+  input-dilated and weight-gradient lowerings. Over 3 axes (the tactile
+  decoder and encoder), and 1, it is matrix multiplications of shifted
+  copies (`matmul_correlate`), where XLA's 3-D convolutions are slower.
 
+Under `jax.vmap` over weights the XLA convolutions become grouped ones, which
+are slow again: run members one at a time (``train.member_group = 1``).
 XLA's CPU backend is only this fast with its YNNPACK convolution and
 reduction fusions off; ``import vtl`` sets that (`vtl._xla_defaults`).
 
 ``dtype`` is the dtype of the matmul operands (``"float32"`` or
 ``"bfloat16"``); products are accumulated and returned in float32, and
 kernels stay float32 parameters.
+
+The definition these layers compute, `lax.conv_general_dilated`, is the tests'
+oracle (``tests/oracle_layers.py``); `replaced_convolutions` lets the tests
+trace whole networks with it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import flax.linen as nn
 import numpy as np
@@ -62,15 +63,11 @@ from jax import lax
 
 Shape = tuple[int, ...]
 
-IMPLS = ("reference", "gemm", "xla")
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
-def check_impl(impl: str, dtype: str) -> None:
-  """Raises ValueError for an unknown layer implementation or compute dtype."""
-  if impl not in IMPLS:
-    raise ValueError(f"unknown convolution impl {impl!r}; choose one of "
-                     f"{list(IMPLS)}")
+def check_dtype(dtype: str) -> None:
+  """Raises ValueError for an unknown compute dtype."""
   if dtype not in DTYPES:
     raise ValueError(f"unknown compute dtype {dtype!r}; choose one of "
                      f"{list(DTYPES)}")
@@ -119,8 +116,7 @@ def _check_layer_input(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
 
 
 def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
-         padding: Sequence[int], *, impl: str = "reference",
-         dtype: str = "float32") -> jax.Array:
+         padding: Sequence[int], *, dtype: str = "float32") -> jax.Array:
   """Strided convolution with symmetric zero padding ``p`` per spatial axis.
 
   Args:
@@ -128,80 +124,94 @@ def conv(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
     kernel: (*kernel_size, in_channels, out_channels).
     strides: one stride per spatial axis.
     padding: zeros added to each side, one per spatial axis.
-    impl: one of `IMPLS`.
     dtype: matmul operand dtype, a key of `DTYPES`.
 
   Returns:
     (batch, *conv_output_shape(...), out_channels).
   """
-  num_spatial = _check_layer_input(x, kernel, strides, padding, "conv")
+  _check_layer_input(x, kernel, strides, padding, "conv")
   out = conv_output_shape(x.shape[1:-1], kernel.shape[:-2], strides, padding)
   if min(out) < 1:
     raise ValueError(
         f"conv: a {kernel.shape[:-2]} kernel with stride {tuple(strides)} does "
         f"not fit the spatial input {tuple(x.shape[1:-1])}; use a larger input")
-  check_impl(impl, dtype)
-  if impl != "reference":
-    return _gemm_conv(x, kernel, tuple(strides), tuple(padding), out, dtype,
-                      impl)
-  return lax.conv_general_dilated(
-      x.astype(DTYPES[dtype]), kernel.astype(DTYPES[dtype]),
-      window_strides=tuple(strides), padding=[(p, p) for p in padding],
-      dimension_numbers=_dimension_numbers(num_spatial),
-      preferred_element_type=jnp.float32)
+  check_dtype(dtype)
+  replacement = _REPLACEMENT.get()
+  if replacement is not None:
+    return replacement[0](x, kernel, tuple(strides), tuple(padding), dtype)
+  return _strided_conv(x, kernel, tuple(strides), tuple(padding), out, dtype)
 
 
 def conv_transpose(x: jax.Array, kernel: jax.Array, strides: Sequence[int],
-                   padding: Sequence[int], *, impl: str = "reference",
+                   padding: Sequence[int], *,
                    dtype: str = "float32") -> jax.Array:
   """Transposed convolution as Chainer's Deconvolution and PyTorch's ConvTranspose.
 
   By definition, ``full[s*i + j] += x[i] @ kernel[j]`` for every input position
   ``i`` and kernel offset ``j`` (per spatial axis), and the result is
-  ``full[p : len(full) - p]``. Computed as a convolution of the input dilated by
-  ``s`` with the spatially flipped kernel and padding ``k - 1 - p`` (negative
-  padding crops).
+  ``full[p : len(full) - p]``. Computed one output phase at a time
+  (`_phase_conv_transpose`).
 
   Args:
     x: (batch, *spatial, in_channels).
     kernel: (*kernel_size, in_channels, out_channels).
     strides: one stride per spatial axis.
     padding: elements cropped from each side of the full output, per axis.
-    impl: one of `IMPLS`.
     dtype: matmul operand dtype, a key of `DTYPES`.
 
   Returns:
     (batch, *conv_transpose_output_shape(...), out_channels).
   """
-  num_spatial = _check_layer_input(x, kernel, strides, padding,
-                                   "conv_transpose")
-  kernel_size = kernel.shape[:-2]
-  out = conv_transpose_output_shape(x.shape[1:-1], kernel_size, strides,
+  _check_layer_input(x, kernel, strides, padding, "conv_transpose")
+  out = conv_transpose_output_shape(x.shape[1:-1], kernel.shape[:-2], strides,
                                     padding)
   if min(out) < 1:
     raise ValueError(
         f"conv_transpose: cropping {tuple(padding)} from the full output of "
         f"input {tuple(x.shape[1:-1])} leaves {out}; reduce the padding")
-  check_impl(impl, dtype)
-  if impl != "reference":
-    return _gemm_conv_transpose(x, kernel, tuple(strides), tuple(padding),
-                                dtype, impl)
-  flipped = jnp.flip(kernel, axis=tuple(range(num_spatial)))
-  return lax.conv_general_dilated(
-      x.astype(DTYPES[dtype]), flipped.astype(DTYPES[dtype]),
-      window_strides=(1,) * num_spatial,
-      padding=[(k - 1 - p, k - 1 - p) for k, p in zip(kernel_size, padding)],
-      lhs_dilation=tuple(strides),
-      dimension_numbers=_dimension_numbers(num_spatial),
-      preferred_element_type=jnp.float32)
+  check_dtype(dtype)
+  replacement = _REPLACEMENT.get()
+  if replacement is not None:
+    return replacement[1](x, kernel, tuple(strides), tuple(padding), dtype)
+  return _phase_conv_transpose(x, kernel, tuple(strides), tuple(padding),
+                               dtype)
+
+
+# What `conv` and `conv_transpose` compute instead inside
+# `replaced_convolutions`; None outside: the fast layers.
+_REPLACEMENT: contextvars.ContextVar[tuple[Callable, Callable] | None] = (
+    contextvars.ContextVar("vtl_layers_replacement", default=None))
+
+
+@contextlib.contextmanager
+def replaced_convolutions(conv_fn: Callable[..., jax.Array],
+                          conv_transpose_fn: Callable[..., jax.Array]
+                          ) -> Iterator[None]:
+  """Traces `conv` and `conv_transpose` with these functions inside the context.
+
+  For the tests' oracle (``tests/oracle_layers.py``), to run whole networks on
+  the definition. Both functions take ``(x, kernel, strides, padding, dtype)``
+  after `conv` / `conv_transpose` have checked them (strides and padding as
+  tuples) and return what those would.
+
+  The replacement applies to traces made inside the context: a function jitted
+  and traced before it keeps the fast layers, and one first traced inside it
+  keeps the replacement when called later. Trace fresh functions (new
+  closures, not a cached `jax.jit`) on each side.
+  """
+  token = _REPLACEMENT.set((conv_fn, conv_transpose_fn))
+  try:
+    yield
+  finally:
+    _REPLACEMENT.reset(token)
 
 
 # ----------------------------------------------------------------------------
-# The "gemm" implementation: stride-1 correlations as matrix multiplications.
+# Stride-1 correlations as matrix multiplications (used over 1 or 3 axes).
 #
-# `correlate(x, w)` computes ``y[m] = sum_j x[m + j] @ w[j]`` over the valid
-# positions m (no padding, stride 1), for any number of spatial axes. XLA's
-# CPU backend copies data slowly next to its matmuls, so each correlation
+# `matmul_correlate(x, w)` computes ``y[m] = sum_j x[m + j] @ w[j]`` over the
+# valid positions m (no padding, stride 1), for any number of spatial axes.
+# XLA's CPU backend copies data slowly next to its matmuls, so each correlation
 # gathers shifted copies of an array once (`_windows`, `_shifted`) and does
 # everything else as matmuls and fused sums of slices:
 # - in_channels <= out_channels ("input side"): the forward pass stacks the
@@ -281,7 +291,8 @@ def _output_side(x, w, dtype):
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def correlate(x: jax.Array, w: jax.Array, dtype: str = "float32") -> jax.Array:
+def matmul_correlate(x: jax.Array, w: jax.Array,
+                     dtype: str = "float32") -> jax.Array:
   """Valid stride-1 correlation ``y[m] = sum_j x[m + j] @ w[j]`` with matmuls.
 
   Args:
@@ -292,10 +303,10 @@ def correlate(x: jax.Array, w: jax.Array, dtype: str = "float32") -> jax.Array:
   Returns:
     (batch, *(spatial - kernel_size + 1), O), float32.
   """
-  return _correlate_fwd(x, w, dtype)[0]
+  return _matmul_correlate_fwd(x, w, dtype)[0]
 
 
-def _correlate_fwd(x, w, dtype):
+def _matmul_correlate_fwd(x, w, dtype):
   c, o = w.shape[-2:]
   # The residual `like` only carries x's dtype (and shape) to the backward pass.
   like = jnp.zeros((0,), x.dtype)
@@ -305,7 +316,7 @@ def _correlate_fwd(x, w, dtype):
   return _output_side(x, w, dtype), (x, w, like)
 
 
-def _correlate_bwd(dtype, residuals, dy):
+def _matmul_correlate_bwd(dtype, residuals, dy):
   first, w, like = residuals
   kernel_size, (c, o) = w.shape[:-2], w.shape[-2:]
   k = math.prod(kernel_size)
@@ -328,11 +339,11 @@ def _correlate_bwd(dtype, residuals, dy):
   return dx.astype(like.dtype), dw.reshape(w.shape).astype(w.dtype)
 
 
-correlate.defvjp(_correlate_fwd, _correlate_bwd)
+matmul_correlate.defvjp(_matmul_correlate_fwd, _matmul_correlate_bwd)
 
 
 # ----------------------------------------------------------------------------
-# The "xla" implementation's correlation: XLA convolutions in canonical layout.
+# Stride-1 correlations as XLA convolutions in canonical layout (2-D).
 #
 # XLA's CPU convolution is fast only when the convolution itself has the
 # canonical dimension numbers (batch, *spatial, feature) x (*spatial, in, out);
@@ -354,17 +365,18 @@ def _canonical_conv(lhs: jax.Array, rhs: jax.Array, dtype: str,
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def xla_correlate(x: jax.Array, w: jax.Array,
-                  dtype: str = "float32") -> jax.Array:
-  """`correlate` as one XLA convolution; its gradients are convolutions too."""
+def conv_correlate(x: jax.Array, w: jax.Array,
+                   dtype: str = "float32") -> jax.Array:
+  """`matmul_correlate` as one XLA convolution; its gradients are
+  convolutions too."""
   return _canonical_conv(x, w, dtype)
 
 
-def _xla_correlate_fwd(x, w, dtype):
+def _conv_correlate_fwd(x, w, dtype):
   return _canonical_conv(x, w, dtype), (x, w)
 
 
-def _xla_correlate_bwd(dtype, residuals, dy):
+def _conv_correlate_bwd(dtype, residuals, dy):
   x, w = residuals
   n = w.ndim - 2
   kernel_size = w.shape[:n]
@@ -382,12 +394,14 @@ def _xla_correlate_bwd(dtype, residuals, dy):
   return dx.astype(x.dtype), dw.astype(w.dtype)
 
 
-xla_correlate.defvjp(_xla_correlate_fwd, _xla_correlate_bwd)
+conv_correlate.defvjp(_conv_correlate_fwd, _conv_correlate_bwd)
 
 
-def _correlation(impl: str, num_spatial: int):
-  """The stride-1 correlation `impl` computes over `num_spatial` axes with."""
-  return xla_correlate if impl == "xla" and num_spatial == 2 else correlate
+def _correlation(num_spatial: int):
+  """The stride-1 correlation over `num_spatial` axes: XLA convolutions over
+  2 (as fast as matmuls there), matmuls otherwise (faster than XLA's 3-D
+  convolutions)."""
+  return conv_correlate if num_spatial == 2 else matmul_correlate
 
 
 def space_to_depth(x: jax.Array, block: Sequence[int]) -> jax.Array:
@@ -414,35 +428,36 @@ def kernel_to_depth(w: jax.Array, block: Sequence[int]) -> jax.Array:
       *[k // s for k, s in zip(kernel_size, block)], math.prod(block) * c, o)
 
 
-# Fewest input channels at which the "xla" impl computes a strided 2-D
-# convolution's forward pass directly rather than by space-to-depth.
+# Fewest input channels at which a strided 2-D convolution's forward pass
+# runs directly (`_direct_strided_conv`) rather than by space-to-depth.
 # Measured on the paper's encoder (batch 15): with 32 channels (8x8/2 on
 # 97x97) direct 52-60 ms vs 72-78 ms; with 1 (8x8/2 on the 200x200 image)
 # direct 19-22 ms vs 15-19 ms, where space-to-depth makes 4 channels of 1.
 DIRECT_STRIDED_MIN_CHANNELS = 8
 
 
-def _gemm_conv(x, kernel, strides, padding, out, dtype, impl="gemm"):
+def _strided_conv(x, kernel, strides, padding, out, dtype):
+  """`conv` of unpadded `x` with output spatial shape `out`."""
   x = jnp.pad(x, [(0, 0)] + [(p, p) for p in padding] + [(0, 0)])
-  if (impl == "xla" and len(strides) == 2 and any(s > 1 for s in strides)
+  if (len(strides) == 2 and any(s > 1 for s in strides)
       and x.shape[-1] >= DIRECT_STRIDED_MIN_CHANNELS):
-    return _xla_strided_conv(x, kernel, strides, dtype)
-  return _space_to_depth_conv(x, kernel, strides, out, dtype, impl)
+    return _direct_strided_conv(x, kernel, strides, dtype)
+  return _space_to_depth_conv(x, kernel, strides, out, dtype)
 
 
-def _space_to_depth_conv(x, kernel, strides, out, dtype, impl):
+def _space_to_depth_conv(x, kernel, strides, out, dtype):
   """Valid strided convolution of padded `x` as a stride-1 correlation of
   its space-to-depth blocks, cropped to `out`."""
   if any(s > 1 for s in strides):
     x = jnp.pad(x, [(0, 0)] + [(0, -n % s) for n, s in
                                zip(x.shape[1:-1], strides)] + [(0, 0)])
     x, kernel = space_to_depth(x, strides), kernel_to_depth(kernel, strides)
-  y = _correlation(impl, len(strides))(x, kernel, dtype)
+  y = _correlation(len(strides))(x, kernel, dtype)
   return y[(slice(None), *(slice(0, o) for o in out))]
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _xla_strided_conv(x, kernel, strides, dtype):
+def _direct_strided_conv(x, kernel, strides, dtype):
   """Valid strided 2-D convolution of padded `x`, forward as one XLA
   convolution (faster than its space-to-depth form, which copies `x`),
   gradients as the space-to-depth form's (stride-1 convolutions, where
@@ -450,22 +465,22 @@ def _xla_strided_conv(x, kernel, strides, dtype):
   return _canonical_conv(x, kernel, dtype, strides)
 
 
-def _xla_strided_conv_fwd(x, kernel, strides, dtype):
-  return _xla_strided_conv(x, kernel, strides, dtype), (x, kernel)
+def _direct_strided_conv_fwd(x, kernel, strides, dtype):
+  return _direct_strided_conv(x, kernel, strides, dtype), (x, kernel)
 
 
-def _xla_strided_conv_bwd(strides, dtype, residuals, dy):
+def _direct_strided_conv_bwd(strides, dtype, residuals, dy):
   x, kernel = residuals
   out = dy.shape[1:-1]
   _, vjp = jax.vjp(lambda x, kernel: _space_to_depth_conv(
-      x, kernel, strides, out, dtype, "xla"), x, kernel)
+      x, kernel, strides, out, dtype), x, kernel)
   return vjp(dy)
 
 
-_xla_strided_conv.defvjp(_xla_strided_conv_fwd, _xla_strided_conv_bwd)
+_direct_strided_conv.defvjp(_direct_strided_conv_fwd, _direct_strided_conv_bwd)
 
 
-def _gemm_conv_transpose(x, kernel, strides, padding, dtype, impl="gemm"):
+def _phase_conv_transpose(x, kernel, strides, padding, dtype):
   """Output phase r (per axis, r < s) gets the taps ``j = s * q + r``:
   ``full[s * m + r] = sum_q x[m - q] @ kernel[s * q + r]``, a full
   correlation of x with that sub-kernel, flipped."""
@@ -475,7 +490,7 @@ def _gemm_conv_transpose(x, kernel, strides, padding, dtype, impl="gemm"):
   full = conv_transpose_output_shape(x.shape[1:-1], kernel.shape[:n], strides,
                                      (0,) * n)
   phase_len = [-(-f // s) for f, s in zip(full, strides)]
-  correlation = _correlation(impl, n)
+  correlation = _correlation(n)
   phases = []
   for phase in np.ndindex(*strides):
     taps = kernel[tuple(slice(r, None, s) for r, s in zip(phase, strides))]
@@ -503,7 +518,6 @@ class _ConvBase(nn.Module):
   strides: Shape
   padding: Shape
   use_bias: bool = True
-  impl: str = "reference"
   dtype: str = "float32"
   kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
   bias_init: nn.initializers.Initializer = nn.initializers.zeros
@@ -522,8 +536,7 @@ class Conv(_ConvBase):
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
-    y = conv(x, kernel, self.strides, self.padding, impl=self.impl,
-             dtype=self.dtype)
+    y = conv(x, kernel, self.strides, self.padding, dtype=self.dtype)
     return y if bias is None else add_bias(y, bias)
 
 
@@ -533,7 +546,7 @@ class ConvTranspose(_ConvBase):
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
     kernel, bias = self._params(x.shape[-1])
-    y = conv_transpose(x, kernel, self.strides, self.padding, impl=self.impl,
+    y = conv_transpose(x, kernel, self.strides, self.padding,
                        dtype=self.dtype)
     return y if bias is None else add_bias(y, bias)
 

@@ -126,15 +126,13 @@ class ConvBlocks(nn.Module):
     batch_norm_last: whether the last layer has batch norm (not when it is the
       network's output layer).
     prefix: layer names are ``{prefix}1``, ``{prefix}2``, ...; norms ``bn1``, ...
-    impl, dtype: the convolutions' implementation and matmul dtype
-      (`layers.IMPLS`, `layers.DTYPES`).
+    dtype: the convolutions' matmul operand dtype (`layers.DTYPES`).
   """
   specs: Sequence[LayerSpec]
   channels: Sequence[int]
   transpose: bool = False
   batch_norm_last: bool = True
   prefix: str = "conv"
-  impl: str = "reference"
   dtype: str = "float32"
 
   @nn.compact
@@ -142,7 +140,7 @@ class ConvBlocks(nn.Module):
     layer = layers.ConvTranspose if self.transpose else layers.Conv
     for i, (spec, features) in enumerate(zip(self.specs, self.channels), 1):
       x = layer(features, spec.kernel, spec.stride, spec.padding,
-                impl=self.impl, dtype=self.dtype, name=f"{self.prefix}{i}")(x)
+                dtype=self.dtype, name=f"{self.prefix}{i}")(x)
       if i < len(self.specs) or self.batch_norm_last:
         x = _batch_norm(train, f"bn{i}")(x)
       x = activation(spec.activation)(x)
@@ -169,9 +167,8 @@ def _check_channels(what: str, channels: Sequence[int], count: int) -> None:
 
 def _check_common(image_size: int, encoder_channels: Sequence[int],
                   latent_dim: int, latent_activation: str,
-                  taxel_layout: Sequence[int], conv_impl: str,
-                  compute_dtype: str) -> None:
-  layers.check_impl(conv_impl, compute_dtype)
+                  taxel_layout: Sequence[int], compute_dtype: str) -> None:
+  layers.check_dtype(compute_dtype)
   _check_channels("encoder_channels", encoder_channels, len(IMAGE_ENCODER))
   if latent_dim < 1:
     raise ValueError(f"latent_dim must be at least 1, got {latent_dim}")
@@ -220,9 +217,6 @@ class VisuoTactileNet(nn.Module):
       last one outputs the 3 axes.
     taxel_layout: (rows, cols) of the taxel grid the decoder's reshape assumes,
       (4, 4) as on the uSkin, or (1, 16) as one row.
-    conv_impl: how the convolutions are computed, one of `layers.IMPLS`:
-      ``"xla"`` (fastest on CPU, one member at a time), ``"gemm"`` (fast
-      vmapped too) or ``"reference"``; the same function every way.
     compute_dtype: dtype of the convolutions' matmul operands, ``"float32"``
       or ``"bfloat16"`` (accumulation, parameters and batch norm stay float32).
   """
@@ -232,12 +226,11 @@ class VisuoTactileNet(nn.Module):
   latent_activation: str = "relu"
   decoder_channels: Sequence[int] = (32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
-  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
-                  self.latent_activation, self.taxel_layout, self.conv_impl,
+                  self.latent_activation, self.taxel_layout,
                   self.compute_dtype)
     _check_channels("decoder_channels", self.decoder_channels,
                     len(TACTILE_DECODER) - 1)
@@ -257,15 +250,14 @@ class VisuoTactileNet(nn.Module):
     return shape[-1]
 
   def setup(self):
-    convs = dict(impl=self.conv_impl, dtype=self.compute_dtype)
     self.encoder = ConvBlocks(IMAGE_ENCODER, tuple(self.encoder_channels),
-                              prefix="conv", **convs)
+                              prefix="conv", dtype=self.compute_dtype)
     self.latent = DenseBlock(self.latent_dim, self.latent_activation)
     self.expand = DenseBlock(self.num_taxels * DECODER_SEED_STEPS, "relu")
     self.decoder = ConvBlocks(TACTILE_DECODER,
                               (*self.decoder_channels, NUM_AXES),
                               transpose=True, batch_norm_last=False,
-                              prefix="deconv", **convs)
+                              prefix="deconv", dtype=self.compute_dtype)
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
@@ -319,7 +311,7 @@ class ClassificationNet(nn.Module):
     latent_dim: units of the latent layer (paper: 4).
     latent_activation: its activation (paper: tanh).
     num_classes: number of known materials (paper: 15).
-    conv_impl, compute_dtype: as in `VisuoTactileNet`.
+    compute_dtype: as in `VisuoTactileNet`.
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
@@ -330,12 +322,11 @@ class ClassificationNet(nn.Module):
   latent_dim: int = 4
   latent_activation: str = "tanh"
   num_classes: int = 15
-  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
-                  self.latent_activation, self.taxel_layout, self.conv_impl,
+                  self.latent_activation, self.taxel_layout,
                   self.compute_dtype)
     _check_channels("tactile_channels", self.tactile_channels,
                     len(TACTILE_ENCODER))
@@ -356,15 +347,14 @@ class ClassificationNet(nn.Module):
     return math.prod(self.taxel_layout)
 
   def setup(self):
-    convs = dict(impl=self.conv_impl, dtype=self.compute_dtype)
     self.image_encoder = ConvBlocks(IMAGE_ENCODER,
                                     tuple(self.encoder_channels),
-                                    prefix="conv", **convs)
+                                    prefix="conv", dtype=self.compute_dtype)
     self.image_features = DenseBlock(self.feature_dim, "relu")
     self.tactile_encoder = ConvBlocks(
         _fit_kernels(TACTILE_ENCODER,
                      (*self.taxel_layout, self.sequence_length)),
-        tuple(self.tactile_channels), prefix="conv", **convs)
+        tuple(self.tactile_channels), prefix="conv", dtype=self.compute_dtype)
     self.tactile_features = DenseBlock(self.feature_dim, "relu")
     self.latent = DenseBlock(self.latent_dim, self.latent_activation)
     self.classifier = nn.Dense(self.num_classes)
