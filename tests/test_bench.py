@@ -1,6 +1,8 @@
 """The benchmark's arithmetic and its command line (the timings are not tested)."""
 
+import ast
 import os
+import pathlib
 import re
 
 import jax
@@ -103,3 +105,40 @@ def test_one_vtl_record_on_the_paper_network():
   assert record["versions"]["jax"] == jax.__version__
   assert "torch" not in record["versions"]  # only torch's records name it
   assert 1 <= record["cpus"] <= os.cpu_count()
+
+
+def _imports(path):
+  """Modules `path` imports anywhere in the file (``from a import b`` gives
+  ``a`` and ``a.b``)."""
+  names = set()
+  for node in ast.walk(ast.parse(path.read_text())):
+    if isinstance(node, ast.Import):
+      names |= {a.name for a in node.names}
+    elif isinstance(node, ast.ImportFrom) and node.module:
+      names.add(node.module)
+      names |= {f"{node.module}.{a.name}" for a in node.names}
+  return names
+
+
+def test_only_the_torch_reference_imports_torch_and_only_the_bench_it():
+  package = pathlib.Path(bench.__file__).parent
+  importers = {}  # module (and its top-level package) -> files importing it
+  for path in sorted(package.rglob("*.py")):
+    for name in _imports(path):
+      for module in {name, name.split(".")[0]}:
+        importers.setdefault(module, set()).add(
+            path.relative_to(package).as_posix())
+  assert importers["torch"] == {"torch_reference.py"}
+  assert importers["vtl.torch_reference"] == {"bench.py"}
+
+
+def test_the_torch_network_has_the_flax_networks_parameters_and_shapes():
+  torch = pytest.importorskip("torch")
+  from vtl import models
+  from vtl import torch_reference
+  net = models.VisuoTactileNet()
+  model = torch_reference.torch_model(net)
+  assert sum(p.numel() for p in model.parameters()) == 133_615
+  with torch.no_grad():
+    out = model.eval()(torch.zeros(2, 1, 200, 200))
+  assert tuple(out.shape) == (2, models.NUM_AXES, 4, 4, net.sequence_length)

@@ -10,8 +10,8 @@ Implementations (``--impl``), all training `VisuoTactileNet` (paper defaults:
 - ``vtl``: vtl's training epoch (`ensemble.Ensemble`) as `configs/paper.py`
   runs it: float32, members one at a time (``member_group=1``);
   ``vtl_bf16``: the same with bfloat16 operands;
-- ``torch``: the same network in PyTorch (eager, CPU; the ``bench`` extra),
-  the E models trained one after another.
+- ``torch``: the same network in PyTorch (`vtl.torch_reference`; eager, CPU;
+  the ``bench`` extra), the E models trained one after another.
 
 For each implementation and ensemble size E, one fresh subprocess (so peak RSS
 is that record's own) compiles and warms up, then times ``--repeats`` calls of
@@ -29,6 +29,7 @@ evaluation and each of its baselines), from a cold compile.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -174,96 +175,6 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
   return _record(impl, members, steps, times)
 
 
-def torch_model(net=None):
-  """`net` (a `VisuoTactileNet`, the paper's by default) in PyTorch, with
-  NCHW / NCDHW layouts: the same layers, sizes and batch-norm settings."""
-  from torch import nn
-
-  from vtl import models
-  net = net or paper_network()
-
-  def norm(cls, c):
-    return cls(c, eps=models.BATCH_NORM_EPSILON,
-               momentum=1 - models.BATCH_NORM_MOMENTUM)
-
-  act = {"relu": nn.ReLU, "tanh": nn.Tanh, "sigmoid": nn.Sigmoid,
-         "linear": nn.Identity}
-  encoder, channels = [], 1
-  for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
-    encoder += [nn.Conv2d(channels, out, spec.kernel, spec.stride, spec.padding),
-                norm(nn.BatchNorm2d, out), act[spec.activation]()]
-    channels = out
-  features = channels * math.prod(models.image_encoder_output_shape(
-      net.image_size))
-  decoder, channels = [], 1
-  outs = (*net.decoder_channels, models.NUM_AXES)
-  for i, (spec, out) in enumerate(zip(models.TACTILE_DECODER, outs)):
-    decoder.append(nn.ConvTranspose3d(channels, out, spec.kernel, spec.stride,
-                                      spec.padding))
-    if i < len(outs) - 1:
-      decoder.append(norm(nn.BatchNorm3d, out))
-    decoder.append(act[spec.activation]())
-    channels = out
-  seed = net.num_taxels * models.DECODER_SEED_STEPS
-
-  class Net(nn.Module):
-
-    def __init__(self):
-      super().__init__()
-      self.encoder = nn.Sequential(*encoder)
-      self.latent = nn.Sequential(nn.Linear(features, net.latent_dim),
-                                  norm(nn.BatchNorm1d, net.latent_dim),
-                                  act[net.latent_activation]())
-      self.expand = nn.Sequential(nn.Linear(net.latent_dim, seed),
-                                  norm(nn.BatchNorm1d, seed), nn.ReLU())
-      self.decoder = nn.Sequential(*decoder)
-
-    def forward(self, x):
-      z = self.latent(self.encoder(x).flatten(1))
-      grid = self.expand(z).view(-1, 1, *net.taxel_layout,
-                                 models.DECODER_SEED_STEPS)
-      return self.decoder(grid)
-
-  return Net()
-
-
-def bench_torch(members: int, steps: int, repeats: int, warmup: int = 1) -> dict:
-  """Times PyTorch training `members` models one after another."""
-  import torch
-
-  from vtl import models
-  net = paper_network()
-  torch.manual_seed(0)
-  generator = torch.Generator().manual_seed(0)
-  images = torch.rand(steps, BATCH_SIZE, 1, net.image_size, net.image_size,
-                      generator=generator) * 2 - 1
-  targets = torch.randn(steps, BATCH_SIZE, models.NUM_AXES, *net.taxel_layout,
-                        net.sequence_length, generator=generator)
-  nets = [torch_model(net) for _ in range(members)]
-  optimizers = [torch.optim.Adam(n.parameters(), LEARNING_RATE) for n in nets]
-
-  def epoch():
-    for net, optimizer in zip(nets, optimizers):
-      for x, y in zip(images, targets):
-        optimizer.zero_grad(set_to_none=True)
-        loss = torch.mean((net(x) - y)**2)
-        loss.backward()
-        optimizer.step()
-    return float(loss)
-
-  times = []
-  for i in range(warmup + repeats):
-    tick = time.perf_counter()
-    loss = epoch()
-    if i >= warmup:
-      times.append(time.perf_counter() - tick)
-  if not math.isfinite(loss):
-    raise RuntimeError("torch: non-finite loss in the benchmark")
-  record = _record("torch", members, steps, times)
-  record["torch_threads"] = torch.get_num_threads()
-  return record
-
-
 def gemm_rate(size: int = 2048, repeats: int = 5) -> float:
   """XLA's float32 matmul rate on this machine, FLOP/s (median)."""
   import jax
@@ -284,7 +195,13 @@ def _worker(args) -> None:
   if args.worker == "gemm":
     record = {"gemm_flops_per_s": gemm_rate()}
   elif args.worker == "torch":
-    record = bench_torch(args.worker_members, args.steps, args.repeats)
+    # PyTorch is optional: only this worker imports it.
+    from vtl import torch_reference
+    times = torch_reference.time_training(
+        paper_network(), args.worker_members, args.steps, args.repeats,
+        BATCH_SIZE, LEARNING_RATE)
+    record = _record("torch", args.worker_members, args.steps, times)
+    record["torch_threads"] = torch_reference.threads()
   else:
     record = bench_jax(args.worker, args.worker_members, args.steps,
                        args.repeats)
@@ -416,11 +333,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.error("--steps and --repeats must be at least 1")
   if args.worker:
     return _worker(args)
-  if "torch" in args.impl:
-    try:
-      import torch  # noqa: F401
-    except ImportError:
-      parser.error("--impl torch needs PyTorch: pip install -e '.[bench]'")
+  if "torch" in args.impl and importlib.util.find_spec("torch") is None:
+    parser.error("--impl torch needs PyTorch: pip install -e '.[bench]'")
 
   common = ["--steps", str(args.steps), "--repeats", str(args.repeats)]
   gemm = _run_worker(["--worker", "gemm"])["gemm_flops_per_s"]
