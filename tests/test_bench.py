@@ -1,9 +1,13 @@
-"""The benchmark's arithmetic and its command line (the timings are not tested)."""
+"""The benchmark's arithmetic, its records and its command line (the timings
+are not tested)."""
 
 import ast
+import datetime
+import json
 import os
 import pathlib
 import re
+import subprocess
 
 import jax
 import pytest
@@ -105,6 +109,111 @@ def test_one_vtl_record_on_the_paper_network():
   assert record["versions"]["jax"] == jax.__version__
   assert "torch" not in record["versions"]  # only torch's records name it
   assert 1 <= record["cpus"] <= os.cpu_count()
+
+
+def _fake_record(impl="vtl", members=1):
+  return {"impl": impl, "members": members, "samples_per_s": 12.5,
+          "samples_per_s_min": 12.0, "samples_per_s_max": 13.0,
+          "samples_per_s_per_member": 12.5 / members, "peak_rss_mb": 900.0,
+          "cpus": 2, "versions": {"jax": "0.10.2"}}
+
+
+def test_a_record_set_names_its_commit_command_and_machine(tmp_path):
+  plus_one = datetime.timezone(datetime.timedelta(hours=1))
+  when = datetime.datetime(2025, 12, 16, 9, 30, 5, tzinfo=plus_one)
+  records = [_fake_record(), {"impl": "main_job", "wall_s": 600.0}]
+  git = {"commit": "0" * 40, "uncommitted_changes": False}
+  result = bench.record_set(records, ["--impl", "vtl", "--main", "a b.py"],
+                            git, now=when)
+  assert set(result) == {"format_version", "date", "commit",
+                         "uncommitted_changes", "command", "hostname", "cpus",
+                         "versions", "records"}
+  assert result["format_version"] == bench.FORMAT_VERSION
+  assert result["date"] == "2025-12-16T09:30:05+01:00"
+  assert (result["commit"], result["uncommitted_changes"]) == ("0" * 40, False)
+  assert result["command"] == "python -m vtl.bench --impl vtl --main 'a b.py'"
+  assert result["cpus"] == bench.usable_cpus()
+  assert result["versions"]["jax"] == jax.__version__
+  assert result["records"] == records
+
+  path = tmp_path / "new" / "bench.json"
+  bench.write_record_set(path, result)
+  assert bench.read_record_set(path) == result
+  assert json.loads(path.read_text())["records"][1] == {"impl": "main_job",
+                                                        "wall_s": 600.0}
+  # The bare list of records earlier versions wrote is refused, not misread.
+  old = tmp_path / "old.json"
+  old.write_text(json.dumps(records))
+  with pytest.raises(ValueError, match="not a vtl.bench record set"):
+    bench.read_record_set(old)
+
+
+def test_default_paths_are_dated_per_host_and_never_overwrite(tmp_path):
+  when = datetime.datetime(2025, 12, 16, 23, 59)
+  first = bench.default_json_path(when, "node-3.lab", tmp_path)
+  assert first == tmp_path / "2025-12-16-node-3.lab.json"
+  first.write_text("{}")
+  second = bench.default_json_path(when, "node-3.lab", tmp_path)
+  assert second == tmp_path / "2025-12-16-node-3.lab-2.json"
+  assert bench.default_json_path(when, "a b/c", tmp_path).name == (
+      "2025-12-16-a_b_c.json")
+
+
+def _git(directory, *args):
+  return subprocess.run(["git", "-C", str(directory), *args],
+                        capture_output=True, text=True, check=True).stdout
+
+
+def test_git_state_is_the_checked_out_commit_or_none(tmp_path):
+  # Not a repository.
+  assert bench.git_state(tmp_path) == {"commit": None,
+                                       "uncommitted_changes": None}
+  try:
+    _git(tmp_path, "init", "-q")
+  except (OSError, subprocess.CalledProcessError):
+    pytest.skip("no git here")
+  (tmp_path / "f.txt").write_text("one\n")
+  _git(tmp_path, "add", "f.txt")
+  _git(tmp_path, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm",
+       "one")
+  head = _git(tmp_path, "rev-parse", "HEAD").strip()
+  assert re.fullmatch(r"[0-9a-f]{40}", head)
+  assert bench.git_state(tmp_path) == {"commit": head,
+                                       "uncommitted_changes": False}
+  (tmp_path / "scratch.txt").write_text("untracked files do not count\n")
+  assert not bench.git_state(tmp_path)["uncommitted_changes"]
+  (tmp_path / "f.txt").write_text("two\n")
+  assert bench.git_state(tmp_path) == {"commit": head,
+                                       "uncommitted_changes": True}
+
+
+def test_main_writes_its_records_to_the_dated_file(tmp_path, monkeypatch,
+                                                   capsys):
+  def fake_worker(argv):
+    if argv[:2] == ["--worker", "gemm"]:
+      return {"gemm_flops_per_s": 100 * bench.training_flops()}
+    return _fake_record(argv[1], int(argv[3]))
+
+  monkeypatch.setattr(bench, "_run_worker", fake_worker)
+  monkeypatch.setattr(bench, "git_state", lambda: {
+      "commit": "f" * 40, "uncommitted_changes": True})
+  monkeypatch.chdir(tmp_path)
+  bench.main(["--impl", "vtl,vtl_bf16", "--members", "1,2"])
+  written = list((tmp_path / "docs" / "benchmarks").glob("*.json"))
+  assert len(written) == 1
+  assert re.fullmatch(r"\d{4}-\d{2}-\d{2}-.+\.json", written[0].name)
+  result = bench.read_record_set(written[0])
+  assert (result["commit"], result["uncommitted_changes"]) == ("f" * 40, True)
+  assert result["command"] == (
+      "python -m vtl.bench --impl vtl,vtl_bf16 --members 1,2")
+  assert [(r["impl"], r["members"]) for r in result["records"]] == [
+      ("vtl", 1), ("vtl", 2), ("vtl_bf16", 1), ("vtl_bf16", 2)]
+  assert result["records"][0]["gemm_bound_fraction"] == pytest.approx(0.125)
+  relative = pathlib.Path("docs", "benchmarks", written[0].name)
+  assert f"records written to {relative}" in capsys.readouterr().err
+  bench.main(["--impl", "vtl", "--members", "1", "--json", "mine.json"])
+  mine = bench.read_record_set(tmp_path / "mine.json")
+  assert [r["impl"] for r in mine["records"]] == ["vtl"]
 
 
 def _imports(path):

@@ -1,6 +1,6 @@
 """Training throughput of the paper's network: vtl vs PyTorch.
 
-    python -m vtl.bench                                  # the README's table
+    python -m vtl.bench                                  # every implementation
     python -m vtl.bench --impl vtl,torch --members 1,8 --json FILE
     python -m vtl.bench --main configs/default.py        # the main job's phases
 
@@ -19,22 +19,32 @@ is that record's own) compiles and warms up, then times ``--repeats`` calls of
 over the ensemble; the record holds its median, min and max. The GEMM bound is
 the model's training FLOPs (3x the forward multiply-adds, x2) at the float32
 matmul rate measured in the same run. Each record names the library versions
-and CPU cores it ran with, and so does the table's last line. ``--json``
-writes the list of records; with ``--main`` the last one (``"impl":
-"main_job"``) holds the main job's wall time and phases (data build/load,
-compile estimate, training, evaluations during training, the latent-space
-evaluation and each of its baselines), from a cold compile.
+and CPU cores it ran with, and so does the table's last line. With ``--main``
+the last record (``"impl": "main_job"``) holds the main job's wall time and
+phases (data build/load, compile estimate, training, evaluations during
+training, the latent-space evaluation and each of its baselines), from a cold
+compile.
+
+The records are written as one JSON record set (`record_set`: the git commit
+of the code that ran and whether it had uncommitted changes, the command line,
+date, host, CPU cores and library versions, then the records) to ``--json
+FILE``, by default ``docs/benchmarks/<YYYY-MM-DD>-<hostname>.json`` under the
+current directory (`default_json_path`; never over an earlier run's file).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import importlib.util
 import json
 import math
 import os
 import pathlib
+import re
 import resource
+import shlex
+import socket
 import statistics
 import subprocess
 import sys
@@ -55,6 +65,10 @@ BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 # Distributions whose versions every record names (torch's too, in its own).
 VERSIONED = ("jax", "jaxlib", "flax", "optax", "numpy")
+# The record set's layout (`record_set`); a change of its keys bumps it.
+FORMAT_VERSION = 1
+# Where record sets go without --json, relative to the current directory.
+BENCHMARKS_DIR = pathlib.Path("docs", "benchmarks")
 
 
 def paper_network():
@@ -289,6 +303,86 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
   return "\n".join(lines)
 
 
+def _git(directory: pathlib.Path, *args: str) -> str | None:
+  """git's output in `directory`, or None without git or outside a
+  repository."""
+  try:
+    result = subprocess.run(["git", "-C", str(directory), *args],
+                            capture_output=True, text=True, check=False)
+  except OSError:  # no git
+    return None
+  return result.stdout if result.returncode == 0 else None
+
+
+def git_state(directory: str | os.PathLike | None = None) -> dict:
+  """``{"commit": ..., "uncommitted_changes": ...}`` of the checkout where
+  `directory` lies (vtl's own source by default): the commit checked out and
+  whether tracked files differ from it; both None outside git."""
+  directory = pathlib.Path(directory or pathlib.Path(__file__).parent)
+  commit = _git(directory, "rev-parse", "HEAD")
+  status = _git(directory, "status", "--porcelain", "--untracked-files=no")
+  if not commit or status is None:
+    return {"commit": None, "uncommitted_changes": None}
+  return {"commit": commit.strip(), "uncommitted_changes": bool(status.strip())}
+
+
+def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
+               now: datetime.datetime | None = None) -> dict:
+  """The records of one run with what they ran on: JSON-ready.
+
+  Args:
+    records: the run's records (`_record`, the main job's phases).
+    argv: the command line's arguments after ``python -m vtl.bench``.
+    git: the code's `git_state`.
+    now: when the run ended, local time with its offset (default: now).
+  """
+  now = now or datetime.datetime.now().astimezone()
+  return {"format_version": FORMAT_VERSION,
+          "date": now.isoformat(timespec="seconds"),
+          "commit": git["commit"],
+          "uncommitted_changes": git["uncommitted_changes"],
+          "command": shlex.join(["python", "-m", "vtl.bench", *argv]),
+          "hostname": socket.gethostname(),
+          "cpus": usable_cpus(),
+          "versions": library_versions(VERSIONED + ("torch",)),
+          "records": list(records)}
+
+
+def default_json_path(now: datetime.datetime, hostname: str,
+                      directory: pathlib.Path = BENCHMARKS_DIR) -> pathlib.Path:
+  """``directory/<YYYY-MM-DD>-<hostname>.json``, or with ``-2``, ``-3``, ...
+  before ``.json`` when an earlier run of the day wrote that file."""
+  stem = f"{now:%Y-%m-%d}-{re.sub(r'[^A-Za-z0-9._-]', '_', hostname)}"
+  path, n = directory / f"{stem}.json", 1
+  while path.exists():
+    n += 1
+    path = directory / f"{stem}-{n}.json"
+  return path
+
+
+def write_record_set(path: str | os.PathLike, records: dict) -> None:
+  """Writes a `record_set` to `path` as JSON, creating its directory."""
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(json.dumps(records, indent=2) + "\n")
+
+
+def read_record_set(path: str | os.PathLike) -> dict:
+  """A record set `write_record_set` wrote.
+
+  Raises:
+    ValueError: for a file of another format version (or none: the bare
+      lists of records earlier benchmarks wrote).
+  """
+  loaded = json.loads(pathlib.Path(path).read_text())
+  version = loaded.get("format_version") if isinstance(loaded, dict) else None
+  if version != FORMAT_VERSION:
+    raise ValueError(f"{path} is not a vtl.bench record set of format "
+                     f"{FORMAT_VERSION} (found {version!r}); rerun "
+                     "python -m vtl.bench to measure again")
+  return loaded
+
+
 def _int_list(text: str) -> list[int]:
   try:
     values = [int(v) for v in text.split(",")]
@@ -322,12 +416,14 @@ def main(argv: Sequence[str] | None = None) -> None:
   parser.add_argument("--repeats", type=int, default=3,
                       help="timed calls after one warm-up call")
   parser.add_argument("--json", type=pathlib.Path, default=None,
-                      help="write the records to this JSON file")
+                      help="write the record set to this JSON file (default: "
+                      f"{BENCHMARKS_DIR}/<YYYY-MM-DD>-<hostname>.json)")
   parser.add_argument("--main", metavar="CONFIG", default=None,
                       help="also time the phases of the main job with CONFIG")
   parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
   parser.add_argument("--worker-members", type=int, default=1,
                       help=argparse.SUPPRESS)
+  argv = sys.argv[1:] if argv is None else list(argv)
   args = parser.parse_args(argv)
   if args.steps < 1 or args.repeats < 1:
     parser.error("--steps and --repeats must be at least 1")
@@ -354,8 +450,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     phases = main_job_phases(args.main)
     print("main job: " + json.dumps(phases, indent=2))
     records.append({"impl": "main_job", **phases})
-  if args.json:
-    args.json.write_text(json.dumps(records, indent=2) + "\n")
+  result = record_set(records, argv, git_state())
+  path = args.json or default_json_path(
+      datetime.datetime.fromisoformat(result["date"]), result["hostname"])
+  write_record_set(path, result)
+  print(f"records written to {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":
