@@ -1,10 +1,13 @@
 """The paper's networks: shapes, parameter counts, and their separate paths."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from vtl import defaults
 from vtl import models
 
 # Output shape of every layer with paper defaults, from the arithmetic of
@@ -177,7 +180,7 @@ def test_classification_net_on_the_row_layout():
 
 
 def test_model_config_round_trip_and_unknown_field():
-  config = models.model_config()
+  config = defaults.model_config()
   assert config.name == "visuo_tactile" and config.latent_dim == 4
   config.latent_dim = 8
   assert models.model_from_config(config).latent_dim == 8
@@ -186,8 +189,31 @@ def test_model_config_round_trip_and_unknown_field():
     models.model_from_config(config)
   with pytest.raises(ValueError, match="model.name must be one of"):
     models.model_from_config({"name": "vae"})
-  classifier = models.model_from_config(models.model_config("classification"))
+  classifier = models.model_from_config(defaults.model_config("classification"))
   assert isinstance(classifier, models.ClassificationNet)
+
+
+@pytest.mark.parametrize("name", sorted(models.MODELS))
+def test_the_config_defaults_are_the_networks_own(name):
+  # vtl.defaults (light, read by configs) writes out what the modules'
+  # attributes default to; a field added to one must be added to the other.
+  assert tuple(models.MODELS) == defaults.MODELS
+  fields = {f.name: f.default for f in dataclasses.fields(models.MODELS[name])
+            if f.name not in ("parent", "name")}
+  config = defaults.model_config(name).to_dict()
+  assert config.pop("name") == name
+  assert config == fields
+
+
+@pytest.mark.parametrize("name", sorted(models.MODELS))
+def test_layers_are_not_a_model_field(name):
+  """One layer implementation: no config field chooses another, and a config
+  that still names the removed ``conv_impl`` is refused, not ignored."""
+  config = defaults.model_config(name)
+  assert "conv_impl" not in config and config.compute_dtype == "float32"
+  config.conv_impl = "xla"
+  with pytest.raises(ValueError, match=r"no field\(s\) \['conv_impl'\]"):
+    models.model_from_config(config)
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -1,21 +1,17 @@
-"""Training throughput of the paper's network: vtl vs reference layers vs PyTorch.
+"""Training throughput of the paper's network: vtl vs PyTorch.
 
-    python -m vtl.bench                                  # the README's table
-    python -m vtl.bench --impl vtl,reference,torch --members 1,8 --json FILE
+    python -m vtl.bench                                  # every implementation
+    python -m vtl.bench --impl vtl,torch --members 1,8 --json FILE
     python -m vtl.bench --main configs/default.py        # the main job's phases
 
 Implementations (``--impl``), all training `VisuoTactileNet` (paper defaults:
 200x200 input, Table I) with Adam and the MSE loss on batches of 15:
 
 - ``vtl``: vtl's training epoch (`ensemble.Ensemble`) as `configs/paper.py`
-  runs it: the "xla" layers in float32, members one at a time
-  (``member_group=1``); ``vtl_bf16``: the same with bfloat16 operands;
-- ``vtl_gemm``: the "gemm" layers, members vmapped in groups of 8 (the
-  previous default, kept for comparison);
-- ``reference``: the same epoch with the "reference" layers
-  (`lax.conv_general_dilated`);
-- ``torch``: the same network in PyTorch (eager, CPU; the ``bench`` extra),
-  the E models trained one after another.
+  runs it: float32, members one at a time (``member_group=1``);
+  ``vtl_bf16``: the same with bfloat16 operands;
+- ``torch``: the same network in PyTorch (`vtl.torch_reference`; eager, CPU;
+  the ``bench`` extra), the E models trained one after another.
 
 For each implementation and ensemble size E, one fresh subprocess (so peak RSS
 is that record's own) compiles and warms up, then times ``--repeats`` calls of
@@ -23,21 +19,32 @@ is that record's own) compiles and warms up, then times ``--repeats`` calls of
 over the ensemble; the record holds its median, min and max. The GEMM bound is
 the model's training FLOPs (3x the forward multiply-adds, x2) at the float32
 matmul rate measured in the same run. Each record names the library versions
-and CPU cores it ran with, and so does the table's last line. ``--json``
-writes the list of records; with ``--main`` the last one (``"impl":
-"main_job"``) holds the main job's wall time and phases (data build/load,
-compile estimate, training, evaluations during training, the latent-space
-evaluation and each of its baselines), from a cold compile.
+and CPU cores it ran with, and so does the table's last line. With ``--main``
+the last record (``"impl": "main_job"``) holds the main job's wall time and
+phases (data build/load, compile estimate, training, evaluations during
+training, the latent-space evaluation and each of its baselines), from a cold
+compile.
+
+The records are written as one JSON record set (`record_set`: the git commit
+of the code that ran and whether it had uncommitted changes, the command line,
+date, host, CPU cores and library versions, then the records) to ``--json
+FILE``, by default ``docs/benchmarks/<YYYY-MM-DD>-<hostname>.json`` under the
+current directory (`default_json_path`; never over an earlier run's file).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import importlib.util
 import json
 import math
 import os
 import pathlib
+import re
 import resource
+import shlex
+import socket
 import statistics
 import subprocess
 import sys
@@ -48,14 +55,20 @@ from importlib import metadata
 
 import numpy as np
 
-IMPLS = ("vtl", "vtl_bf16", "vtl_gemm", "reference", "torch")
-# conv_impl and member_group of each JAX implementation.
-JAX_IMPLS = {"vtl": ("xla", 1), "vtl_bf16": ("xla", 1), "vtl_gemm": ("gemm", 8),
-             "reference": ("reference", 8)}
+IMPLS = ("vtl", "vtl_bf16", "torch")
+# The compute dtype of each JAX implementation.
+JAX_DTYPES = {"vtl": "float32", "vtl_bf16": "bfloat16"}
+# Members computed together, as configs/paper.py trains them (the fastest
+# on CPU: vmapped over weights, XLA's convolutions become grouped ones).
+MEMBER_GROUP = 1
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 # Distributions whose versions every record names (torch's too, in its own).
 VERSIONED = ("jax", "jaxlib", "flax", "optax", "numpy")
+# The record set's layout (`record_set`); a change of its keys bumps it.
+FORMAT_VERSION = 1
+# Where record sets go without --json, relative to the current directory.
+BENCHMARKS_DIR = pathlib.Path("docs", "benchmarks")
 
 
 def paper_network():
@@ -139,11 +152,9 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
   import jax.numpy as jnp
   import optax
 
-  from vtl import ensemble, models
+  from vtl import ensemble, models, preprocess
 
-  conv_impl, member_group = JAX_IMPLS[impl]
-  dtype = "bfloat16" if impl == "vtl_bf16" else "float32"
-  model = paper_network().clone(conv_impl=conv_impl, compute_dtype=dtype)
+  model = paper_network().clone(compute_dtype=JAX_DTYPES[impl])
   size = model.image_size
   rng = np.random.default_rng(0)
   n = steps * BATCH_SIZE
@@ -161,10 +172,11 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
       init_key=keys[:members], data_key=keys[members:],
       train=jnp.asarray(np.stack([rng.permutation(trials * crops)[:n]
                                   for _ in range(members)]), jnp.int32),
-      center=jnp.zeros((members, 3)), half_range=jnp.ones((members, 3)),
+      scale=preprocess.TactileScale(jnp.zeros((members, 3)),
+                                    jnp.ones((members, 3))),
       classes=jnp.zeros((members, 8), jnp.int32))
   runner = ensemble.Ensemble(model, optax.adam(LEARNING_RATE), BATCH_SIZE,
-                             eval_chunk=BATCH_SIZE, member_group=member_group)
+                             eval_chunk=BATCH_SIZE, member_group=MEMBER_GROUP)
   state = runner.init(member)
   times = []
   for i in range(warmup + repeats):
@@ -176,96 +188,6 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
   if not np.all(np.isfinite(np.asarray(loss))):
     raise RuntimeError(f"{impl}: non-finite loss in the benchmark")
   return _record(impl, members, steps, times)
-
-
-def torch_model(net=None):
-  """`net` (a `VisuoTactileNet`, the paper's by default) in PyTorch, with
-  NCHW / NCDHW layouts: the same layers, sizes and batch-norm settings."""
-  from torch import nn
-
-  from vtl import models
-  net = net or paper_network()
-
-  def norm(cls, c):
-    return cls(c, eps=models.BATCH_NORM_EPSILON,
-               momentum=1 - models.BATCH_NORM_MOMENTUM)
-
-  act = {"relu": nn.ReLU, "tanh": nn.Tanh, "sigmoid": nn.Sigmoid,
-         "linear": nn.Identity}
-  encoder, channels = [], 1
-  for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
-    encoder += [nn.Conv2d(channels, out, spec.kernel, spec.stride, spec.padding),
-                norm(nn.BatchNorm2d, out), act[spec.activation]()]
-    channels = out
-  features = channels * math.prod(models.image_encoder_output_shape(
-      net.image_size))
-  decoder, channels = [], 1
-  outs = (*net.decoder_channels, models.NUM_AXES)
-  for i, (spec, out) in enumerate(zip(models.TACTILE_DECODER, outs)):
-    decoder.append(nn.ConvTranspose3d(channels, out, spec.kernel, spec.stride,
-                                      spec.padding))
-    if i < len(outs) - 1:
-      decoder.append(norm(nn.BatchNorm3d, out))
-    decoder.append(act[spec.activation]())
-    channels = out
-  seed = net.num_taxels * models.DECODER_SEED_STEPS
-
-  class Net(nn.Module):
-
-    def __init__(self):
-      super().__init__()
-      self.encoder = nn.Sequential(*encoder)
-      self.latent = nn.Sequential(nn.Linear(features, net.latent_dim),
-                                  norm(nn.BatchNorm1d, net.latent_dim),
-                                  act[net.latent_activation]())
-      self.expand = nn.Sequential(nn.Linear(net.latent_dim, seed),
-                                  norm(nn.BatchNorm1d, seed), nn.ReLU())
-      self.decoder = nn.Sequential(*decoder)
-
-    def forward(self, x):
-      z = self.latent(self.encoder(x).flatten(1))
-      grid = self.expand(z).view(-1, 1, *net.taxel_layout,
-                                 models.DECODER_SEED_STEPS)
-      return self.decoder(grid)
-
-  return Net()
-
-
-def bench_torch(members: int, steps: int, repeats: int, warmup: int = 1) -> dict:
-  """Times PyTorch training `members` models one after another."""
-  import torch
-
-  from vtl import models
-  net = paper_network()
-  torch.manual_seed(0)
-  generator = torch.Generator().manual_seed(0)
-  images = torch.rand(steps, BATCH_SIZE, 1, net.image_size, net.image_size,
-                      generator=generator) * 2 - 1
-  targets = torch.randn(steps, BATCH_SIZE, models.NUM_AXES, *net.taxel_layout,
-                        net.sequence_length, generator=generator)
-  nets = [torch_model(net) for _ in range(members)]
-  optimizers = [torch.optim.Adam(n.parameters(), LEARNING_RATE) for n in nets]
-
-  def epoch():
-    for net, optimizer in zip(nets, optimizers):
-      for x, y in zip(images, targets):
-        optimizer.zero_grad(set_to_none=True)
-        loss = torch.mean((net(x) - y)**2)
-        loss.backward()
-        optimizer.step()
-    return float(loss)
-
-  times = []
-  for i in range(warmup + repeats):
-    tick = time.perf_counter()
-    loss = epoch()
-    if i >= warmup:
-      times.append(time.perf_counter() - tick)
-  if not math.isfinite(loss):
-    raise RuntimeError("torch: non-finite loss in the benchmark")
-  record = _record("torch", members, steps, times)
-  record["torch_threads"] = torch.get_num_threads()
-  return record
 
 
 def gemm_rate(size: int = 2048, repeats: int = 5) -> float:
@@ -285,10 +207,19 @@ def gemm_rate(size: int = 2048, repeats: int = 5) -> float:
 
 
 def _worker(args) -> None:
+  if args.worker != "torch":  # JAX's workers run as every entry point does
+    from vtl import runtime  # noqa: PLC0415  the torch worker imports no JAX
+    runtime.apply_xla_flags()
   if args.worker == "gemm":
     record = {"gemm_flops_per_s": gemm_rate()}
   elif args.worker == "torch":
-    record = bench_torch(args.worker_members, args.steps, args.repeats)
+    # PyTorch is optional: only this worker imports it.
+    from vtl import torch_reference
+    times = torch_reference.time_training(
+        paper_network(), args.worker_members, args.steps, args.repeats,
+        BATCH_SIZE, LEARNING_RATE)
+    record = _record("torch", args.worker_members, args.steps, times)
+    record["torch_threads"] = torch_reference.threads()
   else:
     record = bench_jax(args.worker, args.worker_members, args.steps,
                        args.repeats)
@@ -376,6 +307,86 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
   return "\n".join(lines)
 
 
+def _git(directory: pathlib.Path, *args: str) -> str | None:
+  """git's output in `directory`, or None without git or outside a
+  repository."""
+  try:
+    result = subprocess.run(["git", "-C", str(directory), *args],
+                            capture_output=True, text=True, check=False)
+  except OSError:  # no git
+    return None
+  return result.stdout if result.returncode == 0 else None
+
+
+def git_state(directory: str | os.PathLike | None = None) -> dict:
+  """``{"commit": ..., "uncommitted_changes": ...}`` of the checkout where
+  `directory` lies (vtl's own source by default): the commit checked out and
+  whether tracked files differ from it; both None outside git."""
+  directory = pathlib.Path(directory or pathlib.Path(__file__).parent)
+  commit = _git(directory, "rev-parse", "HEAD")
+  status = _git(directory, "status", "--porcelain", "--untracked-files=no")
+  if not commit or status is None:
+    return {"commit": None, "uncommitted_changes": None}
+  return {"commit": commit.strip(), "uncommitted_changes": bool(status.strip())}
+
+
+def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
+               now: datetime.datetime | None = None) -> dict:
+  """The records of one run with what they ran on: JSON-ready.
+
+  Args:
+    records: the run's records (`_record`, the main job's phases).
+    argv: the command line's arguments after ``python -m vtl.bench``.
+    git: the code's `git_state`.
+    now: when the run ended, local time with its offset (default: now).
+  """
+  now = now or datetime.datetime.now().astimezone()
+  return {"format_version": FORMAT_VERSION,
+          "date": now.isoformat(timespec="seconds"),
+          "commit": git["commit"],
+          "uncommitted_changes": git["uncommitted_changes"],
+          "command": shlex.join(["python", "-m", "vtl.bench", *argv]),
+          "hostname": socket.gethostname(),
+          "cpus": usable_cpus(),
+          "versions": library_versions(VERSIONED + ("torch",)),
+          "records": list(records)}
+
+
+def default_json_path(now: datetime.datetime, hostname: str,
+                      directory: pathlib.Path = BENCHMARKS_DIR) -> pathlib.Path:
+  """``directory/<YYYY-MM-DD>-<hostname>.json``, or with ``-2``, ``-3``, ...
+  before ``.json`` when an earlier run of the day wrote that file."""
+  stem = f"{now:%Y-%m-%d}-{re.sub(r'[^A-Za-z0-9._-]', '_', hostname)}"
+  path, n = directory / f"{stem}.json", 1
+  while path.exists():
+    n += 1
+    path = directory / f"{stem}-{n}.json"
+  return path
+
+
+def write_record_set(path: str | os.PathLike, records: dict) -> None:
+  """Writes a `record_set` to `path` as JSON, creating its directory."""
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(json.dumps(records, indent=2) + "\n")
+
+
+def read_record_set(path: str | os.PathLike) -> dict:
+  """A record set `write_record_set` wrote.
+
+  Raises:
+    ValueError: for a file of another format version (or none: the bare
+      lists of records earlier benchmarks wrote).
+  """
+  loaded = json.loads(pathlib.Path(path).read_text())
+  version = loaded.get("format_version") if isinstance(loaded, dict) else None
+  if version != FORMAT_VERSION:
+    raise ValueError(f"{path} is not a vtl.bench record set of format "
+                     f"{FORMAT_VERSION} (found {version!r}); rerun "
+                     "python -m vtl.bench to measure again")
+  return loaded
+
+
 def _int_list(text: str) -> list[int]:
   try:
     values = [int(v) for v in text.split(",")]
@@ -409,22 +420,21 @@ def main(argv: Sequence[str] | None = None) -> None:
   parser.add_argument("--repeats", type=int, default=3,
                       help="timed calls after one warm-up call")
   parser.add_argument("--json", type=pathlib.Path, default=None,
-                      help="write the records to this JSON file")
+                      help="write the record set to this JSON file (default: "
+                      f"{BENCHMARKS_DIR}/<YYYY-MM-DD>-<hostname>.json)")
   parser.add_argument("--main", metavar="CONFIG", default=None,
                       help="also time the phases of the main job with CONFIG")
   parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
   parser.add_argument("--worker-members", type=int, default=1,
                       help=argparse.SUPPRESS)
+  argv = sys.argv[1:] if argv is None else list(argv)
   args = parser.parse_args(argv)
   if args.steps < 1 or args.repeats < 1:
     parser.error("--steps and --repeats must be at least 1")
   if args.worker:
     return _worker(args)
-  if "torch" in args.impl:
-    try:
-      import torch  # noqa: F401
-    except ImportError:
-      parser.error("--impl torch needs PyTorch: pip install -e '.[bench]'")
+  if "torch" in args.impl and importlib.util.find_spec("torch") is None:
+    parser.error("--impl torch needs PyTorch: pip install -e '.[bench]'")
 
   common = ["--steps", str(args.steps), "--repeats", str(args.repeats)]
   gemm = _run_worker(["--worker", "gemm"])["gemm_flops_per_s"]
@@ -444,8 +454,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     phases = main_job_phases(args.main)
     print("main job: " + json.dumps(phases, indent=2))
     records.append({"impl": "main_job", **phases})
-  if args.json:
-    args.json.write_text(json.dumps(records, indent=2) + "\n")
+  result = record_set(records, argv, git_state())
+  path = args.json or default_json_path(
+      datetime.datetime.fromisoformat(result["date"]), result["hostname"])
+  write_record_set(path, result)
+  print(f"records written to {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":

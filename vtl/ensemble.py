@@ -340,7 +340,7 @@ def member_vmap(fn, in_axes: Sequence[int | None], group: int = 0):
   Memory grows with the members computed together (XLA's CPU convolutions
   over many weight sets keep large buffers), so an ensemble larger than
   `group` runs as a `lax.map` over groups of `group` vmapped members. With
-  the "xla" layers, 1 is also the fastest: vmapped over weights, XLA's
+  vtl's layers, 1 is also the fastest: vmapped over weights, XLA's
   convolutions become grouped ones, 2-3x slower per member.
   Arguments with axis None are shared. The result is the same as one vmap.
   """

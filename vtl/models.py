@@ -17,9 +17,9 @@ known materials.
 Batch norm follows every layer but each network's last; its statistics live in
 the ``batch_stats`` collection. Both networks are plain linen modules: call
 ``init`` / ``apply`` and keep ``params`` and ``batch_stats`` as pytrees, so an
-ensemble is ``jax.vmap`` over them. Paper values are the defaults;
-`model_config` / `model_from_config` expose every field to ml_collections
-configs.
+ensemble is ``jax.vmap`` over them. Paper values are the defaults, and
+`vtl.defaults.model_config` holds the same values as a config section, which
+`model_from_config` builds a network from.
 
 ``python -m vtl.models`` prints the per-layer table and the parameter count
 (133,615 for the paper's VisuoTactileNet).
@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 
+from vtl import defaults
 from vtl import layers
 
 Shape = tuple[int, ...]
@@ -126,15 +127,13 @@ class ConvBlocks(nn.Module):
     batch_norm_last: whether the last layer has batch norm (not when it is the
       network's output layer).
     prefix: layer names are ``{prefix}1``, ``{prefix}2``, ...; norms ``bn1``, ...
-    impl, dtype: the convolutions' implementation and matmul dtype
-      (`layers.IMPLS`, `layers.DTYPES`).
+    dtype: the convolutions' matmul operand dtype (`layers.DTYPES`).
   """
   specs: Sequence[LayerSpec]
   channels: Sequence[int]
   transpose: bool = False
   batch_norm_last: bool = True
   prefix: str = "conv"
-  impl: str = "reference"
   dtype: str = "float32"
 
   @nn.compact
@@ -142,7 +141,7 @@ class ConvBlocks(nn.Module):
     layer = layers.ConvTranspose if self.transpose else layers.Conv
     for i, (spec, features) in enumerate(zip(self.specs, self.channels), 1):
       x = layer(features, spec.kernel, spec.stride, spec.padding,
-                impl=self.impl, dtype=self.dtype, name=f"{self.prefix}{i}")(x)
+                dtype=self.dtype, name=f"{self.prefix}{i}")(x)
       if i < len(self.specs) or self.batch_norm_last:
         x = _batch_norm(train, f"bn{i}")(x)
       x = activation(spec.activation)(x)
@@ -169,9 +168,8 @@ def _check_channels(what: str, channels: Sequence[int], count: int) -> None:
 
 def _check_common(image_size: int, encoder_channels: Sequence[int],
                   latent_dim: int, latent_activation: str,
-                  taxel_layout: Sequence[int], conv_impl: str,
-                  compute_dtype: str) -> None:
-  layers.check_impl(conv_impl, compute_dtype)
+                  taxel_layout: Sequence[int], compute_dtype: str) -> None:
+  layers.check_dtype(compute_dtype)
   _check_channels("encoder_channels", encoder_channels, len(IMAGE_ENCODER))
   if latent_dim < 1:
     raise ValueError(f"latent_dim must be at least 1, got {latent_dim}")
@@ -220,9 +218,6 @@ class VisuoTactileNet(nn.Module):
       last one outputs the 3 axes.
     taxel_layout: (rows, cols) of the taxel grid the decoder's reshape assumes,
       (4, 4) as on the uSkin, or (1, 16) as one row.
-    conv_impl: how the convolutions are computed, one of `layers.IMPLS`:
-      ``"xla"`` (fastest on CPU, one member at a time), ``"gemm"`` (fast
-      vmapped too) or ``"reference"``; the same function every way.
     compute_dtype: dtype of the convolutions' matmul operands, ``"float32"``
       or ``"bfloat16"`` (accumulation, parameters and batch norm stay float32).
   """
@@ -232,12 +227,11 @@ class VisuoTactileNet(nn.Module):
   latent_activation: str = "relu"
   decoder_channels: Sequence[int] = (32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
-  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
-                  self.latent_activation, self.taxel_layout, self.conv_impl,
+                  self.latent_activation, self.taxel_layout,
                   self.compute_dtype)
     _check_channels("decoder_channels", self.decoder_channels,
                     len(TACTILE_DECODER) - 1)
@@ -257,15 +251,14 @@ class VisuoTactileNet(nn.Module):
     return shape[-1]
 
   def setup(self):
-    convs = dict(impl=self.conv_impl, dtype=self.compute_dtype)
     self.encoder = ConvBlocks(IMAGE_ENCODER, tuple(self.encoder_channels),
-                              prefix="conv", **convs)
+                              prefix="conv", dtype=self.compute_dtype)
     self.latent = DenseBlock(self.latent_dim, self.latent_activation)
     self.expand = DenseBlock(self.num_taxels * DECODER_SEED_STEPS, "relu")
     self.decoder = ConvBlocks(TACTILE_DECODER,
                               (*self.decoder_channels, NUM_AXES),
                               transpose=True, batch_norm_last=False,
-                              prefix="deconv", **convs)
+                              prefix="deconv", dtype=self.compute_dtype)
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
@@ -319,7 +312,7 @@ class ClassificationNet(nn.Module):
     latent_dim: units of the latent layer (paper: 4).
     latent_activation: its activation (paper: tanh).
     num_classes: number of known materials (paper: 15).
-    conv_impl, compute_dtype: as in `VisuoTactileNet`.
+    compute_dtype: as in `VisuoTactileNet`.
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
@@ -330,12 +323,11 @@ class ClassificationNet(nn.Module):
   latent_dim: int = 4
   latent_activation: str = "tanh"
   num_classes: int = 15
-  conv_impl: str = "xla"
   compute_dtype: str = "float32"
 
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
-                  self.latent_activation, self.taxel_layout, self.conv_impl,
+                  self.latent_activation, self.taxel_layout,
                   self.compute_dtype)
     _check_channels("tactile_channels", self.tactile_channels,
                     len(TACTILE_ENCODER))
@@ -356,15 +348,14 @@ class ClassificationNet(nn.Module):
     return math.prod(self.taxel_layout)
 
   def setup(self):
-    convs = dict(impl=self.conv_impl, dtype=self.compute_dtype)
     self.image_encoder = ConvBlocks(IMAGE_ENCODER,
                                     tuple(self.encoder_channels),
-                                    prefix="conv", **convs)
+                                    prefix="conv", dtype=self.compute_dtype)
     self.image_features = DenseBlock(self.feature_dim, "relu")
     self.tactile_encoder = ConvBlocks(
         _fit_kernels(TACTILE_ENCODER,
                      (*self.taxel_layout, self.sequence_length)),
-        tuple(self.tactile_channels), prefix="conv", **convs)
+        tuple(self.tactile_channels), prefix="conv", dtype=self.compute_dtype)
     self.tactile_features = DenseBlock(self.feature_dim, "relu")
     self.latent = DenseBlock(self.latent_dim, self.latent_activation)
     self.classifier = nn.Dense(self.num_classes)
@@ -405,13 +396,6 @@ MODELS: dict[str, type[nn.Module]] = {
 def _model_fields(cls: type[nn.Module]) -> dict[str, Any]:
   return {f.name: f.default for f in dataclasses.fields(cls)
           if f.name not in ("parent", "name")}
-
-
-def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
-  """A config with every field of model `name` at the paper's value."""
-  if name not in MODELS:
-    raise ValueError(f"unknown model {name!r}; choose one of {sorted(MODELS)}")
-  return ml_collections.ConfigDict({"name": name, **_model_fields(MODELS[name])})
 
 
 def model_from_config(config: ml_collections.ConfigDict | dict) -> nn.Module:
@@ -523,7 +507,7 @@ def main(argv: Sequence[str] | None = None) -> None:
   parser.add_argument("--net", choices=sorted(MODELS), default="visuo_tactile",
                       help="which network (default: %(default)s)")
   args = parser.parse_args(argv)
-  model = model_from_config(model_config(args.net))
+  model = model_from_config(defaults.model_config(args.net))
   titles = {"visuo_tactile": "VisuoTactileNet (Table I), paper defaults",
             "classification": "ClassificationNet (Table II), paper defaults"}
   print(format_summary(summarize(model), titles[args.net]))
