@@ -310,12 +310,16 @@ class RunDir:
 
   # -- results ---------------------------------------------------------------
 
+  def _read_if_there(self, name: str) -> Any:
+    """File `name`'s JSON content, None if it is not there."""
+    path = self.path / name
+    return json.loads(path.read_text()) if path.is_file() else None
+
   def write_best_losses(self, content: Mapping) -> None:
     (self.path / BEST_LOSSES_FILE).write_text(_dumps(content))
 
   def read_best_losses(self) -> dict | None:
-    path = self.path / BEST_LOSSES_FILE
-    return json.loads(path.read_text()) if path.is_file() else None
+    return self._read_if_there(BEST_LOSSES_FILE)
 
   def write_summary(self, summary: Mapping, report: str) -> None:
     """summary.json and its report.md."""
@@ -323,8 +327,7 @@ class RunDir:
     (self.path / REPORT_FILE).write_text(report)
 
   def read_summary(self) -> dict | None:
-    path = self.path / SUMMARY_FILE
-    return json.loads(path.read_text()) if path.is_file() else None
+    return self._read_if_there(SUMMARY_FILE)
 
   def write_predictor(self, record: Mapping) -> None:
     (self.path / PREDICTOR_FILE).write_text(json.dumps(record) + "\n")
@@ -360,8 +363,7 @@ class RunDir:
     (self.path / EVALUATION_TIMINGS_FILE).write_text(_dumps(timings))
 
   def read_evaluation_timings(self) -> dict:
-    path = self.path / EVALUATION_TIMINGS_FILE
-    return json.loads(path.read_text()) if path.is_file() else {}
+    return self._read_if_there(EVALUATION_TIMINGS_FILE) or {}
 
   # -- the finished marker ---------------------------------------------------
 
