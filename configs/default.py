@@ -6,8 +6,9 @@ Table I's network itself (200x200 edge crops, 32 channels), trained as in
 the paper (Adam 1e-3, batch 15, MSE) for 4 epochs, each evaluated; 4 members:
 2 seeds x 2 seeded random 15/10 material splits. Then the evaluation of the
 latent space against its baselines (report.md). Builds synthetic_vt on first
-use. Arguments: seeds, splits, epochs. The README's "Default run" gives the
-measured time, losses and latent-space scores on a 2-core laptop.
+use. Arguments: seeds, splits, epochs. The README's results table and
+docs/results.md give the measured time, losses and latent-space scores on a
+2-core laptop.
 """
 
 from vtl import configuration

@@ -8,7 +8,7 @@ MSE, Adam 1e-3, batch 15; 8/1/1 trials per material; materials 1-15 known,
 16-25 unknown; one model. Arguments: dataset (synthetic_vt, pfn_vt or
 vt_folder), seeds (models per split), epochs. The paper gives no epoch count
 (about 1.5 h on a GPU); 100 epochs of 960 samples take about 40 minutes
-per model on a 2-core laptop CPU (README, "Performance"). Expect a
+per model on a 2-core laptop CPU (docs/performance.md). Expect a
 validation MSE well below the 0.1-0.2 of predicting a constant.
 """
 
