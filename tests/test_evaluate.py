@@ -54,13 +54,18 @@ def test_the_summary_matches_its_schema_and_the_run(main_job):
   assert summary["run"]["epochs_done"] == config.train.epochs
   assert len(summary["run"]["members"]) == 2
   for model in summary["models"].values():
-    stat = model["properties"]["unknown"]["ground_truth"]["roughness"][
-        "best_abs_rho"]
+    entry = model["properties"]["unknown"]["ground_truth"]["roughness"]
+    stat = entry["probe_rho"]
     assert stat["n"] == 2 and len(stat["per_member"]) == 2
-    assert 0 <= stat["mean"] <= 1
+    assert -1 <= stat["mean"] <= 1
     assert stat["ci95"][0] <= stat["mean"] <= stat["ci95"][1]
-  # 3 headline properties x 2 metrics x 3 baselines.
-  assert len(summary["comparisons"]) == 18
+    for score, level in entry["chance"].items():
+      assert 0 < level["p_value"] <= 1 and level["mean"] <= level["p95"], score
+    assert "chance" not in model["properties"]["known"]["ground_truth"][
+        "roughness"]
+    assert len(entry["alpha"]) == 2 and set(entry["sign"]) <= {-1, 1}
+  # 3 headline properties x 3 scores x 3 baselines.
+  assert len(summary["comparisons"]) == 27
   best = json.loads((workdir / "best_losses.json").read_text())
   assert (summary["reconstruction"]["unknown"]["mse_z"]["per_member"] ==
           pytest.approx(best["unknown"]["mse_z"]["per_member"]))
@@ -101,11 +106,14 @@ def test_the_report_leads_with_the_headline_table(main_job):
   summary = json.loads((main_job[0] / "summary.json").read_text())
   headline = report.headline_table(summary)
   assert text.index("## Headline") < text.index(headline.splitlines()[0])
-  proposed = summary["models"]["proposed"]["properties"]["unknown"][
-      "ground_truth"]["hardness"]["best_abs_rho"]
+  hardness = summary["models"]["proposed"]["properties"]["unknown"][
+      "ground_truth"]["hardness"]
   row = next(line for line in headline.splitlines()
              if line.startswith("| proposed"))
-  assert f"{proposed['mean']:.2f} ± {proposed['std']:.2f}" in row
+  rho = hardness["probe_rho"]
+  assert (f"{rho['mean']:.2f} ± {rho['std']:.2f} "
+          f"(p {hardness['chance']['probe_rho']['p_value']:.3f})") in row
+  assert "Goals" not in text and "chance" in text.lower()
   for title in report.MODEL_TITLES.values():
     assert f"| {title} |" in text
   assert "## Does the proposed model beat the baselines?" in text
@@ -181,9 +189,9 @@ def test_a_latent_that_is_the_property_scores_perfectly():
   props = rng.normal(size=(12, 3))
   latents = np.concatenate([props, rng.normal(size=(12, 1))], axis=1)
   known = np.arange(12) < 7
-  out = evaluate.member_metrics(latents, known, _reference(props), alpha=1e-6)
-  np.testing.assert_allclose(out["unknown"]["best_abs_rho"], 1.0)
-  np.testing.assert_array_equal(out["unknown"]["best_unit"], [0, 1, 2])
+  out = evaluate.member_metrics(latents, known, _reference(props), (1e-6,))
+  np.testing.assert_allclose(out["unknown"]["unit_rho"], 1.0)
+  np.testing.assert_array_equal(out["units"], [0, 1, 2])
   np.testing.assert_allclose(out["unknown"]["probe_r2"], 1.0, atol=1e-6)
   assert out["retrieval"] == 1.0
   assert out["unknown"]["prediction"].shape == (5, 3)
@@ -196,8 +204,11 @@ def test_nothing_of_the_unknown_materials_enters_a_fit():
   known = np.arange(10) % 3 != 0
   perturbed = props.copy()
   perturbed[~known] = rng.normal(size=((~known).sum(), 3)) * 100
-  a = evaluate.member_metrics(latents, known, _reference(props))
-  b = evaluate.member_metrics(latents, known, _reference(perturbed))
+  alphas = (0.01, 1.0, 100.0)
+  a = evaluate.member_metrics(latents, known, _reference(props), alphas)
+  b = evaluate.member_metrics(latents, known, _reference(perturbed), alphas)
+  for field in ("units", "signs", "alpha"):
+    np.testing.assert_array_equal(a[field], b[field])
   for field in ("mean", "std", "coef", "intercept"):
     np.testing.assert_array_equal(getattr(a["probe"], field),
                                   getattr(b["probe"], field))
@@ -229,7 +240,8 @@ def test_perturbing_unknown_recordings_leaves_every_fit_unchanged(
   probes = []
   for d in (data, changed):
     ref = evaluate.references(d)["proxies"]
-    probes.append(evaluate.member_metrics(latents, known, ref)["probe"])
+    probes.append(evaluate.member_metrics(latents, known, ref,
+                                          (0.1, 1.0, 10.0))["probe"])
     if d is data:
       original = ref.values
   np.testing.assert_array_equal(ref.values[known], original[known])
@@ -259,18 +271,61 @@ def test_material_latents_average_trials_and_crops():
   np.testing.assert_allclose(out[1, 1], sample[1, [0, 2]].mean(axis=(0, 1)))
 
 
-def test_comparisons_subtract_member_by_member():
+def test_comparisons_subtract_member_by_member_with_an_interval():
   def model(values):
     stat = report.over_members(values)
     return {"properties": {"unknown": {"ground_truth": {
-        p: {"best_abs_rho": stat, "probe_r2": stat} for p in report.HEADLINE}}}}
-  out = report.comparisons({"proposed": model([0.9, 0.7]),
-                            "pca": model([0.7, 0.65])}, "proposed",
+        p: {s: stat for s in report.SCORES} for p in report.HEADLINE}}}}
+  # Differences 0.2, 0.15, 0.25: mean 0.2, std 0.05, 95% interval (t, 2
+  # degrees of freedom) 0.2 +- 4.303 * 0.05 / sqrt(3) = [0.076, 0.324].
+  out = report.comparisons({"proposed": model([0.9, 0.75, 0.7]),
+                            "pca": model([0.7, 0.6, 0.45])}, "proposed",
                            "ground_truth")
-  assert len(out) == 6
+  assert len(out) == 9
   rho = out[0]
-  assert rho["baseline"] == "pca" and rho["metric"] == "best_abs_rho"
-  np.testing.assert_allclose(rho["difference"]["per_member"], [0.2, 0.05])
-  assert rho["difference"]["mean"] == pytest.approx(0.125)
-  assert rho["ahead"] is True
+  assert rho["baseline"] == "pca" and rho["metric"] == "probe_rho"
+  np.testing.assert_allclose(rho["difference"]["per_member"], [0.2, 0.15, 0.25])
+  np.testing.assert_allclose(rho["difference"]["ci95"], [0.0758, 0.3242],
+                             atol=1e-4)
+  assert rho["ahead"] is True and rho["behind"] is False
+  # A larger mean difference whose interval spans 0 is no result.
+  out = report.comparisons({"proposed": model([0.9, 0.2]),
+                            "pca": model([0.2, 0.3])}, "proposed",
+                           "ground_truth")
+  assert out[0]["difference"]["mean"] == pytest.approx(0.3)
+  assert out[0]["ahead"] is False and out[0]["behind"] is False
 
+
+
+def test_members_holding_out_the_same_materials_share_permutations():
+  known = np.array([[1, 1, 0, 0, 0, 1], [1, 1, 0, 0, 0, 1],
+                    [0, 1, 1, 0, 1, 0]], bool)
+  orders = evaluate.unknown_permutations(known, 50, seed=0)
+  assert [o.shape for o in orders] == [(50, 3)] * 3
+  np.testing.assert_array_equal(orders[0], orders[1])
+  assert not np.array_equal(orders[0], orders[2])
+  for row in orders[2]:
+    assert sorted(row) == [0, 1, 2]
+  np.testing.assert_array_equal(
+      evaluate.unknown_permutations(known, 50, seed=0)[2], orders[2])
+
+
+def test_the_member_mean_is_tested_against_one_shared_null():
+  rng = np.random.default_rng(8)
+  props = rng.normal(size=(14, 3))
+  known = np.stack([np.arange(14) < 8, np.arange(14) >= 6])
+  ref = _reference(props)
+  good = [evaluate.member_metrics(
+      np.concatenate([props, rng.normal(size=(14, 1))], axis=1), k, ref,
+      (1e-3,)) for k in known]
+  orders = evaluate.unknown_permutations(known, 999, seed=1)
+  levels = evaluate.chance_levels(good, props, known, orders)
+  for score in evaluate.SCORES:
+    for level in levels[score]:
+      assert level["p_value"] == pytest.approx(1 / 1000), score
+  noise = [evaluate.member_metrics(rng.normal(size=(14, 4)), k, ref, (1.0,))
+           for k in known]
+  levels = evaluate.chance_levels(noise, props, known, orders)
+  for level in levels["probe_rho"]:
+    assert abs(level["mean"]) < 0.1 and 0.2 < level["p95"] < 0.8
+    assert level["p_value"] > 0.001

@@ -120,3 +120,97 @@ def test_effective_dimension_counts_independent_directions():
   assert metrics.effective_dimension(independent) == pytest.approx(4.0, abs=0.02)
   with_dead = np.concatenate([independent[:, :2], np.ones((20000, 2))], axis=1)
   assert metrics.effective_dimension(with_dead) == pytest.approx(2.0, abs=0.02)
+
+
+def test_the_unit_is_chosen_on_the_known_materials_and_kept():
+  rng = np.random.default_rng(3)
+  values = rng.normal(size=(20, 1))
+  latents = rng.normal(size=(20, 3))
+  known = np.arange(20) < 12
+  # Unit 1 follows the property (inverted) on the known materials, unit 2
+  # on the unknown ones only.
+  latents[known, 1] = -values[known, 0]
+  latents[~known, 2] = values[~known, 0]
+  units, signs = metrics.choose_units(latents[known], values[known])
+  assert units.tolist() == [1] and signs.tolist() == [-1.0]
+  on_unknown, _ = metrics.best_unit(
+      metrics.unit_correlations(latents[~known], values[~known]))
+  assert on_unknown.tolist() == [2]  # what a flattering choice would take
+  scored = metrics.signed_unit_rho(latents[~known], values[~known], units, signs)
+  assert scored[0] == pytest.approx(
+      -metrics.spearman(latents[~known, 1], values[~known, 0]))
+  assert scored[0] < 0.9
+
+
+def test_the_penalty_is_chosen_by_leave_one_out_on_the_given_rows():
+  rng = np.random.default_rng(4)
+  latents = rng.normal(size=(30, 4))
+  clean = latents @ np.array([1.0, -2.0, 0.5, 0.0])
+  noisy = rng.normal(size=30)  # unrelated to the latents: shrink it away
+  alpha = metrics.choose_alpha(latents, np.stack([clean, noisy], axis=1),
+                               (1e-3, 1.0, 1e3))
+  assert alpha.tolist() == [1e-3, 1e3]
+  probe = metrics.fit_probe(latents, np.stack([clean, noisy], axis=1), alpha)
+  # Per property: each column equals a probe fitted with its own penalty.
+  for p, a in enumerate(alpha):
+    alone = metrics.fit_probe(latents, [clean, noisy][p], a)
+    np.testing.assert_allclose(probe.coef[:, p], alone.coef[:, 0])
+  with pytest.raises(ValueError, match="at least 3 items"):
+    metrics.choose_alpha(latents[:2], clean[:2], (1.0,))
+
+
+def test_permutation_scores_are_the_scores_of_permuted_truths():
+  rng = np.random.default_rng(5)
+  prediction, truth = rng.normal(size=(10, 3)), rng.normal(size=(10, 3))
+  truth[:, 2] = np.round(truth[:, 2])  # ties
+  orders = np.stack([rng.permutation(10) for _ in range(6)])
+  out = metrics.permutation_scores(prediction, truth, orders)
+  for d, order in enumerate(orders):
+    for p in range(3):
+      assert out["rho"][d, p] == pytest.approx(
+          metrics.spearman(prediction[:, p], truth[order, p]))
+      assert out["r2"][d, p] == pytest.approx(
+          metrics.r2_score(truth[order, p], prediction[:, p])[0])
+
+
+def _known_unit_rho(latents, values, known):
+  units, signs = metrics.choose_units(latents[known], values[known])
+  return metrics.signed_unit_rho(latents[~known], values[~known], units, signs)
+
+
+def test_the_chance_level_of_random_latents_is_what_simulation_gives():
+  # 25 materials, 15 known, 4 latent units, one property. The statistic: the
+  # rho on the 10 unknown materials of the unit chosen on the known ones.
+  rng = np.random.default_rng(6)
+  known = np.arange(25) < 15
+  simulated = [_known_unit_rho(rng.normal(size=(25, 4)),
+                               rng.normal(size=(25, 1)), known)[0]
+               for _ in range(3000)]
+  latents, values = rng.normal(size=(25, 4)), rng.normal(size=(25, 1))
+  units, signs = metrics.choose_units(latents[known], values[known])
+  observed = metrics.signed_unit_rho(latents[~known], values[~known], units,
+                                     signs)
+  orders = np.stack([rng.permutation(10) for _ in range(3000)])
+  null = metrics.permutation_scores(
+      latents[~known][:, units] * signs, values[~known], orders)["rho"][:, 0]
+  level = metrics.chance(null, observed[0])
+  assert abs(level["mean"] - np.mean(simulated)) < 0.03
+  assert level["p95"] == pytest.approx(np.percentile(simulated, 95), abs=0.05)
+  assert 0.5 < level["p95"] < 0.62  # Spearman's one-sided 5% point, n = 10
+  # The best of 4 units picked on the unknown materials themselves sits far
+  # above that chance level: the statistic the headline no longer uses.
+  flattering = [metrics.best_unit(metrics.unit_correlations(
+      rng.normal(size=(10, 4)), rng.normal(size=(10, 1))))[1][0]
+                for _ in range(2000)]
+  assert 0.44 < np.mean(flattering) < 0.52
+
+
+def test_a_latent_equal_to_the_property_is_far_above_chance():
+  rng = np.random.default_rng(7)
+  values = rng.normal(size=(10, 1))
+  orders = np.stack([rng.permutation(10) for _ in range(1000)])
+  null = metrics.permutation_scores(values, values, orders)["rho"][:, 0]
+  level = metrics.chance(null, 1.0)
+  assert level["p_value"] == pytest.approx(1 / 1001, rel=0.5)
+  assert level["p95"] < 0.65 and abs(level["mean"]) < 0.05
+  assert metrics.chance(null, -1.0)["p_value"] == 1.0

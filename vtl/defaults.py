@@ -114,8 +114,14 @@ def evaluation_config() -> ml_collections.ConfigDict:
       classification_epochs=0,
       # Its batch size (the paper's: 96).
       classification_batch_size=96,
-      # L2 penalty of the ridge probe on standardised latents.
-      probe_alpha=1.0,
+      # Candidate L2 penalties of the ridge probe on standardised latents;
+      # each member and property takes the one with the least leave-one-out
+      # error on its known materials.
+      probe_alphas=(0.01, 0.1, 1.0, 10.0, 100.0),
+      # Permutations of the unknown materials' values behind each score's
+      # chance level and p-value, and their seed.
+      permutations=1000,
+      permutation_seed=0,
       # Retrieval: hit if the nearest known material in latent space is among
       # this many nearest in property space.
       retrieval_k=3,

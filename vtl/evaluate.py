@@ -139,43 +139,95 @@ def references(data: data_lib.VisuoTactileData) -> dict[str, Reference]:
 # Metrics of one member's material latents.
 
 
+# The scores of a latent space on a set of materials: the unit chosen on the
+# known materials (its rho, signed as chosen), and the probe fitted on them.
+SCORES = ("probe_rho", "probe_r2", "unit_rho")
+
+
 def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
-                   alpha: float = 1.0, k: int = 3) -> dict:
+                   alphas: Sequence[float], k: int = 3) -> dict:
   """Every metric of one member against one reference.
+
+  Everything that is chosen or fitted sees the known materials only: each
+  property's unit and its sign (`metrics.choose_units`), the probe's ridge
+  penalty (`metrics.choose_alpha` over `alphas`) and the probe itself.
 
   Args:
     latents: (M, U) material latents.
     known: (M,) bool, the materials the member trained on.
     reference: property values of the same M materials.
-    alpha: ridge penalty of the probe; k: retrieval neighbourhood.
+    alphas: the probe's candidate penalties; k: retrieval neighbourhood.
 
   Returns:
-    {"unknown" / "known": {"rho": (U, P), "best_unit": (P,), "best_abs_rho":
-    (P,), "probe_r2": (P,), "probe_rho": (P,), "prediction": (rows, P)},
-    "retrieval": fraction of unknown materials hit, "probe": the Probe}. The
-    probe is fitted on the known materials only; on "known" its scores are
-    in-sample.
+    {"unknown" / "known": {"unit_rho", "probe_r2", "probe_rho": (P,),
+    "prediction": (rows, P) the probe's, "unit_latents": (rows, P) each
+    property's chosen unit times its sign}, "units", "signs", "alpha": (P,),
+    "retrieval": fraction of unknown materials hit, "probe": the Probe}. On
+    "known" the scores are in-sample.
   """
   latents = np.asarray(latents, np.float64)
   known = np.asarray(known, bool)
   values = reference.values
+  alpha = metrics.choose_alpha(latents[known], values[known], tuple(alphas))
   probe = metrics.fit_probe(latents[known], values[known], alpha)
-  out = {"probe": probe}
+  units, signs = metrics.choose_units(latents[known], values[known])
+  out = {"probe": probe, "units": units, "signs": signs, "alpha": alpha}
   for part, rows in (("unknown", ~known), ("known", known)):
-    rho = metrics.unit_correlations(latents[rows], values[rows])
-    units, best = metrics.best_unit(rho)
     prediction = probe.predict(latents[rows])
-    out[part] = {"rho": rho, "best_unit": units, "best_abs_rho": best,
+    out[part] = {"unit_rho": metrics.signed_unit_rho(latents[rows], values[rows],
+                                                     units, signs),
                  "probe_r2": metrics.r2_score(values[rows], prediction),
                  "probe_rho": np.array([
                      metrics.spearman(prediction[:, p], values[rows, p])
                      for p in range(values.shape[1])]),
-                 "prediction": prediction}
+                 "prediction": prediction,
+                 "unit_latents": latents[rows][:, units] * signs}
   headline = reference.headline()
   hits = metrics.retrieval_hits(latents[known], headline[known],
                                 latents[~known], headline[~known],
                                 min(k, int(known.sum())))
   out["retrieval"] = float(hits.mean())
+  return out
+
+
+def unknown_permutations(known: np.ndarray, count: int,
+                         seed: int) -> list[np.ndarray]:
+  """Per member, (count, its unknown materials) orders of its unknown
+  materials: draw d ranks every material by one random key, so members
+  that hold out the same materials get the same permutation (their scores
+  are not independent, and their mean is tested as one statistic)."""
+  keys = np.random.default_rng(seed).random((count, known.shape[1]))
+  return [np.argsort(keys[:, ~row], axis=1, kind="stable") for row in known]
+
+
+def chance_levels(per_member: Sequence[Mapping], values: np.ndarray,
+                  known: np.ndarray, permutations: Sequence[np.ndarray]
+                  ) -> dict[str, list[dict]]:
+  """{score: per property, the member-mean score's chance level}
+  (`metrics.chance`): the unknown materials' values permuted, the units and
+  probes left as fitted on the known materials.
+
+  Args:
+    per_member: each member's `member_metrics` against one reference.
+    values: (M, P) that reference's values.
+    known: (E, M) bool.
+    permutations: `unknown_permutations`.
+  """
+  null = {score: [] for score in SCORES}
+  for m, rows, orders in zip(per_member, known, permutations):
+    truth = values[~rows]
+    probe = metrics.permutation_scores(m["unknown"]["prediction"], truth, orders)
+    unit = metrics.permutation_scores(m["unknown"]["unit_latents"], truth,
+                                      orders)
+    null["probe_rho"].append(probe["rho"])
+    null["probe_r2"].append(probe["r2"])
+    null["unit_rho"].append(unit["rho"])
+  out = {}
+  for score, draws in null.items():
+    mean_null = np.mean(draws, axis=0)  # (D, P): the member mean, per draw
+    observed = np.mean([m["unknown"][score] for m in per_member], axis=0)
+    out[score] = [metrics.chance(mean_null[:, p], observed[p])
+                  for p in range(values.shape[1])]
   return out
 
 
@@ -201,31 +253,45 @@ def probe_error(metrics_of_member: Mapping, known: np.ndarray,
 
 
 def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
-                refs: Mapping[str, Reference], alpha: float,
-                k: int) -> tuple[dict, list[dict]]:
-  """Aggregated metrics of one model over its members, and the raw metrics per member.
+                refs: Mapping[str, Reference],
+                evaluation: ml_collections.ConfigDict) -> tuple[dict, list[dict]]:
+  """Aggregated metrics of one model over its members, and the raw metrics
+  per member.
 
   Args:
     material: (E, M, U) material latents; sample: (E, n, U) latents of every
       input (for dead units); known: (E, M) bool.
+    evaluation: the config's evaluation section (probe penalties, retrieval
+      neighbourhood, permutations and their seed).
   """
-  per_member = [{name: member_metrics(material[e], known[e], ref, alpha, k)
-          for name, ref in refs.items()} for e in range(len(material))]
+  per_member = [{name: member_metrics(material[e], known[e], ref,
+                                      evaluation.probe_alphas,
+                                      evaluation.retrieval_k)
+                 for name, ref in refs.items()} for e in range(len(material))]
+  permutations = unknown_permutations(known, evaluation.permutations,
+                                      evaluation.permutation_seed)
   dead = [int(metrics.dead_units(sample[e]).sum()) for e in range(len(sample))]
   spread = [metrics.effective_dimension(m) for m in material]
-  summary = {"latent_dim": int(material.shape[-1]), "dead_units": report.over_members(dead),
+  summary = {"latent_dim": int(material.shape[-1]),
+             "dead_units": report.over_members(dead),
              "effective_dim": report.over_members(spread),
              "retrieval": {}, "properties": {p: {} for p in MATERIAL_SETS}}
   for name, ref in refs.items():
-    summary["retrieval"][name] = report.over_members([r[name]["retrieval"] for r in per_member])
+    of_ref = [m[name] for m in per_member]
+    summary["retrieval"][name] = report.over_members(
+        [m["retrieval"] for m in of_ref])
+    levels = chance_levels(of_ref, ref.values, known, permutations)
     for part in MATERIAL_SETS:
-      summary["properties"][part][name] = {
-          prop: {"best_abs_rho": report.over_members([r[name][part]["best_abs_rho"][j]
-                                       for r in per_member]),
-                 "probe_r2": report.over_members([r[name][part]["probe_r2"][j] for r in per_member]),
-                 "probe_rho": report.over_members([r[name][part]["probe_rho"][j] for r in per_member]),
-                 "best_unit": [int(r[name][part]["best_unit"][j]) for r in per_member]}
-          for j, prop in enumerate(ref.property_names)}
+      summary["properties"][part][name] = {}
+      for j, prop in enumerate(ref.property_names):
+        entry = {score: report.over_members([m[part][score][j] for m in of_ref])
+                 for score in SCORES}
+        entry.update(unit=[int(m["units"][j]) for m in of_ref],
+                     sign=[int(m["signs"][j]) for m in of_ref],
+                     alpha=[float(m["alpha"][j]) for m in of_ref])
+        if part == "unknown":
+          entry["chance"] = {score: levels[score][j] for score in SCORES}
+        summary["properties"][part][name][prop] = entry
   return summary, per_member
 
 
@@ -321,8 +387,7 @@ def evaluate_run(workdir: str | pathlib.Path,
   for name, lat in latents.items():
     flat = lat.sample.reshape(lat.sample.shape[0], -1, lat.sample.shape[-1])
     models_summary[name], per_member[name] = score_model(
-        lat.material, flat, known, refs, evaluation.probe_alpha,
-        evaluation.retrieval_k)
+        lat.material, flat, known, refs, evaluation)
   if model_key != "proposed":
     reconstruction = None  # a classifier reconstructs nothing
   elif reconstruction is None:

@@ -4,10 +4,16 @@ Arrays in, numbers out, no I/O. Rows are materials (or any items), columns
 latent units or properties:
 
 - `unit_correlations`: Spearman's rho of every latent unit with every
-  property; `best_unit` picks, per property, the unit with the largest |rho|;
+  property; `best_unit` picks, per property, the unit with the largest |rho|,
+  and `choose_units` picks it (and its sign) on one set of materials to be
+  scored on another (`signed_unit_rho`);
 - `fit_probe` / `probe_scores`: a ridge regression from latents to a property,
   fitted on one set of materials (the known ones) and scored on another (the
   unknown ones) by R^2 and Spearman's rho; the fit sees only what it is given;
+  `choose_alpha` sets its penalty by leave-one-out cross-validation on the
+  fitting materials alone;
+- `permutation_scores`: the same scores against permuted truths, the null
+  distribution a score's chance level and p-value come from;
 - `retrieval_hits`: whether each query's nearest neighbour in latent space is
   among its nearest in property space;
 - `dead_units`: latent units that do not vary over the inputs;
@@ -71,6 +77,33 @@ def best_unit(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   return units, magnitude[units, np.arange(magnitude.shape[1])]
 
 
+def choose_units(latents: np.ndarray, properties: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+  """Per property: the unit with the largest |rho| on these rows, and the
+  sign of its rho (+1 where it is 0), (properties,) each.
+
+  Choose on the known materials and score with `signed_unit_rho` on the
+  unknown ones: a unit picked on the rows it is scored on flatters (the best
+  of 4 random units on 10 materials averages |rho| 0.48).
+  """
+  rho = unit_correlations(latents, properties)
+  units, _ = best_unit(rho)
+  signs = np.sign(rho[units, np.arange(rho.shape[1])])
+  return units, np.where(signs == 0, 1.0, signs)
+
+
+def signed_unit_rho(latents: np.ndarray, properties: np.ndarray,
+                    units: np.ndarray, signs: np.ndarray) -> np.ndarray:
+  """(properties,) Spearman's rho of each property with its chosen unit,
+  times the sign chosen with it: negative when the unit orders these rows
+  the other way round than where it was chosen."""
+  latents = _as_2d(latents, "latents")
+  properties = _as_2d(properties, "properties")
+  _check_rows(latents, properties, "signed_unit_rho")
+  return np.array([signs[p] * spearman(latents[:, units[p]], properties[:, p])
+                   for p in range(properties.shape[1])])
+
+
 @dataclasses.dataclass(frozen=True)
 class Probe:
   """A ridge regression on standardised inputs: ``y = ((x - mean) / std) @ coef + intercept``."""
@@ -88,25 +121,52 @@ class Probe:
 
 
 def fit_probe(latents: np.ndarray, properties: np.ndarray,
-              alpha: float = 1.0) -> Probe:
+              alpha: float | np.ndarray = 1.0) -> Probe:
   """Ridge regression from latents to properties, fitted on these rows only.
 
   Inputs are standardised with their own mean and std (constant units get
   std 1, so they contribute nothing); `alpha` is the L2 penalty on the
-  standardised coefficients.
+  standardised coefficients, one for every property or (properties,).
   """
-  if alpha < 0:
-    raise ValueError(f"alpha must be >= 0, got {alpha}")
   x = _as_2d(latents, "latents")
   y = _as_2d(properties, "properties")
   _check_rows(x, y, "fit_probe")
+  return _ridge(x, y, alpha)
+
+
+def _ridge(x: np.ndarray, y: np.ndarray, alpha: float | np.ndarray) -> Probe:
+  alphas = np.broadcast_to(np.asarray(alpha, np.float64), (y.shape[1],))
+  if not np.all(alphas >= 0):
+    raise ValueError(f"alpha must be >= 0, got {alpha}")
   mean, std = x.mean(axis=0), x.std(axis=0)
   std = np.where(std > 0, std, 1.0)
   z = (x - mean) / std
   y_mean = y.mean(axis=0)
-  gram = z.T @ z + alpha * np.eye(z.shape[1])
-  coef = np.linalg.solve(gram, z.T @ (y - y_mean))
+  eye = np.eye(z.shape[1])
+  coef = np.stack([np.linalg.solve(z.T @ z + a * eye, z.T @ (y[:, p] - y_mean[p]))
+                   for p, a in enumerate(alphas)], axis=1)
   return Probe(mean, std, coef, y_mean)
+
+
+def choose_alpha(latents: np.ndarray, properties: np.ndarray,
+                 alphas: tuple[float, ...]) -> np.ndarray:
+  """(properties,) the penalty of `alphas` with the least leave-one-out
+  squared error, each row (a material) predicted by a probe fitted on the
+  others; the first (smallest) of equal ones.
+
+  Fit it on the known materials only, so the penalty never sees the
+  materials the probe is scored on.
+  """
+  x = _as_2d(latents, "latents")
+  y = _as_2d(properties, "properties")
+  _check_rows(x, y, "choose_alpha")
+  errors = np.zeros((len(alphas), y.shape[1]))
+  for held in range(len(x)):
+    rest = np.arange(len(x)) != held
+    for a, alpha in enumerate(alphas):
+      prediction = _ridge(x[rest], y[rest], alpha).predict(x[held:held + 1])
+      errors[a] += (prediction[0] - y[held])**2
+  return np.asarray(alphas, np.float64)[np.argmin(errors, axis=0)]
 
 
 def r2_score(truth: np.ndarray, prediction: np.ndarray) -> np.ndarray:
@@ -135,6 +195,50 @@ def probe_scores(train_latents: np.ndarray, train_properties: np.ndarray,
           "spearman": np.array([spearman(prediction[:, p], truth[:, p])
                                 for p in range(truth.shape[1])]),
           "probe": probe}
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+  """Average ranks along axis -2 (rows), centred and scaled to unit norm per
+  column; zero for a constant column (its correlation is 0)."""
+  ranks = stats.rankdata(x, axis=-2)
+  ranks = ranks - ranks.mean(axis=-2, keepdims=True)
+  norm = np.linalg.norm(ranks, axis=-2, keepdims=True)
+  return np.where(norm > 0, ranks / np.where(norm > 0, norm, 1), 0.0)
+
+
+def permutation_scores(prediction: np.ndarray, truth: np.ndarray,
+                       permutations: np.ndarray) -> dict[str, np.ndarray]:
+  """Spearman's rho and R^2 of `prediction` against row-permuted `truth`.
+
+  Args:
+    prediction: (n, P) fixed predictions (or signed unit latents) of n items.
+    truth: (n, P) their true values.
+    permutations: (D, n) row orders; row d scores against ``truth[perm[d]]``.
+
+  Returns:
+    {"rho": (D, P), "r2": (D, P)}: the scores had the truth been unrelated to
+    the predictions, the null distribution of `spearman` and `r2_score`.
+  """
+  prediction = _as_2d(prediction, "prediction")
+  truth = _as_2d(truth, "truth")
+  _check_rows(prediction, truth, "permutation_scores")
+  permuted = truth[np.asarray(permutations)]  # (D, n, P)
+  rho = np.einsum("np,dnp->dp", _ranks(prediction), _ranks(permuted))
+  total = ((truth - truth.mean(axis=0))**2).sum(axis=0)
+  residual = ((permuted - prediction)**2).sum(axis=1)
+  with np.errstate(divide="ignore", invalid="ignore"):
+    r2 = np.where(total > 0, 1 - residual / np.where(total > 0, total, 1), 0.0)
+  return {"rho": rho, "r2": r2}
+
+
+def chance(null: np.ndarray, observed: float) -> dict[str, float]:
+  """A statistic's chance level from its null draws (D,): their mean and
+  95th percentile, and the one-sided p-value of `observed` (the share of
+  draws at least as high, counting the observation itself)."""
+  null = np.asarray(null, np.float64)
+  return {"mean": float(null.mean()), "p95": float(np.percentile(null, 95)),
+          "p_value": float((1 + np.sum(null >= observed - 1e-12))
+                           / (1 + null.size))}
 
 
 def _standardise(reference: np.ndarray, *others: np.ndarray):

@@ -212,7 +212,8 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
 
   Args:
     values: {metric title: {model name: per-member values}}.
-    targets: {metric title: goal value}, drawn dashed.
+    targets: {metric title: a reference level (e.g. chance's 95th
+      percentile)}, drawn dashed.
     limits: {metric title: (low, high)} y range; points beyond it are drawn
       on its edge as triangles pointing out.
   """
@@ -241,7 +242,7 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
                   fmt="D", color="black", capsize=4)
     if targets and name in targets:
       ax.axhline(targets[name], linestyle="--", color="tab:green",
-                 label=f"goal {targets[name]:g}")
+                 label=f"chance 95%: {targets[name]:.2f}")
       ax.legend(fontsize=7, loc="lower right")
     if np.isfinite(low) and np.isfinite(high):
       ax.set_ylim(low - 0.03 * (high - low), high + 0.03 * (high - low))

@@ -2,7 +2,7 @@
 
 `vtl.evaluate` computes the numbers; this module checks their shape against
 `SUMMARY_SCHEMA`, writes them in words and draws them. summary.json, schema
-version 1::
+version 2::
 
     run          workdir, dataset, model, epochs, epochs_done,
                  members: [{index, seed, split, known: [material ids]}]
@@ -12,20 +12,28 @@ version 1::
     models       {model: {latent_dim, dead_units: STAT, effective_dim: STAT,
                           retrieval: {reference: STAT},
                           properties: {part: {reference: {property:
-                              {best_abs_rho, probe_r2, probe_rho: STAT,
-                               best_unit: [per member]}}}}}}
+                              {probe_rho, probe_r2, unit_rho: STAT,
+                               unit, sign, alpha: [per member],
+                               chance: {score: CHANCE} (unknown only)}}}}}}
     reconstruction  {part: {loss, mse_x, mse_y, mse_z: STAT}} (the proposed
                  model's best parameters; normalised units)
     comparisons  [{baseline, reference, property, metric, difference: STAT,
-                   ahead}]: the proposed model minus a baseline, member by
-                 member; ahead when the mean difference is >= `MARGIN`
+                   ahead, behind}]: the proposed model minus a baseline,
+                 member by member; ahead (behind) when the difference's 95%
+                 interval lies above (below) 0
     deceptive    [{material_id, name, why, property, reference,
                    members_unknown, abs_error_std, median_other_abs_error_std:
                    STAT or null}]: the paper's failure cases, the probe's
                  |error| in units of the known materials' std
 
 where STAT is {mean, std (ddof 1), ci95: [low, high] (Student's t), n,
-per_member: [values]} over the ensemble's members. Models: "proposed", and the
+per_member: [values]} over the ensemble's members, and CHANCE {mean, p95,
+p_value} the member mean's null distribution with the unknown materials'
+values permuted (the same permutation for every member; units and probes
+stay as fitted on the known materials) and the observed mean's one-sided
+p-value. Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
+on the known materials (its penalty by leave-one-out on them), and unit_rho,
+the rho of the unit chosen (with its sign) on the known materials. Models: "proposed", and the
 baselines "classification", "pca", "untrained". Parts: "unknown" (materials
 no member trained on; the probe is fitted on the known ones and scored here)
 and "known" (in-sample).
@@ -42,10 +50,11 @@ import numpy as np
 from vtl import metrics
 from vtl import plots
 
-SCHEMA_VERSION = 1
-MARGIN = 0.1  # |rho| by which the proposed model should lead a baseline
-GOALS = {"best_abs_rho": 0.8, "probe_r2": 0.6}
+SCHEMA_VERSION = 2
 HEADLINE = ("roughness", "hardness", "friction")
+# The scores of a latent space, headline first, as report.md names them.
+SCORES = {"probe_rho": "probe ρ", "probe_r2": "probe R²",
+          "unit_rho": "unit ρ"}
 MODEL_TITLES = {
     "proposed": "proposed (encoder-decoder)",
     "classification": "classification network",
@@ -66,6 +75,10 @@ _STAT_REF = {"$ref": "#/$defs/stat"}
 _STAT_OR_NULL = {"type": ["object", "null"], "$ref": "#/$defs/stat"}
 _STRINGS = {"type": "array", "items": {"type": "string"}}
 _INTEGERS = {"type": "array", "items": {"type": "integer"}}
+_NUMBERS = {"type": "array", "items": _NUMBER}
+_CHANCE = {"type": "object", "required": ["mean", "p95", "p_value"],
+           "additionalProperties": False,
+           "properties": {"mean": _NUMBER, "p95": _NUMBER, "p_value": _NUMBER}}
 SUMMARY_SCHEMA = {
     "$defs": {"stat": _STAT},
     "type": "object",
@@ -121,26 +134,36 @@ SUMMARY_SCHEMA = {
                         "type": "object", "additionalProperties": {  # reference
                             "type": "object", "additionalProperties": {
                                 "type": "object",
-                                "required": ["best_abs_rho", "probe_r2",
-                                             "probe_rho", "best_unit"],
+                                "required": ["probe_rho", "probe_r2",
+                                             "unit_rho", "unit", "sign",
+                                             "alpha"],
                                 "additionalProperties": False,
                                 "properties": {
-                                    "best_abs_rho": _STAT_REF,
-                                    "probe_r2": _STAT_REF,
                                     "probe_rho": _STAT_REF,
-                                    "best_unit": _INTEGERS}}}}}}}},
+                                    "probe_r2": _STAT_REF,
+                                    "unit_rho": _STAT_REF,
+                                    "unit": _INTEGERS,
+                                    "sign": _INTEGERS,
+                                    "alpha": _NUMBERS,
+                                    "chance": {
+                                        "type": "object",
+                                        "required": list(SCORES),
+                                        "additionalProperties": False,
+                                        "properties": {
+                                            s: _CHANCE for s in SCORES}}}}}}}}}},
         "reconstruction": {"type": "object", "additionalProperties": {
             "type": "object", "additionalProperties": _STAT_REF}},
         "comparisons": {"type": "array", "items": {
             "type": "object",
             "required": ["baseline", "reference", "property", "metric",
-                         "difference", "ahead"],
+                         "difference", "ahead", "behind"],
             "properties": {"baseline": {"type": "string"},
                            "reference": {"type": "string"},
                            "property": {"type": "string"},
-                           "metric": {"enum": list(GOALS)},
+                           "metric": {"enum": list(SCORES)},
                            "difference": _STAT_REF,
-                           "ahead": {"type": "boolean"}}}},
+                           "ahead": {"type": "boolean"},
+                           "behind": {"type": "boolean"}}}},
         "deceptive": {"type": "array", "items": {
             "type": "object",
             "required": ["material_id", "name", "why", "property", "reference",
@@ -239,7 +262,10 @@ def over_members(values: Sequence[float]) -> dict:
 
 def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
   """The proposed model minus each baseline on the unknown materials, member
-  by member, for each headline property's best-unit |rho| and probe R^2."""
+  by member, for each headline property and score (`SCORES`). Ahead (behind)
+  where the difference's 95% interval over the members lies above (below)
+  0: the interval covers the members' seeds and known sets, not other
+  held-out materials."""
   out = []
   if proposed not in models:
     return out
@@ -249,13 +275,14 @@ def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
       continue
     theirs = summary["properties"]["unknown"][reference]
     for prop in HEADLINE:
-      for metric in GOALS:
-        diff = np.subtract(mine[prop][metric]["per_member"],
-                           theirs[prop][metric]["per_member"])
-        difference = over_members(diff)
+      for metric in SCORES:
+        difference = over_members(np.subtract(
+            mine[prop][metric]["per_member"], theirs[prop][metric]["per_member"]))
         out.append({"baseline": baseline, "reference": reference,
-                    "property": prop, "metric": metric, "difference": difference,
-                    "ahead": bool(difference["mean"] >= MARGIN)})
+                    "property": prop, "metric": metric,
+                    "difference": difference,
+                    "ahead": bool(difference["ci95"][0] > 0),
+                    "behind": bool(difference["ci95"][1] < 0)})
   return out
 
 
@@ -266,22 +293,58 @@ def _mean_std(stat: Mapping | None, digits: int = 2) -> str:
   return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
 
 
+def _difference(comparison: Mapping) -> str:
+  low, high = comparison["difference"]["ci95"]
+  verdict = (" ahead" if comparison["ahead"] else
+             " behind" if comparison["behind"] else "")
+  return (f"{comparison['difference']['mean']:+.2f} [{low:+.2f}, "
+          f"{high:+.2f}]{verdict}")
+
+
 def _title(model: str) -> str:
   return MODEL_TITLES.get(model, model)
 
 
+def _with_chance(entry: Mapping, score: str) -> str:
+  """"mean ± std (p)" of a score, with its p-value where it has a chance level."""
+  text = _mean_std(entry[score])
+  chance = entry.get("chance")
+  return text if chance is None else f"{text} (p {chance[score]['p_value']:.3f})"
+
+
 def property_table(summary: Mapping, part: str, reference: str,
-                   names: Sequence[str]) -> str:
-  """A markdown table: models x (best-unit |rho|, probe R^2) per property."""
-  head = ("| model | " + " | ".join(f"{p} \\|ρ\\|" for p in names) + " | "
-          + " | ".join(f"{p} R²" for p in names) + " |")
-  lines = [head, "|---" * (1 + 2 * len(names)) + "|"]
-  for model, s in summary["models"].items():
-    values = s["properties"][part].get(reference)
+                   names: Sequence[str], scores: Sequence[str] = ("probe_rho",
+                                                                   "probe_r2")
+                   ) -> str:
+  """A markdown table: models x (each score per property), with p-values on
+  the unknown materials."""
+  head = ("| model | " + " | ".join(f"{p} {SCORES[s]}" for s in scores
+                                    for p in names) + " |")
+  lines = [head, "|---" * (1 + len(scores) * len(names)) + "|"]
+  for model, summary_of_model in summary["models"].items():
+    values = summary_of_model["properties"][part].get(reference)
     if values is None:
       continue
-    cells = ([_mean_std(values[p]["best_abs_rho"]) for p in names]
-             + [_mean_std(values[p]["probe_r2"]) for p in names])
+    cells = [_with_chance(values[p], s) for s in scores for p in names]
+    lines.append(f"| {_title(model)} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
+
+
+def chance_table(summary: Mapping) -> str:
+  """The headline scores' chance levels per model: the mean and 95th
+  percentile of the member mean under permuted unknown materials."""
+  headline = summary["headline"]
+  names, ref = headline["properties"], headline["reference"]
+  lines = ["| model | " + " | ".join(f"{p} {SCORES[s]}" for s in SCORES
+                                     for p in names) + " |",
+           "|---" * (1 + len(SCORES) * len(names)) + "|"]
+  for model, summary_of_model in summary["models"].items():
+    values = summary_of_model["properties"]["unknown"].get(ref)
+    if values is None:
+      continue
+    cells = [f"{values[p]['chance'][s]['mean']:.2f} / "
+             f"{values[p]['chance'][s]['p95']:.2f}"
+             for s in SCORES for p in names]
     lines.append(f"| {_title(model)} | " + " | ".join(cells) + " |")
   return "\n".join(lines)
 
@@ -310,27 +373,37 @@ def markdown(summary: Mapping) -> str:
          "", f"## Headline: unknown materials, against the {ref.replace('_', ' ')}",
          "",
          "How well each model's latent space orders materials it never saw by "
-         "how they feel. **|ρ|**: the best single latent unit's Spearman "
-         "correlation with the property over the unknown materials (1: a unit "
-         "orders them perfectly, 0: no relation). **R²**: a ridge probe "
-         "fitted on the known materials' latents, predicting the unknown "
-         "materials' property (1: exact, 0: no better than the mean, < 0: "
-         "worse). Goals: |ρ| ≥ 0.8, R² ≥ 0.6.", "",
-         headline_table(summary), ""]
+         "how they feel. A ridge probe is fitted on each member's known "
+         "materials (its penalty chosen by leave-one-out on them) and "
+         "predicts the unknown materials' property: **probe ρ** is the "
+         "Spearman correlation of its predictions with the truth (1: "
+         "perfect order, 0: none), **probe R²** their coefficient of "
+         "determination (1: exact, 0: no better than the mean, < 0: worse). "
+         "**p**: the share of 1,000 permutations of the unknown materials' "
+         "values (the same for every member) under which the member mean "
+         "scores at least as high; units, signs and probes stay fitted on "
+         "the known materials.", "",
+         headline_table(summary), "",
+         "Chance levels (mean / 95th percentile of the member mean under the "
+         "permutations); **unit ρ**: the correlation of the single unit "
+         "chosen, with its sign, on the known materials:", "",
+         chance_table(summary), "",
+         property_table(summary, headline["part"], ref,
+                        headline["properties"], ("unit_rho",)), ""]
   if summary["comparisons"]:
     out += ["## Does the proposed model beat the baselines?", "",
-            f"Proposed minus baseline, member by member (ahead: by ≥ {MARGIN} "
-            "on average).", "",
-            "| baseline | property | Δ\\|ρ\\| | ahead | ΔR² |", "|---|---|---|---|---|"]
+            "Proposed minus baseline, member by member: the mean difference "
+            "and its 95% interval over the members (Student's t). Ahead or "
+            "behind only where the interval excludes 0; it covers the "
+            "members' seeds and known sets, not other held-out materials.", "",
+            "| baseline | property | Δ probe ρ | Δ probe R² | Δ unit ρ |",
+            "|---|---|---|---|---|"]
     rows = {}
     for c in summary["comparisons"]:
       rows.setdefault((c["baseline"], c["property"]), {})[c["metric"]] = c
     for (baseline, prop), c in rows.items():
-      rho, r2 = c["best_abs_rho"], c["probe_r2"]
-      out.append(f"| {_title(baseline)} | {prop} | "
-                 f"{rho['difference']['mean']:+.2f} ± {rho['difference']['std']:.2f}"
-                 f" | {'yes' if rho['ahead'] else 'no'} | "
-                 f"{r2['difference']['mean']:+.2f} ± {r2['difference']['std']:.2f} |")
+      out.append(f"| {_title(baseline)} | {prop} | " + " | ".join(
+          _difference(c[score]) for score in SCORES) + " |")
     out.append("")
   for name, reference in summary["references"].items():
     props = reference["properties"]
@@ -463,18 +536,22 @@ def write_plots(out_dir: pathlib.Path, summary: Mapping, latents: Mapping,
         "validation loss)"))
   ref = summary["headline"]["reference"]
   panels, targets = {}, {}
-  for metric, label in (("best_abs_rho", "|rho|"), ("probe_r2", "probe R²")):
+  for metric in ("probe_rho", "probe_r2"):
     for prop in HEADLINE:
-      title = f"{prop} {label}"
+      title = f"{prop} {SCORES[metric]}"
       panels[title] = {_title(m).split(" (")[0]: s["properties"]["unknown"][ref]
                        [prop][metric]["per_member"]
                        for m, s in summary["models"].items()}
-      targets[title] = GOALS[metric]
-  limits = {title: ((0.0, 1.0) if "rho" in title else (-2.0, 1.0))
+      proposed = summary["models"].get(summary["headline"]["model"])
+      if proposed is not None:  # the 95th percentile of chance, for the mean
+        targets[title] = proposed["properties"]["unknown"][ref][prop][
+            "chance"][metric]["p95"]
+  limits = {title: ((-1.0, 1.0) if "ρ" in title else (-2.0, 1.0))
             for title in panels}
   written.append(plots.metric_distributions(
       panels, out_dir / "headline_metrics.png", targets, limits,
       title=f"Unknown materials against the {ref.replace('_', ' ')}: each "
-      "member (grey; triangles: below the axis) and the mean with its 95% "
-      "interval (black)"))
+      "member (grey; triangles: beyond the axis), the mean with its 95% "
+      "interval (black), and chance's 95th percentile for the proposed "
+      "model's mean (dashed)"))
   return written

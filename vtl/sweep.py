@@ -218,16 +218,17 @@ def run_submitit(config: ml_collections.ConfigDict, points: Sequence[Point],
 
 
 def flatten_stats(tree: Mapping, prefix: str = "") -> dict[str, float]:
-  """Every nested dict with numeric "mean" and "std", as columns.
+  """Every nested dict with numeric "mean" and "std" (a STAT), or with
+"p95" and "p_value" (a score's chance level), as columns.
 
   ``{"validation": {"loss": {"mean": 1, "std": 0.1, "per_member": [...]}}}``
   -> ``{"validation/loss/mean": 1, "validation/loss/std": 0.1}``.
   """
   flat = {}
   numeric = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
-  if numeric(tree.get("mean")) and numeric(tree.get("std")):
-    flat[f"{prefix}mean"] = float(tree["mean"])
-    flat[f"{prefix}std"] = float(tree["std"])
+  for keys in (("mean", "std"), ("p95", "p_value")):
+    if all(numeric(tree.get(k)) for k in keys):
+      flat.update({f"{prefix}{k}": float(tree[k]) for k in keys})
   for key, value in tree.items():
     if isinstance(value, Mapping):
       flat.update(flatten_stats(value, f"{prefix}{key}/"))
