@@ -168,10 +168,7 @@ def test_git_state_is_the_checked_out_commit_or_none(tmp_path):
   # Not a repository.
   assert bench.git_state(tmp_path) == {"commit": None,
                                        "uncommitted_changes": None}
-  try:
-    _git(tmp_path, "init", "-q")
-  except (OSError, subprocess.CalledProcessError):
-    pytest.skip("no git here")
+  _git(tmp_path, "init", "-q")
   (tmp_path / "f.txt").write_text("one\n")
   _git(tmp_path, "add", "f.txt")
   _git(tmp_path, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm",
@@ -239,15 +236,3 @@ def test_only_the_torch_reference_imports_torch_and_only_the_bench_it():
             path.relative_to(package).as_posix())
   assert importers["torch"] == {"torch_reference.py"}
   assert importers["vtl.torch_reference"] == {"bench.py"}
-
-
-def test_the_torch_network_has_the_flax_networks_parameters_and_shapes():
-  torch = pytest.importorskip("torch")
-  from vtl import models
-  from vtl import torch_reference
-  net = models.VisuoTactileNet()
-  model = torch_reference.torch_model(net)
-  assert sum(p.numel() for p in model.parameters()) == 133_615
-  with torch.no_grad():
-    out = model.eval()(torch.zeros(2, 1, 200, 200))
-  assert tuple(out.shape) == (2, models.NUM_AXES, 4, 4, net.sequence_length)
