@@ -294,6 +294,11 @@ def test_comparisons_subtract_member_by_member_with_an_interval():
                            "ground_truth")
   assert out[0]["difference"]["mean"] == pytest.approx(0.3)
   assert out[0]["ahead"] is False and out[0]["behind"] is False
+  # One member (the paper's config) has no interval, so no verdict.
+  out = report.comparisons({"proposed": model([0.9]), "pca": model([0.2])},
+                           "proposed", "ground_truth")
+  assert out[0]["difference"]["mean"] == pytest.approx(0.7)
+  assert out[0]["ahead"] is False and out[0]["behind"] is False
 
 
 

@@ -90,7 +90,8 @@ def test_summaries_of_either_file_become_the_same_columns(tmp_path):
             "chance": {"probe_rho": {"mean": 0.0, "p95": 0.5, "p_value": 0.2}}}
   assert sweep.flatten_stats(chance) == {
       "probe_rho/mean": 0.4, "probe_rho/std": 0.1,
-      "chance/probe_rho/p95": 0.5, "chance/probe_rho/p_value": 0.2}
+      "chance/probe_rho/mean": 0.0, "chance/probe_rho/p95": 0.5,
+      "chance/probe_rho/p_value": 0.2}
   config = configuration.sweep_config(str(CONFIGS / "smoke.py"),
                               {"model": {"latent_dim": (2, 4, 8)}})
   points = sweep.expand(config, tmp_path)

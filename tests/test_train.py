@@ -401,6 +401,17 @@ def test_a_new_run_directory_records_its_format_and_version(smoke_run):
   assert not rundir.RunDir(workdir).is_finished()  # train alone: not the main job
 
 
+def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
+                                                  tmp_path):
+  run_dir = rundir.RunDir(tmp_path)
+  run_dir.start(smoke_config)
+  run_dir.mark_finished(3)
+  assert run_dir.is_finished()
+  # Resumed (say with more epochs): unfinished until the main job ends again.
+  run_dir.start(smoke_config)
+  assert not run_dir.is_finished()
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("model.image_size", 17, r"model.image_size=17 but the data.s edge crops"),
     ("train.batch_size", 10**6, r"train.batch_size=1000000 exceeds the"),

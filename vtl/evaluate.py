@@ -22,10 +22,12 @@ What is measured, per member (its own seed and split):
    (``ground_truth``) and the paper's proxies from the material's own
    recordings (``proxies``, `vtl.properties`). Computing them for the unknown
    materials is evaluation only: nothing is fitted on the unknown materials.
-3. **Metrics** on the unknown materials (and on the known ones): Spearman's
-   rho of every unit with every property and the best unit's |rho|; a ridge
-   probe fitted on the known materials' latents and scored on the unknown
-   ones (R^2, Spearman); retrieval (is an unknown material's nearest known
+3. **Metrics** on the unknown materials (and in-sample on the known ones),
+   everything chosen or fitted on the known materials only: a ridge probe
+   (its penalty by leave-one-out on them), scored by Spearman's rho (the
+   headline) and R^2; the unit chosen, with its sign, on them (its rho);
+   each score's chance level from permutations of the unknown materials'
+   values (`chance_levels`); retrieval (is an unknown material's nearest known
    material in latent space among its 3 nearest in property space); dead
    units; the effective dimension of the materials' latents (1 when the
    units are copies of one another); reconstruction MSE per axis.
@@ -433,6 +435,8 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
       "run": {"workdir": str(workdir), "dataset": data.info["dataset"],
               "model": config.model.name, "epochs": int(config.train.epochs),
               "epochs_done": run.epochs_done,
+              "permutations": int(config.evaluation.permutations),
+              "retrieval_k": int(config.evaluation.retrieval_k),
               "members": [{"index": m.index, "seed": m.seed, "split": m.split,
                            "known": list(m.known)}
                           for m in run.member_records]},

@@ -35,13 +35,6 @@ from vtl import train
 
 log = logging.getLogger("vtl")
 
-_CONFIG = config_flags.DEFINE_config_file(
-    "config", None, "Config file, with arguments after a colon.",
-    lock_config=True)
-_WORKDIR = flags.DEFINE_string("workdir", None, "Directory of the run.")
-_ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
-    "allow_config_change", False,
-    "Continue a run in --workdir although its config differs.")
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict,
@@ -89,17 +82,34 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
   return result
 
 
-def main(argv):
+def define_flags() -> dict[str, flags.FlagHolder]:
+  """The command line's flags, defined only when it runs: importing this
+  module (for `train_and_evaluate`) registers none."""
+  holders = {
+      "config": config_flags.DEFINE_config_file(
+          "config", None, "Config file, with arguments after a colon.",
+          lock_config=True),
+      "workdir": flags.DEFINE_string("workdir", None, "Directory of the run."),
+      "allow_config_change": flags.DEFINE_bool(
+          "allow_config_change", False,
+          "Continue a run in --workdir although its config differs."),
+  }
+  flags.mark_flags_as_required(["config", "workdir"])
+  return holders
+
+
+def main(argv, holders: dict[str, flags.FlagHolder]):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+  config = holders["config"].value
   log = runtime.setup()
-  distributed.initialize(_CONFIG.value.distributed)
+  distributed.initialize(config.distributed)
   if not distributed.is_main_process():
     log.setLevel(logging.WARNING)  # process 0 reports for all
-  train_and_evaluate(_CONFIG.value, _WORKDIR.value,
-                     allow_config_change=_ALLOW_CONFIG_CHANGE.value)
+  train_and_evaluate(config, holders["workdir"].value,
+                     allow_config_change=holders["allow_config_change"].value)
 
 
 if __name__ == "__main__":
-  flags.mark_flags_as_required(["config", "workdir"])
-  app.run(main)
+  _holders = define_flags()
+  app.run(lambda argv: main(argv, _holders))

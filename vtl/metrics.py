@@ -152,7 +152,7 @@ def choose_alpha(latents: np.ndarray, properties: np.ndarray,
                  alphas: tuple[float, ...]) -> np.ndarray:
   """(properties,) the penalty of `alphas` with the least leave-one-out
   squared error, each row (a material) predicted by a probe fitted on the
-  others; the first (smallest) of equal ones.
+  others; of equal ones, the first in `alphas`.
 
   Fit it on the known materials only, so the penalty never sees the
   materials the probe is scored on.

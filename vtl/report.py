@@ -4,7 +4,8 @@
 `SUMMARY_SCHEMA`, writes them in words and draws them. summary.json, schema
 version 2::
 
-    run          workdir, dataset, model, epochs, epochs_done,
+    run          workdir, dataset, model, epochs, epochs_done, permutations,
+                 retrieval_k,
                  members: [{index, seed, split, known: [material ids]}]
     headline     part ("unknown"), reference, properties, model: what the
                  headline table shows
@@ -89,12 +90,15 @@ SUMMARY_SCHEMA = {
         "schema_version": {"type": "integer", "enum": [SCHEMA_VERSION]},
         "run": {"type": "object",
                 "required": ["workdir", "dataset", "model", "epochs",
-                             "epochs_done", "members"],
+                             "epochs_done", "permutations", "retrieval_k",
+                             "members"],
                 "properties": {
                     "workdir": {"type": "string"}, "dataset": {"type": "string"},
                     "model": {"type": "string"},
                     "epochs": {"type": "integer"},
                     "epochs_done": {"type": "integer"},
+                    "permutations": {"type": "integer"},
+                    "retrieval_k": {"type": "integer"},
                     "members": {"type": "array", "minItems": 1, "items": {
                         "type": "object",
                         "required": ["index", "seed", "split", "known"],
@@ -281,8 +285,11 @@ def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
         out.append({"baseline": baseline, "reference": reference,
                     "property": prop, "metric": metric,
                     "difference": difference,
-                    "ahead": bool(difference["ci95"][0] > 0),
-                    "behind": bool(difference["ci95"][1] < 0)})
+                    # One member has no interval: no verdict.
+                    "ahead": bool(difference["n"] > 1
+                                  and difference["ci95"][0] > 0),
+                    "behind": bool(difference["n"] > 1
+                                   and difference["ci95"][1] < 0)})
   return out
 
 
@@ -379,7 +386,8 @@ def markdown(summary: Mapping) -> str:
          "Spearman correlation of its predictions with the truth (1: "
          "perfect order, 0: none), **probe R²** their coefficient of "
          "determination (1: exact, 0: no better than the mean, < 0: worse). "
-         "**p**: the share of 1,000 permutations of the unknown materials' "
+         f"**p**: the share of {run['permutations']:,} permutations of the "
+         "unknown materials' "
          "values (the same for every member) under which the member mean "
          "scores at least as high; units, signs and probes stay fitted on "
          "the known materials.", "",
@@ -417,9 +425,9 @@ def markdown(summary: Mapping) -> str:
               property_table(summary, part, name, props), ""]
   out += ["## Retrieval, dead units, effective dimension", "",
           "Retrieval: the fraction of unknown materials whose nearest known "
-          "material in latent space is among their 3 nearest known materials "
-          "in (roughness, hardness, friction) space; chance is about 3 / "
-          "known materials. Dead units: latent units constant over every "
+          f"material in latent space is among their {run['retrieval_k']} "
+          "nearest known materials in (roughness, hardness, friction) space; "
+          f"chance is about {run['retrieval_k']} / known materials. Dead units: latent units constant over every "
           "input. Effective dimension: how many independent directions the "
           "materials' latents span (participation ratio of the units' "
           "correlation eigenvalues; 1: every unit a copy of one).", "",

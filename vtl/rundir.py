@@ -29,24 +29,28 @@ callers decide who writes, this module only how.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import pathlib
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import ml_collections
 import numpy as np
-import orbax.checkpoint as ocp
 
 import vtl
 from vtl import configuration
 from vtl import metrics
 from vtl import preprocess
-from vtl.ensemble import Dataset
-from vtl.ensemble import Ensemble
-from vtl.ensemble import EvalSet
-from vtl.ensemble import Member
-from vtl.ensemble import TrainState
+
+if TYPE_CHECKING:  # the ensemble's types; reading a run's JSON needs no JAX
+  import orbax.checkpoint as ocp
+
+  from vtl.ensemble import Dataset
+  from vtl.ensemble import Ensemble
+  from vtl.ensemble import EvalSet
+  from vtl.ensemble import Member
+  from vtl.ensemble import TrainState
 
 # Version 1: vtl 0.1.0 (no run.json). 2: run.json, finished.json, no
 # model.conv_impl in config.json.
@@ -70,6 +74,12 @@ TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
 
 TRAIN_COMMAND = "python -m vtl.main --config CONFIG --workdir DIR"
+
+
+def _orbax():
+  """orbax.checkpoint, imported where checkpoints are read or written: a
+  sweep's launcher or a reader of a run's JSON files needs no JAX."""
+  return importlib.import_module("orbax.checkpoint")
 
 
 class RunNotFoundError(FileNotFoundError):
@@ -211,8 +221,10 @@ class RunDir:
           "--allow_config_change to continue this run with the new config")
 
   def start(self, config: ml_collections.ConfigDict) -> None:
-    """Writes run.json and config.json (after `check_config`)."""
+    """Writes run.json and config.json (after `check_config`); a run being
+    written is not finished, so an earlier finished marker goes."""
     self.path.mkdir(parents=True, exist_ok=True)
+    (self.path / FINISHED_FILE).unlink(missing_ok=True)
     (self.path / RUN_FILE).write_text(_dumps(
         {"format_version": FORMAT_VERSION, "vtl_version": vtl.__version__}))
     (self.path / CONFIG_FILE).write_text(configuration.to_json(config) + "\n")
@@ -275,6 +287,7 @@ class RunDir:
 
   def checkpoint_manager(self, keep: int) -> ocp.CheckpointManager:
     """A manager that saves the ensemble's state, keeping the last `keep`."""
+    ocp = _orbax()
     return ocp.CheckpointManager(
         self.checkpoints_dir, options=ocp.CheckpointManagerOptions(
             max_to_keep=keep, enable_async_checkpointing=False))
@@ -284,6 +297,7 @@ class RunDir:
     `abstract_state`, read without writing; None if there is none."""
     if not self.checkpoints_dir.is_dir():
       return None
+    ocp = _orbax()
     manager = ocp.CheckpointManager(
         self.checkpoints_dir, options=ocp.CheckpointManagerOptions(
             read_only=True, create=False, save_interval_steps=0,
@@ -386,13 +400,14 @@ def restore_latest(manager: ocp.CheckpointManager,
   step = manager.latest_step()
   if step is None:
     return None
-  return manager.restore(step, args=ocp.args.StandardRestore(abstract_state))
+  return manager.restore(step,
+                         args=_orbax().args.StandardRestore(abstract_state))
 
 
 def save_checkpoint(manager: ocp.CheckpointManager, epoch: int,
                     state: TrainState) -> None:
   """Saves the ensemble's `state` as the checkpoint of `epoch`."""
-  manager.save(epoch, args=ocp.args.StandardSave(state), force=True)
+  manager.save(epoch, args=_orbax().args.StandardSave(state), force=True)
 
 
 def predictor_record(*, epochs_done: int, material_ids: Sequence[int],

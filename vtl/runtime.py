@@ -1,10 +1,10 @@
 """Process settings: XLA's CPU flags, logging, the compilation cache.
 
-Every entry point (`python -m vtl.main`, `vtl.evaluate`, `vtl.predict`,
-`vtl.bench`, `vtl.models`), `vtl.predict.Predictor.load`, the tests'
-``conftest.py`` and the notebook call `setup` once, before JAX touches a
-device; library code never changes process settings, and ``import vtl``
-changes none.
+The entry points that run XLA programs (`python -m vtl.main`,
+`vtl.evaluate`, `vtl.predict`) and the notebook call `setup` once, before
+JAX touches a device; the bench's JAX workers, `vtl.predict.Predictor.load`
+and the tests' ``conftest.py`` apply `apply_xla_flags` alone. Library code
+never changes process settings, and ``import vtl`` changes none.
 
 **XLA's CPU flags** (`xla_flags`). jaxlib 0.10 hands convolutions, and
 reductions with their producers, to YNNPACK fusions by default. On this

@@ -226,7 +226,7 @@ def flatten_stats(tree: Mapping, prefix: str = "") -> dict[str, float]:
   """
   flat = {}
   numeric = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
-  for keys in (("mean", "std"), ("p95", "p_value")):
+  for keys in (("mean", "std"), ("mean", "p95", "p_value")):
     if all(numeric(tree.get(k)) for k in keys):
       flat.update({f"{prefix}{k}": float(tree[k]) for k in keys})
   for key, value in tree.items():
