@@ -141,9 +141,9 @@ def references(data: data_lib.VisuoTactileData) -> dict[str, Reference]:
 # Metrics of one member's material latents.
 
 
-# The scores of a latent space on a set of materials: the unit chosen on the
-# known materials (its rho, signed as chosen), and the probe fitted on them.
-SCORES = ("probe_rho", "probe_r2", "unit_rho")
+# The scores of a latent space on a set of materials (`report.SCORES`): the
+# probe fitted on the known materials, and the unit chosen on them.
+SCORES = tuple(report.SCORES)
 
 
 def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,

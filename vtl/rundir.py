@@ -303,7 +303,7 @@ class RunDir:
             read_only=True, create=False, save_interval_steps=0,
             enable_async_checkpointing=False))
     try:
-      return restore_latest(manager, abstract_state)
+      return latest_state(manager, abstract_state)
     finally:
       manager.close()
 
@@ -394,8 +394,8 @@ class PredictorNotFoundError(FileNotFoundError):
   """A workdir whose run cannot predict (unfinished, unevaluated, stale)."""
 
 
-def restore_latest(manager: ocp.CheckpointManager,
-                   abstract_state: TrainState) -> TrainState | None:
+def latest_state(manager: ocp.CheckpointManager,
+                 abstract_state: TrainState) -> TrainState | None:
   """`manager`'s latest checkpoint, shaped like `abstract_state`; None if none."""
   step = manager.latest_step()
   if step is None:

@@ -255,7 +255,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
 
   checkpoints = run_dir.checkpoint_manager(config.train.keep_checkpoints)
   tensorboard = _TensorBoard(run_dir.tensorboard_dir)
-  state = rundir.restore_latest(checkpoints,
+  state = rundir.latest_state(checkpoints,
                                ensemble.abstract_state(members))
   if state is None:
     state = ensemble.init(members)
