@@ -14,6 +14,8 @@ from vtl import configuration
 from vtl import defaults
 from vtl import evaluate
 from vtl import main as main_lib
+from vtl import metrics
+from vtl import properties
 from vtl import report
 from vtl import rundir
 from vtl import train
@@ -180,8 +182,10 @@ def test_an_unknown_baseline_is_refused_before_training(small_data_dir,
 
 
 def _reference(values, names=("roughness", "hardness", "friction")):
+  """Values of any sign, fitted as they are (no fit-space transform)."""
   return evaluate.Reference("ground_truth", names, {n: "" for n in names},
-                            np.asarray(values, np.float64))
+                            np.asarray(values, np.float64),
+                            (properties.IDENTITY,) * len(names))
 
 
 def test_a_latent_that_is_the_property_scores_perfectly():
@@ -334,3 +338,40 @@ def test_the_member_mean_is_tested_against_one_shared_null():
   for level in levels["probe_rho"]:
     assert abs(level["mean"]) < 0.1 and 0.2 < level["p95"] < 0.8
     assert level["p_value"] > 0.001
+
+
+def test_probes_are_fitted_and_scored_in_each_propertys_fit_space():
+  # Hardness and friction exponential in the latent, roughness log1p-linear
+  # with a flat (0) material: exact in fit space, not in the raw units.
+  rng = np.random.default_rng(3)
+  latents = rng.normal(size=(12, 4))
+  fit = latents[:, :3] @ rng.normal(size=(3, 3)) * 0.5
+  fit[:, 0] -= fit[:, 0].min()  # its least rough material is flat
+  scale = properties.transform_for("ground_truth", "roughness").scale
+  values = np.stack([scale * np.expm1(fit[:, 0]), np.exp(fit[:, 1]),
+                     np.exp(fit[:, 2])], axis=1)
+  ref = _reference(values)
+  ref = evaluate.Reference("ground_truth", ref.property_names, ref.units,
+                           values)
+  assert [t.kind for t in ref.transforms] == ["log1p", "log", "log"]
+  np.testing.assert_allclose(ref.fit_values, fit, atol=1e-12)
+  known = np.arange(12) < 8
+  out = evaluate.member_metrics(latents, known, ref, (1e-3,))
+  # R^2 in fit space, computed here from a least-squares fit of its own.
+  x = np.concatenate([latents[known], np.ones((8, 1))], axis=1)
+  coef, *_ = np.linalg.lstsq(x, fit[known], rcond=None)
+  predicted = np.concatenate([latents[~known], np.ones((4, 1))], axis=1) @ coef
+  truth = fit[~known]
+  r2 = 1 - ((truth - predicted)**2).sum(0) / (
+      (truth - truth.mean(0))**2).sum(0)
+  np.testing.assert_allclose(out["unknown"]["probe_r2"], r2, atol=1e-4)
+  np.testing.assert_allclose(out["unknown"]["prediction"], predicted,
+                             atol=1e-2)
+  assert np.all(r2 > 0.999)  # exact in fit space
+  # Spearman's rho is the same against the values in their own units.
+  raw_rho = [metrics.spearman(out["unknown"]["prediction"][:, p],
+                              values[~known, p]) for p in range(3)]
+  np.testing.assert_allclose(out["unknown"]["probe_rho"], raw_rho)
+  # A linear probe on the raw values scores less here: the spaces differ.
+  linear = evaluate.member_metrics(latents, known, _reference(values), (1e-3,))
+  assert np.all(linear["unknown"]["probe_r2"][1:] < out["unknown"]["probe_r2"][1:])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from vtl import properties
+from vtl.data import simulation
 
 
 def test_count_peaks_counts_cycles_and_ignores_noise_inside_the_band():
@@ -50,3 +51,44 @@ def test_recording_proxies_use_the_calibration_noise():
 def test_bad_shapes_raise():
   with pytest.raises(ValueError, match=r"sequence must be \(time, taxels, 3\)"):
     properties.paper_proxies(np.zeros((90, 16)), np.zeros((16, 3)))
+
+
+def test_every_property_the_references_have_has_a_fit_space():
+  assert set(properties.TRANSFORMS["ground_truth"]) == set(
+      simulation.PROPERTY_NAMES)
+  assert set(properties.TRANSFORMS["proxies"]) == set(properties.PROXY_NAMES)
+  assert properties.transform_for("ground_truth", "hardness").kind == "log"
+  assert properties.transform_for("ground_truth", "friction").kind == "log"
+  assert properties.transform_for("ground_truth", "roughness").kind == "log1p"
+  # A dataset's own column is fitted as it is.
+  assert properties.transform_for("ground_truth", "shore_a").kind == "identity"
+
+
+def test_estimates_return_inside_each_propertys_domain():
+  log = properties.Transform("log")
+  log1p = properties.Transform("log1p", 0.1)
+  values = np.array([0.0, 0.05, 2.0])
+  np.testing.assert_allclose(log1p.inverse(log1p.forward(values)), values,
+                             atol=1e-12)
+  np.testing.assert_allclose(log.inverse(log.forward(values[1:])), values[1:])
+  far = np.array([-50.0, -3.0, 0.0, 3.0])  # fitted values a probe may give
+  assert np.all(log.inverse(far) > 0)
+  assert np.all(log1p.inverse(far) >= 0) and log1p.inverse(far)[0] == 0
+  identity = properties.IDENTITY
+  assert identity.inverse(far)[0] == -50.0  # what log space avoids
+  fitted = properties.to_fit_space((log, log1p), np.array([[2.0, 0.0]]))
+  np.testing.assert_allclose(fitted, [[np.log(2.0), 0.0]])
+  np.testing.assert_allclose(
+      properties.from_fit_space((log, log1p), fitted), [[2.0, 0.0]])
+  assert properties.Transform.from_json(log1p.to_json()) == log1p
+
+
+def test_values_outside_a_fit_space_are_refused_with_the_property():
+  with pytest.raises(ValueError, match=r"ground_truth hardness must be > 0 "
+                     r"to be fitted in log space, got -55"):
+    properties.to_fit_space((properties.Transform("log"),),
+                            np.array([[-55.0]]), ["ground_truth hardness"])
+  with pytest.raises(ValueError, match="roughness must be >= 0"):
+    properties.Transform("log1p").forward([-0.1], "roughness")
+  with pytest.raises(ValueError, match="unknown transform 'sqrt'"):
+    properties.Transform("sqrt")

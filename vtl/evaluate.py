@@ -95,12 +95,31 @@ class Reference:
     name: ``"ground_truth"`` or ``"proxies"``.
     property_names: P names.
     units: unit of each property.
-    values: (M, P) float64, finite.
+    values: (M, P) float64, finite, in `units`.
+    transforms: P fit spaces of the probes (default: the table,
+      `vtl.properties.transform_for`).
+    fit_values: (M, P) `values` in the fit spaces, what probes are fitted
+      on and scored against.
+
+  Raises:
+    ValueError: a value outside its property's fit-space domain.
   """
   name: str
   property_names: tuple[str, ...]
   units: Mapping[str, str]
   values: np.ndarray
+  transforms: tuple[properties_lib.Transform, ...] | None = None
+  fit_values: np.ndarray = dataclasses.field(init=False, repr=False)
+
+  def __post_init__(self):
+    transforms = self.transforms
+    if transforms is None:
+      transforms = tuple(properties_lib.transform_for(self.name, p)
+                         for p in self.property_names)
+    object.__setattr__(self, "transforms", tuple(transforms))
+    object.__setattr__(self, "fit_values", properties_lib.to_fit_space(
+        self.transforms, self.values,
+        [f"{self.name} {p}" for p in self.property_names]))
 
   def column(self, name: str) -> np.ndarray:
     return self.values[:, self.property_names.index(name)]
@@ -153,6 +172,9 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
   Everything that is chosen or fitted sees the known materials only: each
   property's unit and its sign (`metrics.choose_units`), the probe's ridge
   penalty (`metrics.choose_alpha` over `alphas`) and the probe itself.
+  Probes are fitted, and R^2 scored, in each property's fit space
+  (`reference.fit_values`: log hardness, ...); Spearman's rho does not
+  depend on it, the transforms being increasing.
 
   Args:
     latents: (M, U) material latents.
@@ -162,14 +184,14 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
 
   Returns:
     {"unknown" / "known": {"unit_rho", "probe_r2", "probe_rho": (P,),
-    "prediction": (rows, P) the probe's, "unit_latents": (rows, P) each
+    "prediction": (rows, P) the probe's, in fit space, "unit_latents": (rows, P) each
     property's chosen unit times its sign}, "units", "signs", "alpha": (P,),
     "retrieval": fraction of unknown materials hit, "probe": the Probe}. On
     "known" the scores are in-sample.
   """
   latents = np.asarray(latents, np.float64)
   known = np.asarray(known, bool)
-  values = reference.values
+  values = reference.fit_values
   alpha = metrics.choose_alpha(latents[known], values[known], tuple(alphas))
   probe = metrics.fit_probe(latents[known], values[known], alpha)
   units, signs = metrics.choose_units(latents[known], values[known])
@@ -211,7 +233,7 @@ def chance_levels(per_member: Sequence[Mapping], values: np.ndarray,
 
   Args:
     per_member: each member's `member_metrics` against one reference.
-    values: (M, P) that reference's values.
+    values: (M, P) that reference's values in fit space (`fit_values`).
     known: (E, M) bool.
     permutations: `unknown_permutations`.
   """
@@ -238,16 +260,17 @@ def probe_error(metrics_of_member: Mapping, known: np.ndarray,
                 material_id: int, property_name: str
                 ) -> tuple[float, float] | None:
   """The probe's |error| on `property_name` for one unknown material, in
-  units of the known materials' std, and the median of the member's other
-  unknown materials' errors; None if the member trained on it."""
+  units of the known materials' std (both in the property's fit space), and
+  the median of the member's other unknown materials' errors; None if the
+  member trained on it."""
   unknown_ids = np.asarray(material_ids)[~known]
   where = np.flatnonzero(unknown_ids == material_id)
   if not len(where):
     return None
   column = reference.property_names.index(property_name)
-  truth = reference.values[~known, column]
+  truth = reference.fit_values[~known, column]
   prediction = metrics_of_member["unknown"]["prediction"][:, column]
-  scale = max(float(reference.values[known, column].std()), 1e-12)
+  scale = max(float(reference.fit_values[known, column].std()), 1e-12)
   errors = np.abs(prediction - truth) / scale
   others = np.delete(errors, where[0])
   return (float(errors[where[0]]),
@@ -282,7 +305,7 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
     of_ref = [m[name] for m in per_member]
     summary["retrieval"][name] = report.over_members(
         [m["retrieval"] for m in of_ref])
-    levels = chance_levels(of_ref, ref.values, known, permutations)
+    levels = chance_levels(of_ref, ref.fit_values, known, permutations)
     for part in MATERIAL_SETS:
       summary["properties"][part][name] = {}
       for j, prop in enumerate(ref.property_names):
@@ -305,6 +328,15 @@ def known_materials(data: data_lib.VisuoTactileData,
                     member_records: Sequence[rundir.MemberRecord]) -> np.ndarray:
   """(E, M) bool: the materials each member trained on."""
   return np.stack([np.isin(data.material_ids, m.known) for m in member_records])
+
+
+def material_edge_energy(data: data_lib.VisuoTactileData) -> np.ndarray:
+  """(M,) each material's mean `preprocess.edge_energy` over its trials'
+  stored crops: how much texture the network's inputs of it hold."""
+  per_trial = np.array([preprocess.edge_energy(
+      preprocess.decode_edges(edges)).mean() for edges in data.edges])
+  return np.array([per_trial[data.material == m].mean()
+                   for m in range(len(data.material_ids))])
 
 
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
@@ -413,7 +445,8 @@ def evaluate_run(workdir: str | pathlib.Path,
         material_names=data.material_names,
         latents=latents[model_key].material, known=known, references=refs,
         probes=[{name: m[name]["probe"] for name in refs}
-                for m in per_member[model_key]], headline=headline_ref))
+                for m in per_member[model_key]], headline=headline_ref,
+        edge_energy=material_edge_energy(data)))
   if evaluation.plots:
     run_dir.plots_dir.mkdir(exist_ok=True)
     report.write_plots(run_dir.plots_dir, summary, latents, known, refs, data,

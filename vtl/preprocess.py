@@ -373,6 +373,24 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   return (2.0 * np.clip(magnitude / scale, 0.0, 1.0) - 1.0).astype(np.float32)
 
 
+def edge_energy(edges) -> np.ndarray:
+  """How much texture edge maps hold: the mean edge magnitude of each, as a
+  fraction of the saturating magnitude (0 for a flat or black image, 1 when
+  every pixel saturates).
+
+  Args:
+    edges: (..., H, W) edge maps or crops in [-1, 1] (`edge_image`,
+      `edge_crops`, `decode_edges`).
+
+  Returns:
+    (...) float64 in [0, 1].
+  """
+  x = _numeric_array(edges, "edges")
+  if x.ndim < 2:
+    raise ValueError(f"edges must be (..., H, W), got shape {x.shape}")
+  return ((x.astype(np.float64) + 1.0) / 2.0).mean(axis=(-2, -1))
+
+
 def _crop_reach(crop_size: int, max_rotation: float) -> float:
   """Distance from a crop's centre to its farthest pixel centre, per axis."""
   theta = math.radians(min(max_rotation, 45.0))

@@ -22,10 +22,25 @@ define them further; here they are, per recording:
   peak of shear at the start), the mean over taxels, in counts;
 - **roughness_x_hardness**: their product, as in the paper's Fig. 7a.
 
-A material's value is the mean over its recordings. All pure numpy.
+A material's value is the mean over its recordings.
+
+**Fit spaces** (`TRANSFORMS`): the space a property's probe is fitted in, so
+that what it estimates stays physical. A strictly positive quantity
+(stiffness in N/mm, a friction coefficient, a frequency) is fitted as its
+log, and estimates ``exp(y)`` are > 0 whatever the latent; one that can be 0
+(the roughness of a flat print, a relief amplitude, a count) as
+``log1p(x / scale)``, and estimates ``scale * expm1(max(y, 0))`` are >= 0
+(fitted values below log1p(0) = 0 lie outside the property's domain and
+map to its bound, 0). `scale` is about the smallest non-zero value the
+measurement resolves, where the log takes over from the linear part. A
+property the table does not name (a `vt_folder` dataset's own columns) is
+fitted as it is (``identity``). All pure numpy.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -101,3 +116,123 @@ def recording_proxies(raw, calibration_steps: int = preprocess.CALIBRATION_STEPS
                                         num_taxels)
   noise = sequence_noise(raw, calibration_steps, length, num_taxels)
   return paper_proxies(sequence, noise)
+
+
+# ----------------------------------------------------------------------------
+# Fit spaces.
+
+TRANSFORM_KINDS = ("identity", "log", "log1p")
+
+
+@dataclasses.dataclass(frozen=True)
+class Transform:
+  """A property's fit space: probes are fitted on `forward(values)` and their
+  predictions return through `inverse`, onto the property's domain.
+
+  Attributes:
+    kind: ``identity`` (any real), ``log`` (domain > 0, estimates > 0) or
+      ``log1p`` (domain >= 0, estimates >= 0).
+    scale: for ``log1p``, in the property's units: ``log1p(x / scale)``.
+  """
+  kind: str = "identity"
+  scale: float = 1.0
+
+  def __post_init__(self):
+    if self.kind not in TRANSFORM_KINDS:
+      raise ValueError(f"unknown transform {self.kind!r}; choose one of "
+                       f"{list(TRANSFORM_KINDS)}")
+    if not self.scale > 0:
+      raise ValueError(f"a transform's scale must be > 0, got {self.scale}")
+
+  @property
+  def domain(self) -> str:
+    return {"identity": "any real number", "log": "> 0",
+            "log1p": ">= 0"}[self.kind]
+
+  def forward(self, values, what: str = "values") -> np.ndarray:
+    """Values in the property's units -> fit space, same shape.
+
+    Raises:
+      ValueError: a value outside the domain (naming `what`).
+    """
+    x = np.asarray(values, np.float64)
+    bad = ((x <= 0) if self.kind == "log" else
+           (x < 0) if self.kind == "log1p" else np.zeros(x.shape, bool))
+    if np.any(bad):
+      raise ValueError(
+          f"{what} must be {self.domain} to be fitted in {self.kind} space, "
+          f"got {x[bad].ravel()[0]:.6g}; give the property in its documented "
+          "units (vtl.properties.TRANSFORMS)")
+    if self.kind == "log":
+      return np.log(x)
+    if self.kind == "log1p":
+      return np.log1p(x / self.scale)
+    return x
+
+  def inverse(self, fitted) -> np.ndarray:
+    """Fit-space values (a probe's predictions) -> the property's units,
+    inside its domain: > 0 for ``log``, >= 0 for ``log1p``."""
+    y = np.asarray(fitted, np.float64)
+    if self.kind == "log":
+      return np.exp(y)
+    if self.kind == "log1p":
+      return self.scale * np.expm1(np.maximum(y, 0.0))
+    return y
+
+  def to_json(self) -> dict:
+    return {"kind": self.kind, "scale": self.scale}
+
+  @classmethod
+  def from_json(cls, record: Mapping) -> Transform:
+    return cls(str(record["kind"]), float(record["scale"]))
+
+
+IDENTITY = Transform()
+_LOG = Transform("log")
+# Per reference (`vtl.evaluate.references`) and property: the fit space of
+# its probes, used by the evaluation's probes and by `vtl.predict`.
+TRANSFORMS = {
+    # synthetic_vt's ground truth, in vtl.data.simulation.PROPERTY_UNITS.
+    "ground_truth": {
+        "roughness": Transform("log1p", 0.1),  # peaks per cm; 0 when flat
+        "hardness": _LOG,  # N/mm
+        "friction": _LOG,  # a static friction coefficient
+        "relief_amplitude": Transform("log1p", 0.01),  # mm RMS; 0 when flat
+        "relief_frequency": _LOG,  # cycles per mm
+        "friction_kinetic": _LOG,
+    },
+    # The paper's proxies (`PROXY_NAMES`): counts, each 0 on a still sensor.
+    "proxies": {name: Transform("log1p", 1.0) for name in PROXY_NAMES},
+}
+
+
+def transform_for(reference: str, name: str) -> Transform:
+  """The fit space of property `name` of `reference`; identity if unnamed."""
+  return TRANSFORMS.get(reference, {}).get(name, IDENTITY)
+
+
+def to_fit_space(transforms: Sequence[Transform], values: np.ndarray,
+                 names: Sequence[str] | None = None) -> np.ndarray:
+  """(M, P) values -> fit space, column p by `transforms[p]`.
+
+  Raises:
+    ValueError: a value outside its property's domain, naming the property.
+  """
+  values = np.asarray(values, np.float64)
+  if values.ndim != 2 or values.shape[1] != len(transforms):
+    raise ValueError(f"values must be (items, {len(transforms)}), got shape "
+                     f"{values.shape}")
+  names = names or [f"property {p}" for p in range(len(transforms))]
+  return np.stack([t.forward(values[:, p], names[p])
+                   for p, t in enumerate(transforms)], axis=1)
+
+
+def from_fit_space(transforms: Sequence[Transform],
+                   fitted: np.ndarray) -> np.ndarray:
+  """(..., P) fit-space values -> the properties' units, column by column."""
+  fitted = np.asarray(fitted, np.float64)
+  if fitted.shape[-1] != len(transforms):
+    raise ValueError(f"fitted values must end in {len(transforms)} "
+                     f"properties, got shape {fitted.shape}")
+  return np.stack([t.inverse(fitted[..., p]) for p, t in enumerate(transforms)],
+                  axis=-1)

@@ -42,6 +42,7 @@ import vtl
 from vtl import configuration
 from vtl import metrics
 from vtl import preprocess
+from vtl import properties
 
 if TYPE_CHECKING:  # the ensemble's types; reading a run's JSON needs no JAX
   import orbax.checkpoint as ocp
@@ -55,7 +56,7 @@ if TYPE_CHECKING:  # the ensemble's types; reading a run's JSON needs no JAX
 # Version 1: vtl 0.1.0 (no run.json). 2: run.json, finished.json, no
 # model.conv_impl in config.json.
 FORMAT_VERSION = 2
-PREDICTOR_VERSION = 1
+PREDICTOR_VERSION = 2  # 2: fit-space transforms, edge energies
 
 RUN_FILE = "run.json"
 CONFIG_FILE = "config.json"
@@ -414,7 +415,7 @@ def predictor_record(*, epochs_done: int, material_ids: Sequence[int],
                      material_names: Sequence[str], latents: np.ndarray,
                      known: np.ndarray, references: Mapping,
                      probes: Sequence[Mapping[str, metrics.Probe]],
-                     headline: str) -> dict:
+                     headline: str, edge_energy: np.ndarray) -> dict:
   """predictor.json's content: what `vtl.predict` estimates new images with.
 
   Args:
@@ -422,10 +423,13 @@ def predictor_record(*, epochs_done: int, material_ids: Sequence[int],
     material_ids, material_names: the M materials.
     latents: (E, M, U) material latents of every member.
     known: (E, M) bool, the materials each member trained on.
-    references: {name: `vtl.evaluate.Reference`} property values per material.
+    references: {name: `vtl.evaluate.Reference`} property values per material
+      and the fit space of each property's probe (its `transforms`).
     probes: per member, {reference name: its probe fitted on its known
-      materials}.
+      materials, predicting in fit space}.
     headline: the reference estimates default to.
+    edge_energy: (M,) each material's mean `preprocess.edge_energy` over
+      its trials' crops.
   """
   def probe(p: metrics.Probe) -> dict:
     return {"mean": p.mean.tolist(), "std": p.std.tolist(),
@@ -439,9 +443,11 @@ def predictor_record(*, epochs_done: int, material_ids: Sequence[int],
                     "names": list(material_names)},
       "latents": np.asarray(latents, np.float64).tolist(),
       "known": np.asarray(known, bool).tolist(),
+      "edge_energy": np.asarray(edge_energy, np.float64).tolist(),
       "references": {
           name: {"properties": list(ref.property_names),
                  "units": dict(ref.units), "values": ref.values.tolist(),
+                 "transforms": [t.to_json() for t in ref.transforms],
                  "probes": [probe(p[name]) for p in probes]}
           for name, ref in references.items()},
   }
@@ -452,3 +458,10 @@ def predictor_probes(record: Mapping, reference: str) -> list[metrics.Probe]:
   return [metrics.Probe(*(np.asarray(p[k], np.float64)
                           for k in ("mean", "std", "coef", "intercept")))
           for p in record["references"][reference]["probes"]]
+
+
+def predictor_transforms(record: Mapping, reference: str
+                         ) -> tuple[properties.Transform, ...]:
+  """The fit space of each property of `reference` from a predictor record."""
+  return tuple(properties.Transform.from_json(t)
+               for t in record["references"][reference]["transforms"])
