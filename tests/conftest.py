@@ -59,3 +59,19 @@ def main_job(small_data_dir, tmp_path_factory):
   workdir = tmp_path_factory.mktemp("main_job")
   result = main.train_and_evaluate(config, workdir)
   return workdir, config, result
+
+
+@pytest.fixture(scope="session")
+def world_job(default_build, tmp_path_factory):
+  """The smoke network trained 2 epochs on synthetic_vt (25 materials), 2
+  splits of 15 known: enough known materials to tell a held-out material
+  from an image unlike any (about 80 s). No baselines, no plots."""
+  config = configuration.config_module(CONFIGS / "smoke.py").get_config(
+      "epochs=2")
+  config.data.name = "synthetic_vt"
+  config.data.data_dir = str(pathlib.Path(default_build.data_dir).parents[2])
+  config.data.split.num_known = 15
+  config.evaluation.update(baselines=(), plots=False)
+  workdir = tmp_path_factory.mktemp("world_job")
+  result = main.train_and_evaluate(config, workdir)
+  return workdir, config, result

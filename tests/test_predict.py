@@ -115,8 +115,8 @@ def test_images_of_any_size_colour_and_format_are_estimated(
     distances = [n["distance"] for n in line["nearest_known"]]
     assert distances == sorted(distances)
     assert np.array(line["tactile"]["mean"]).shape == (90, 16, 3)
-  assert [bool(line["warnings"]) for line in lines] == [False, False, True,
-                                                        False]
+  assert [any("upscaled" in w for w in line["warnings"])
+          for line in lines] == [False, False, True, False]
 
 
 def test_estimates_are_deterministic_and_independent_of_the_batch(
@@ -258,3 +258,101 @@ def test_a_centre_crop_is_the_unrotated_middle_of_the_edge_map():
                              atol=1e-5)
   with pytest.raises(ValueError, match="a centre crop is one crop"):
     preprocess.edge_crops(image, seed=0, num_crops=2, centre=True)
+
+
+def _unlike_any_material():
+  """A synthetic photo: a smooth gradient with two flat shapes."""
+  y, x = np.mgrid[0:480, 0:640]
+  image = np.stack([x / 640 * 200 + 30, y / 480 * 180 + 40,
+                    np.full(x.shape, 120.0)], axis=-1).astype(np.uint8)
+  cv2.circle(image, (200, 240), 120, (230, 60, 40), -1)
+  cv2.rectangle(image, (380, 80), (600, 300), (30, 160, 230), -1)
+  return image
+
+
+def test_log_space_probes_stay_positive_far_outside_the_fitted_range(
+    predictor):
+  reference = predictor.references["ground_truth"]
+  kinds = {n: t.kind for n, t in zip(reference.property_names,
+                                     reference.transforms)}
+  assert kinds["hardness"] == kinds["friction"] == "log"
+  assert kinds["roughness"] == "log1p"
+  z = predictor.latents[:, 3]
+  for factor in (8.0, -8.0):  # latents far outside the known materials'
+    properties, _ = predictor.estimate(z * factor)
+    for name, p in properties.items():
+      values = np.array(p.per_member)
+      assert np.all(np.isfinite(values)), name
+      assert np.all(values > 0 if kinds[name] == "log" else values >= 0), name
+    # Each member's estimate is its probe's, brought back from log space.
+    j = reference.property_names.index("hardness")
+    fitted = [probe.predict(z[e:e + 1] * factor)[0, j]
+              for e, probe in enumerate(reference.probes)]
+    assert properties["hardness"].per_member == pytest.approx(
+        tuple(np.exp(fitted)))
+    assert any(p.flagged for p in properties.values())
+  # A latent of a known material is inside its members' ranges.
+  properties, _ = predictor.estimate(z)
+  assert not any(p.flagged for p in properties.values())
+
+
+def test_black_and_unlike_images_are_flagged_in_the_output(predictor,
+                                                            tmp_path):
+  black = np.zeros((480, 640, 3), np.uint8)
+  flat, unlike = predictor.predict([black, _unlike_any_material()],
+                                   ["black", "shapes"])
+  assert flat.no_texture and flat.edge_energy == 0.0
+  assert flat.far_from_known and flat.out_of_range
+  assert not unlike.no_texture
+  assert unlike.far_from_known and unlike.out_of_range
+  assert np.median(unlike.novelty) > predict.FAR_FROM_KNOWN
+  line = flat.to_json()
+  assert line["flags"] == {"out_of_range": list(flat.out_of_range),
+                           "far_from_known": True, "no_texture": True}
+  assert any("no texture" in w for w in line["warnings"])
+  assert any("far from every known material" in w for w in line["warnings"])
+  name = flat.out_of_range[0]
+  assert line["properties"][name]["out_of_range"] == list(
+      flat.properties[name].out_of_range)
+  out = tmp_path / "flags.csv"
+  with out.open("w", newline="") as stream:
+    writer = predict.Writer(stream, "csv")
+    writer.write(flat)
+    writer.write(unlike)
+  rows = list(csv.DictReader(out.open()))
+  assert [r["no_texture"] for r in rows] == ["True", "False"]
+  assert [r["far_from_known"] for r in rows] == ["True", "True"]
+  assert rows[0][f"{name}_out_of_range"] == "True"
+
+
+def test_held_out_materials_own_photos_are_not_flagged(world_job):
+  # Each member's own flags on the photos of the materials it never saw
+  # (25 materials, 15 known; the smoke run's 3 known are too few).
+  world = predict.Predictor.load(world_job[0])
+  ids = [int(m) for m in world.material_ids]
+  flagged = []
+  for trial in range(3):
+    photos = data_lib.material_images(world_job[1].data, trial)
+    for m, estimate in enumerate(world.predict([photos[i] for i in ids])):
+      assert not estimate.no_texture
+      for e in np.flatnonzero(~world.known[:, m]):
+        flagged.append(
+            estimate.novelty[e] > predict.FAR_FROM_KNOWN
+            or any(p.out_of_range[e] for p in estimate.properties.values()))
+  assert len(flagged) == 2 * 10 * 3
+  assert np.mean(flagged) <= 0.1, np.mean(flagged)
+
+
+def test_an_old_predictor_is_refused_in_one_line(main_job, tmp_path):
+  copy = tmp_path / "run"
+  shutil.copytree(main_job[0], copy)
+  record = json.loads((copy / "predictor.json").read_text())
+  assert record["version"] == rundir.PREDICTOR_VERSION == 2
+  record["version"] = 1
+  (copy / "predictor.json").write_text(json.dumps(record))
+  with pytest.raises(predict.PredictorNotFoundError) as error:
+    predict.Predictor.load(copy)
+  message = str(error.value)
+  assert "has version 1, this vtl reads 2; rewrite it with python -m " \
+         f"vtl.evaluate --workdir {copy}" in message
+  assert "\n" not in message

@@ -24,8 +24,9 @@ What is measured, per member (its own seed and split):
    materials is evaluation only: nothing is fitted on the unknown materials.
 3. **Metrics** on the unknown materials (and in-sample on the known ones),
    everything chosen or fitted on the known materials only: a ridge probe
-   (its penalty by leave-one-out on them), scored by Spearman's rho (the
-   headline) and R^2; the unit chosen, with its sign, on them (its rho);
+   in each property's fit space (`vtl.properties.TRANSFORMS`: log hardness,
+   ...; its penalty by leave-one-out on them), scored by Spearman's rho (the
+   headline) and R^2 in that space; the unit chosen, with its sign, on them (its rho);
    each score's chance level from permutations of the unknown materials'
    values (`chance_levels`); retrieval (is an unknown material's nearest known
    material in latent space among its 3 nearest in property space); dead

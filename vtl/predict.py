@@ -52,6 +52,7 @@ from vtl import distributed
 from vtl import ensemble as ensemble_lib
 from vtl import metrics
 from vtl import preprocess
+from vtl import properties as properties_lib
 from vtl import rundir
 from vtl import runtime
 from vtl.data import files
@@ -67,23 +68,62 @@ _CROP_STREAM = 7_100_000
 FORMATS = ("jsonl", "csv")
 
 
+# An image is far from every known material when, for the median member,
+# its latent's distance to the nearest known material's latent exceeds this
+# many times the largest of the known materials' distances to their own
+# nearest known neighbour (`Predictor.novelty`; docs/design.md has the
+# measurements it was chosen on).
+FAR_FROM_KNOWN = 3.0
+# A member's estimate is out of range when, in the property's fit space, it
+# lies outside the range of the known materials it was fitted on widened by
+# this fraction of the range's width on each side (a material at the edge
+# of the range is estimated a little beyond it from one image's crops).
+OUT_OF_RANGE_MARGIN = 0.25
+# An image has no texture when its crops' mean edge energy
+# (`preprocess.edge_energy`) is below this fraction of the least textured
+# known material's (`Predictor.texture`).
+NO_TEXTURE = 0.2
+
+
 @dataclasses.dataclass(frozen=True)
 class PropertyModel:
-  """One reference's properties and every member's probe for them."""
+  """One reference's properties and every member's probe for them.
+
+  Attributes:
+    values: (M, P) the dataset's materials' values, in `units`.
+    probes: one per member, predicting in fit space.
+    transforms: P fit spaces (`vtl.properties.Transform`): a probe's
+      prediction y estimates ``transforms[p].inverse(y)``.
+    known_low, known_high: (E, P) per member, the range of the values of the
+      known materials its probe was fitted on.
+  """
   name: str
   property_names: tuple[str, ...]
   units: Mapping[str, str]
-  values: np.ndarray  # (M, P) of the dataset's materials
-  probes: tuple[metrics.Probe, ...]  # one per member
+  values: np.ndarray
+  probes: tuple[metrics.Probe, ...]
+  transforms: tuple[properties_lib.Transform, ...]
+  known_low: np.ndarray
+  known_high: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
 class PropertyEstimate:
-  """An estimated property: mean and std over the members, each member's."""
+  """An estimated property: mean and std over the members, each member's.
+
+  out_of_range: per member, whether its estimate lies outside the range of
+  the known materials it was fitted on (`PropertyModel.known_low/high`,
+  widened by `OUT_OF_RANGE_MARGIN`); `flagged` when any member's does.
+  """
   mean: float
   std: float
   per_member: tuple[float, ...]
   unit: str
+  out_of_range: tuple[bool, ...] = ()
+
+  @property
+  def flagged(self) -> bool:
+    return any(self.out_of_range)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,8 +152,15 @@ class Estimate:
     nearest: the nearest known materials, nearest first.
     tactile: (E, L, taxels, 3) each member's decoded tactile sequence in
       sensor counts, or None.
-    warnings: what was done to the image that a reader should know.
+    warnings: what was done to the image, and why an estimate is not to be
+      trusted, in words (the flags below among them).
     time_s: the frame's time in a video or since a camera opened.
+    novelty: per member (E,), the latent's distance to the nearest known
+      material over the known materials' spread (`Predictor.novelty`).
+    far_from_known: the median member's novelty exceeds `FAR_FROM_KNOWN`.
+    edge_energy: the image's crops' mean `preprocess.edge_energy`.
+    no_texture: it is below `NO_TEXTURE` times the least textured known
+      material's.
   """
   source: str
   latents: np.ndarray
@@ -123,6 +170,15 @@ class Estimate:
   tactile: np.ndarray | None = None
   warnings: tuple[str, ...] = ()
   time_s: float | None = None
+  novelty: tuple[float, ...] = ()
+  far_from_known: bool = False
+  edge_energy: float | None = None
+  no_texture: bool = False
+
+  @property
+  def out_of_range(self) -> tuple[str, ...]:
+    """The properties whose estimate is flagged out of the known range."""
+    return tuple(n for n, p in self.properties.items() if p.flagged)
 
   @property
   def latent_mean(self) -> np.ndarray:
@@ -140,6 +196,10 @@ class Estimate:
            "properties": {name: dataclasses.asdict(p)
                           for name, p in self.properties.items()},
            "nearest_known": [dataclasses.asdict(n) for n in self.nearest],
+           "flags": {"out_of_range": list(self.out_of_range),
+                     "far_from_known": self.far_from_known,
+                     "no_texture": self.no_texture},
+           "novelty": list(self.novelty), "edge_energy": self.edge_energy,
            "warnings": list(self.warnings)}
     if self.time_s is not None:
       out["time_s"] = self.time_s
@@ -155,9 +215,14 @@ class Estimate:
       row[f"z{u + 1}"], row[f"z{u + 1}_std"] = m, s
     for name, p in self.properties.items():
       row[name], row[f"{name}_std"] = p.mean, p.std
+      row[f"{name}_out_of_range"] = p.flagged
     for k, n in enumerate(self.nearest):
       row[f"nearest_{k + 1}"] = f"{n.material_id} {n.name}"
       row[f"nearest_{k + 1}_distance"] = n.distance
+    row["far_from_known"] = self.far_from_known
+    row["novelty"] = float(np.median(self.novelty)) if self.novelty else None
+    row["no_texture"] = self.no_texture
+    row["edge_energy"] = self.edge_energy
     row["warnings"] = "; ".join(self.warnings)
     return row
 
@@ -200,6 +265,7 @@ class Predictor:
     known: (E, M) bool, the materials each member trained on.
     references: {name: PropertyModel}; `headline` is the default.
     epochs_done: epochs of the checkpoint.
+    edge_energy: (M,) each material's mean crop edge energy.
   """
   workdir: pathlib.Path
   config: ml_collections.ConfigDict
@@ -214,6 +280,7 @@ class Predictor:
   references: Mapping[str, PropertyModel]
   headline: str
   epochs_done: int
+  edge_energy: np.ndarray
 
   @classmethod
   def load(cls, workdir: str | pathlib.Path) -> Predictor:
@@ -244,19 +311,23 @@ class Predictor:
           f"checkpoint of epoch {record['epochs_done']}, but the run's latest "
           f"checkpoint is of epoch {epochs_done}; refit it with python -m "
           f"vtl.evaluate --workdir {workdir}")
-    references = {
-        name: PropertyModel(
-            name, tuple(ref["properties"]), dict(ref["units"]),
-            np.asarray(ref["values"], np.float64),
-            tuple(rundir.predictor_probes(record, name)))
-        for name, ref in record["references"].items()}
+    known = np.asarray(record["known"], bool)
+    references = {}
+    for name, ref in record["references"].items():
+      values = np.asarray(ref["values"], np.float64)
+      references[name] = PropertyModel(
+          name, tuple(ref["properties"]), dict(ref["units"]), values,
+          tuple(rundir.predictor_probes(record, name)),
+          rundir.predictor_transforms(record, name),
+          np.stack([values[k].min(axis=0) for k in known]),
+          np.stack([values[k].max(axis=0) for k in known]))
     return cls(workdir, config, member_records, ensemble, state.best_params,
                state.best_batch_stats,
                np.asarray(record["materials"]["ids"], np.int64),
                tuple(record["materials"]["names"]),
-               np.asarray(record["latents"], np.float64),
-               np.asarray(record["known"], bool), references,
-               record["headline_reference"], epochs_done)
+               np.asarray(record["latents"], np.float64), known, references,
+               record["headline_reference"], epochs_done,
+               np.asarray(record["edge_energy"], np.float64))
 
   # -- preprocessing ---------------------------------------------------------
 
@@ -355,29 +426,81 @@ class Predictor:
   def estimate(self, latents: np.ndarray, reference: str | None = None,
                neighbours: int = 3) -> tuple[dict[str, PropertyEstimate],
                                              tuple[Neighbour, ...]]:
-    """Properties and nearest known materials of one input's latents (E, U)."""
+    """Properties and nearest known materials of one input's latents (E, U).
+
+    Each member's probe predicts in the properties' fit spaces; the inverse
+    transforms bring the predictions back to the reference's units (so a
+    log-space hardness is > 0 whatever the latent), and the mean and std are
+    over the members in those units. A member's estimate is out of range
+    when it lies outside the range of the known materials it was fitted on,
+    widened by `OUT_OF_RANGE_MARGIN` of its width (in fit space).
+    """
     reference = self._reference(reference)
     z = np.asarray(latents, np.float64)
-    values = np.stack([probe.predict(z[e:e + 1])[0]
+    fitted = np.stack([probe.predict(z[e:e + 1])[0]
                        for e, probe in enumerate(reference.probes)])
+    values = properties_lib.from_fit_space(reference.transforms, fitted)
+    low = properties_lib.to_fit_space(reference.transforms, reference.known_low)
+    high = properties_lib.to_fit_space(reference.transforms,
+                                       reference.known_high)
+    margin = OUT_OF_RANGE_MARGIN * (high - low)
+    outside = (fitted < low - margin) | (fitted > high + margin)
     properties = {
         name: PropertyEstimate(float(values[:, j].mean()),
                                float(_std(values[:, j])),
                                tuple(float(v) for v in values[:, j]),
-                               reference.units.get(name, ""))
+                               reference.units.get(name, ""),
+                               tuple(bool(o) for o in outside[:, j]))
         for j, name in enumerate(reference.property_names)}
     return properties, self.nearest_known(z, neighbours)
+
+  def _known_distances(self, latents: np.ndarray) -> np.ndarray:
+    """(E, M) per member, the distance of latents (E, U) to every material's
+    latent, standardised by the member's known materials' latents (its
+    probes' input scale), in stds."""
+    z = np.asarray(latents, np.float64)
+    if z.shape != (len(self.members), self.latent_dim):
+      raise ValueError(f"latents must be (E={len(self.members)}, "
+                       f"U={self.latent_dim}), got shape {z.shape}")
+    probes = self.references[self.headline].probes
+    return np.stack([
+        np.linalg.norm((self.latents[e] - z[e]) / probes[e].std, axis=-1)
+        for e in range(len(z))])
+
+  @functools.cached_property
+  def known_spread(self) -> np.ndarray:
+    """(E,) per member, the largest of its known materials' distances to
+    their nearest other known material (standardised as `nearest_known`):
+    how far apart the materials it knows lie."""
+    out = []
+    for e, known in enumerate(self.known):
+      probes = self.references[self.headline].probes
+      z = self.latents[e, known] / probes[e].std
+      d = np.linalg.norm(z[:, None] - z[None], axis=-1)
+      np.fill_diagonal(d, np.inf)
+      out.append(float(d.min(axis=1).max()) if len(z) > 1 else 1.0)
+    return np.maximum(np.array(out), 1e-12)
+
+  def novelty(self, latents: np.ndarray) -> np.ndarray:
+    """(E,) per member, how far latents (E, U) lie from every material it
+    knows: the distance to the nearest known material's latent over
+    `known_spread`. Around 1 or below for a material like those it knows;
+    `FAR_FROM_KNOWN` and above is far."""
+    distance = np.where(self.known, self._known_distances(latents), np.inf)
+    return distance.min(axis=1) / self.known_spread
+
+  def texture(self, edge_energy: float) -> bool:
+    """Whether an image of crops' mean `edge_energy` has texture: at least
+    `NO_TEXTURE` times the least textured known material's energy."""
+    floor = float(self.edge_energy[self.known.any(axis=0)].min())
+    return bool(edge_energy >= NO_TEXTURE * floor)
 
   def nearest_known(self, latents: np.ndarray, count: int = 3
                     ) -> tuple[Neighbour, ...]:
     """The `count` known materials nearest to latents (E, U): per member the
     distance to each material it trained on, standardised by its known
     materials' latents, averaged over the members that trained on it."""
-    z = np.asarray(latents, np.float64)
-    probes = self.references[self.headline].probes
-    distance = np.stack([
-        np.linalg.norm((self.latents[e] - z[e]) / probes[e].std, axis=-1)
-        for e in range(len(z))])  # (E, M)
+    distance = self._known_distances(latents)  # (E, M)
     members = self.known.sum(axis=0)
     mean = np.where(members > 0,
                     (distance * self.known).sum(axis=0) / np.maximum(members, 1),
@@ -428,12 +551,39 @@ class Predictor:
     name = self._reference(reference).name
     out = []
     for i, source in enumerate(sources):
-      properties, nearest = self.estimate(per_image[:, i], name, neighbours)
-      out.append(Estimate(source, per_image[:, i].astype(np.float64),
-                          properties, name, nearest,
-                          None if sequences is None else sequences[:, i],
-                          prepared[i][1], times[i]))
+      z = per_image[:, i].astype(np.float64)
+      properties, nearest = self.estimate(z, name, neighbours)
+      novelty = self.novelty(z)
+      energy = float(preprocess.edge_energy(prepared[i][0]).mean())
+      estimate = Estimate(
+          source, z, properties, name, nearest,
+          None if sequences is None else sequences[:, i], prepared[i][1],
+          times[i], tuple(float(v) for v in novelty),
+          bool(np.median(novelty) > FAR_FROM_KNOWN), energy,
+          not self.texture(energy))
+      out.append(dataclasses.replace(
+          estimate, warnings=estimate.warnings + flag_warnings(estimate)))
     return out
+
+
+def flag_warnings(estimate: Estimate) -> tuple[str, ...]:
+  """The estimate's flags in words, for its `warnings`."""
+  out = []
+  if estimate.no_texture:
+    out.append(f"{estimate.source}: no texture (edge energy "
+               f"{estimate.edge_energy:.3g}, below {NO_TEXTURE:g} times the "
+               "least textured known material's): nothing to estimate from")
+  if estimate.far_from_known:
+    out.append(f"{estimate.source}: far from every known material (latent "
+               f"distance {np.median(estimate.novelty):.2g} times the known "
+               f"materials' spread, above {FAR_FROM_KNOWN:g}): the estimates "
+               "extrapolate")
+  for name, p in estimate.properties.items():
+    if p.flagged:
+      out.append(f"{estimate.source}: {name} {p.mean:.3g} is outside the "
+                 f"known materials' range for {sum(p.out_of_range)} of "
+                 f"{len(p.out_of_range)} members")
+  return tuple(out)
 
 
 # ----------------------------------------------------------------------------
