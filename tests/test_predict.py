@@ -312,7 +312,7 @@ def test_black_and_unlike_images_are_flagged_in_the_output(predictor,
   assert any("no texture" in w for w in line["warnings"])
   assert any("far from every known material" in w for w in line["warnings"])
   name = flat.out_of_range[0]
-  assert line["properties"][name]["out_of_range"] == list(
+  assert list(line["properties"][name]["out_of_range"]) == list(
       flat.properties[name].out_of_range)
   out = tmp_path / "flags.csv"
   with out.open("w", newline="") as stream:
