@@ -12,6 +12,7 @@ from vtl import properties
 from vtl.data import files
 from vtl.data import materials
 from vtl.data import simulation
+from vtl.data import synthetic_vt
 from fakes import rotate_hue
 
 
@@ -142,6 +143,53 @@ def test_more_materials_than_the_catalogue_are_seeded_random():
   assert materials.materials(30, seed=4)[25:] != extra[25:]
   with pytest.raises(ValueError, match="num_materials must be >= 1"):
     materials.materials(0)
+
+
+def test_random_materials_resemble_the_catalogue():
+  drawn = [materials.random_material(i, (0, i)) for i in range(26, 626)]
+  catalogue = materials.world_statistics(materials.CATALOGUE)
+  world = materials.world_statistics(drawn)
+  # Each family's parameters span at least the catalogue's (to 1% of the
+  # parameter's whole range: a drawn fibre height is never exactly 0) ...
+  for family, ranges in catalogue["ranges"].items():
+    for name in ("period", "amplitude", "fibres", "stiffness"):
+      low, high = ranges[name]
+      slack = 0.01 * catalogue["ranges"]["all"][name][1]
+      assert world["ranges"][family][name][0] <= low + slack, (family, name)
+      assert world["ranges"][family][name][1] >= high - slack, (family, name)
+    assert set(catalogue["shapes"].get(family, [])) <= set(
+        world["shapes"].get(family, [])), family
+  # ... the looks follow the feel no more tightly than there ...
+  for link, rho in catalogue["links"].items():
+    assert rho - 0.15 < world["links"][link] < -0.2, link
+  # ... and deceptive materials come at its rate (2 of 25).
+  assert 0.04 < world["deceptive"] < 0.13
+  assert 0.01 < world["printed"] < 0.08
+
+
+@pytest.mark.parametrize("material_id", [29, 40])  # 29: transparent
+def test_larger_worlds_simulate_each_material_deterministically(material_id):
+  # Per material rather than a whole world built twice: a world's material
+  # depends only on (seed, id), and its trials only on (seed, material).
+  world = materials.materials(300, seed=0)
+  material = world[material_id - 1]
+  assert material == materials.random_material(material_id, (0, material_id))
+  assert material == materials.materials(material_id, seed=0)[-1]
+  first, truth = simulation.simulate_material(material, 1, seed=0)
+  again, truth_again = simulation.simulate_material(material, 1, seed=0)
+  assert truth == truth_again
+  np.testing.assert_array_equal(first[0].image, again[0].image)
+  np.testing.assert_array_equal(first[0].tactile, again[0].tactile)
+  other, _ = simulation.simulate_material(material, 1, seed=1)
+  assert not np.array_equal(first[0].tactile, other[0].tactile)
+
+
+def test_world_configs_state_their_size():
+  configs = {c.name: c for c in synthetic_vt.SyntheticVt.BUILDER_CONFIGS}
+  assert (configs["world100"].num_materials, configs["world100"].num_trials) \
+      == (100, 5)
+  assert (configs["world300"].num_materials, configs["world300"].num_trials) \
+      == (300, 4)
 
 
 def test_ground_truth_roughness_counts_relief_peaks():

@@ -310,3 +310,37 @@ def prediction(image: np.ndarray, edges: np.ndarray, estimate,
   fig.suptitle(textwrap.fill(f"nearest known materials: {nearest}", 110),
                fontsize=10)
   return _save(fig, path, dpi=90)
+
+
+def material_world(worlds: dict[str, dict[str, np.ndarray]],
+                   path: str | pathlib.Path | None, title: str = ""):
+  """How materials' looks follow their feel, world by world.
+
+  Args:
+    worlds: name -> arrays over its materials: ``gloss``, ``friction_static``,
+      ``fibres``, ``stiffness`` (N/mm), ``period`` (mm), ``amplitude`` (mm).
+      The first world is drawn on top, in black.
+  """
+  panels = (("friction_static", "gloss", False, False),
+            ("stiffness", "fibres", True, False),
+            ("period", "amplitude", False, True))
+  fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8))
+  names = list(worlds)
+  for ax, (x, y, log_x, log_y) in zip(axes, panels):
+    for name in names[::-1]:
+      first = name == names[0]
+      values = worlds[name]
+      rho = metrics.spearman(np.log(values[x]) if log_x else values[x],
+                             np.log(values[y]) if log_y else values[y])
+      ax.scatter(values[x], values[y], s=22 if first else 6,
+                 c="k" if first else None, alpha=1.0 if first else 0.35,
+                 label=f"{name} (n={len(values[x])}, rho {rho:+.2f})",
+                 zorder=3 if first else 2)
+    ax.set_xscale("log" if log_x else "linear")
+    ax.set_yscale("log" if log_y else "linear")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    ax.legend(fontsize=7)
+  if title:
+    fig.suptitle(title)
+  return _save(fig, path, dpi=100)

@@ -26,6 +26,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vtl import metrics
+
 # The paper's failure cases, by catalogue number: (name, the property the
 # looks mislead about, why).
 DECEPTIVE = {
@@ -206,37 +208,113 @@ CATALOGUE: tuple[Material, ...] = (
 )
 
 
-def random_material(id_: int, seed: int | Sequence[int]) -> Material:
-  """A material of a random family with physically consistent parameters.
+# Random materials' parameters per family: period and amplitude (mm), free
+# fibres (mm), stiffness (N/mm, drawn log-uniform) and relief shapes. Each
+# range spans the catalogue's materials of that family with a margin, so a
+# random world is no easier to see into than the catalogue.
+FAMILY_RANGES = {
+    "loops": dict(period=(1.5, 5.0), amplitude=(0.3, 1.4),
+                  fibres=(0.05, 0.25), stiffness=(0.6, 10.0),
+                  shapes=("round", "long")),
+    "fibres": dict(period=(2.5, 7.0), amplitude=(0.1, 0.5),
+                   fibres=(0.15, 0.55), stiffness=(0.3, 2.0),
+                   shapes=("round",)),
+    "weave": dict(period=(1.2, 6.0), amplitude=(0.12, 0.7), fibres=(0.0, 0.1),
+                  stiffness=(0.8, 15.0), shapes=("round", "basket")),
+    "knit": dict(period=(3.0, 5.0), amplitude=(0.5, 1.0), fibres=(0.05, 0.3),
+                 stiffness=(0.8, 3.0), shapes=("round",)),
+    "dots": dict(period=(2.0, 6.5), amplitude=(0.2, 1.3), fibres=(0.0, 0.08),
+                 stiffness=(0.5, 30.0), shapes=("round", "hex", "diamond")),
+    "pores": dict(period=(0.8, 1.8), amplitude=(0.15, 0.4), fibres=(0.0, 0.15),
+                  stiffness=(0.25, 1.2), shapes=("round",)),
+    "ribs": dict(period=(2.0, 6.0), amplitude=(0.3, 1.0), fibres=(0.05, 0.25),
+                 stiffness=(1.0, 12.0), shapes=("round",)),
+    "smooth": dict(period=(4.0, 10.0), amplitude=(0.005, 0.1),
+                   fibres=(0.0, 0.0), stiffness=(3.0, 30.0),
+                   shapes=("round",)),
+}
+# The catalogue's rate of deceptive materials (2 of 25), split between its
+# two kinds; and of printed grip dots (1 of its 4 dotted materials).
+TRANSPARENT_RATE = PRINTED_RATE = 0.04
+PRINT_COLOR_RATE = 0.25
+# Random materials whose stiffness is drawn regardless of their family.
+ANY_STIFFNESS_RATE = 0.3
 
-  Used beyond the 25 catalogue materials. Gloss falls with friction and
-  fibres rise with softness, each with spread.
+
+def _transparent(rng: np.random.Generator, id_: int) -> Material:
+  """Like bubble wrap: raised clear domes, glossy, rough to the touch."""
+  relief = Relief("dots", float(rng.uniform(3.0, 6.0)),
+                  float(rng.uniform(0.6, 1.3)),
+                  shape=str(rng.choice(["hex", "round"])), jitter=0.0,
+                  orientation=float(rng.uniform(-45, 45)))
+  mu = float(rng.uniform(0.35, 0.6))
+  look = Appearance((float(rng.uniform()), float(rng.uniform(0, 0.1)),
+                     float(rng.uniform(0.7, 0.9))), hue_variation=0.0,
+                    mottle=0.0, gloss=float(rng.uniform(0.8, 0.9)),
+                    transparency=float(rng.uniform(0.75, 0.95)))
+  return Material(id_, f"random #{id_} (transparent)", relief,
+                  float(np.exp(rng.uniform(np.log(1.5), np.log(5.0)))), mu,
+                  mu * float(rng.uniform(0.7, 0.9)), look)
+
+
+def _printed(rng: np.random.Generator, id_: int) -> Material:
+  """Like printed tatami: a woven pattern printed on a flat, hard sheet."""
+  relief = Relief("smooth", float(rng.uniform(6.0, 10.0)),
+                  float(rng.uniform(0.005, 0.02)))
+  mu = float(rng.uniform(0.4, 0.6))
+  look = Appearance((float(rng.uniform(0.05, 0.25)),
+                     float(rng.uniform(0.2, 0.45)),
+                     float(rng.uniform(0.55, 0.8))), mottle=0.0,
+                    gloss=float(rng.uniform(0.2, 0.4)), print="tatami")
+  return Material(id_, f"random #{id_} (printed)", relief,
+                  float(np.exp(rng.uniform(np.log(8.0), np.log(30.0)))), mu,
+                  mu * float(rng.uniform(0.7, 0.9)), look)
+
+
+def random_material(id_: int, seed: int | Sequence[int]) -> Material:
+  """A seeded random material, drawn to resemble the catalogue.
+
+  Used beyond the 25 catalogue materials. The family is uniform; each
+  parameter is drawn within `FAMILY_RANGES` (which span the catalogue's), so
+  the family's look carries about as much of the feel as in the catalogue.
+  Gloss falls with friction and fibres come with soft families, each with
+  the catalogue's spread (Spearman rho about -0.4 and -0.3; see
+  `world_statistics` and docs/data.md). Transparent and printed materials,
+  whose looks mislead about their relief, come at the catalogue's rate.
   """
   rng = np.random.default_rng(seed)
-  family = str(rng.choice([f for f in FAMILIES]))
-  log_stiffness = rng.uniform(np.log10(0.3), np.log10(25.0))
-  stiffness = float(10 ** log_stiffness)
-  softness = 1 - (log_stiffness - np.log10(0.3)) / (np.log10(25) - np.log10(0.3))
-  period = {"pores": rng.uniform(0.8, 1.6), "smooth": rng.uniform(4, 10)}.get(
-      family, rng.uniform(1.8, 5.5))
-  amplitude = (rng.uniform(0.005, 0.1) if family == "smooth"
-               else rng.uniform(0.15, 1.2))
-  fibres = float(np.clip(0.4 * softness + rng.normal(0, 0.08), 0, 0.5))
-  friction_static = float(rng.uniform(0.35, 1.1))
-  gloss = float(np.clip(1.2 - friction_static + rng.normal(0, 0.15), 0, 0.9))
-  relief = Relief(family, float(period), float(amplitude), fibres=fibres,
-                  fibre_length=float(rng.uniform(0.8, 5.0)),
-                  curl=float(rng.uniform(0, 1)),
-                  shape=str(rng.choice(["round", "hex", "diamond"])),
-                  jitter=float(rng.uniform(0, 0.35)),
-                  orientation=float(rng.uniform(-45, 45)))
+  kind = rng.uniform()
+  if kind < TRANSPARENT_RATE:
+    return _transparent(rng, id_)
+  if kind < TRANSPARENT_RATE + PRINTED_RATE:
+    return _printed(rng, id_)
+  family = str(rng.choice(FAMILIES))
+  ranges = FAMILY_RANGES[family]
+  uniform = lambda bounds: float(rng.uniform(*bounds))  # noqa: E731
+  # Some materials are stiffer or softer than their family suggests (a
+  # knit over foam, a carpet on a rubber back), which keeps the family's look
+  # from telling hardness more reliably than in the catalogue.
+  stiffness_range = (ranges["stiffness"] if rng.uniform() >= ANY_STIFFNESS_RATE
+                     else (0.25, 30.0))
+  stiffness = float(np.exp(rng.uniform(*np.log(stiffness_range))))
+  friction_static = uniform((0.3, 1.15))
+  gloss = float(np.clip(0.75 - 0.5 * (friction_static - 0.3) / 0.85
+                        + rng.normal(0, 0.3), 0.0, 0.9))
+  relief = Relief(family, uniform(ranges["period"]),
+                  uniform(ranges["amplitude"]),
+                  fibres=uniform(ranges["fibres"]),
+                  fibre_length=uniform((0.8, 6.5)), curl=uniform((0, 1)),
+                  shape=str(rng.choice(ranges["shapes"])),
+                  jitter=uniform((0, 0.35)),
+                  orientation=uniform((-45, 45)))
+  print_color = (uniform((0, 1)) if family == "dots"
+                 and rng.uniform() < PRINT_COLOR_RATE else None)
   appearance = Appearance(
-      color=(float(rng.uniform()), float(rng.uniform(0, 0.6)),
-             float(rng.uniform(0.25, 0.85))),
-      hue_variation=float(rng.uniform(0, 0.3)),
-      mottle=float(rng.uniform(0, 0.2)), gloss=gloss)
+      color=(uniform((0, 1)), uniform((0, 0.5)), uniform((0.2, 0.85))),
+      hue_variation=uniform((0, 0.3)), mottle=uniform((0, 0.2)), gloss=gloss,
+      print_color=print_color)
   return Material(id_, f"random #{id_}", relief, stiffness, friction_static,
-                  friction_static * float(rng.uniform(0.7, 0.9)), appearance)
+                  friction_static * uniform((0.7, 0.9)), appearance)
 
 
 def materials(num_materials: int = 25, seed: int = 0) -> tuple[Material, ...]:
@@ -246,3 +324,50 @@ def materials(num_materials: int = 25, seed: int = 0) -> tuple[Material, ...]:
   extra = [random_material(i, (seed, i))
            for i in range(len(CATALOGUE) + 1, num_materials + 1)]
   return (CATALOGUE + tuple(extra))[:num_materials]
+
+
+# Appearance-feel links `world_statistics` measures: (appearance parameter,
+# property, whether the property is compared in log space).
+LINKS = (("gloss", "friction_static", False), ("fibres", "stiffness", True))
+
+
+def _parameters(material: Material) -> dict[str, float | str | bool]:
+  relief, look = material.relief, material.appearance
+  return dict(family=relief.family, period=relief.period,
+              amplitude=relief.amplitude, fibres=relief.fibres,
+              fibre_length=relief.fibre_length, stiffness=material.stiffness,
+              friction_static=material.friction_static, gloss=look.gloss,
+              transparency=look.transparency, shape=relief.shape,
+              printed=bool(look.print), deceptive=bool(
+                  look.print or look.transparency > 0.5))
+
+
+def world_statistics(world: Sequence[Material]) -> dict:
+  """How a set of materials' looks follow their feel, and what they span.
+
+  Returns a JSON-able dict: ``links`` (Spearman rho of each of `LINKS`),
+  ``ranges`` (min and max of each numeric parameter, per family and over
+  all), ``shapes`` (per family), and the fraction of ``deceptive``
+  (transparent or printed) materials.
+  """
+  rows = [_parameters(m) for m in world]
+  column = lambda k, rs=rows: np.array([r[k] for r in rs], np.float64)  # noqa: E731
+  links = {}
+  for look, feel, log in LINKS:
+    values = column(feel)
+    links[f"{look}-{'log ' if log else ''}{feel}"] = round(
+        metrics.spearman(column(look), np.log(values) if log else values), 3)
+  numeric = ("period", "amplitude", "fibres", "fibre_length", "stiffness",
+             "friction_static", "gloss", "transparency")
+  ranges = {}
+  for family in ("all",) + FAMILIES:
+    chosen = [r for r in rows if family in ("all", r["family"])]
+    if chosen:
+      ranges[family] = {k: [round(float(column(k, chosen).min()), 3),
+                            round(float(column(k, chosen).max()), 3)]
+                        for k in numeric}
+  shapes = {f: sorted({r["shape"] for r in rows if r["family"] == f})
+            for f in FAMILIES if any(r["family"] == f for r in rows)}
+  return dict(materials=len(rows), links=links, ranges=ranges, shapes=shapes,
+              deceptive=round(float(column("deceptive").mean()), 3),
+              printed=round(float(column("printed").mean()), 3))

@@ -9,9 +9,12 @@ validate and test, and which materials are held out, is decided when loading
 (`vtl.data.splits`). The metadata documents the simulator, its units and every
 material's parameters.
 
-Configs: ``default`` (25 materials x 10 trials, as PFN-VT) and ``small``
-(6 materials x 4 trials, for tests). The same version and config always
-builds the same bytes.
+Configs: ``default`` (25 materials x 10 trials, as PFN-VT), ``small``
+(6 materials x 4 trials, for tests), and the larger worlds ``world100`` and
+``world300``: the catalogue then seeded random materials
+(`materials.random_material`, drawn to resemble the catalogue), with fewer
+trials each so that they build in minutes and load in a few GB. The same
+version and config always builds the same bytes.
 """
 
 from __future__ import annotations
@@ -55,13 +58,24 @@ def material_metadata(material: materials_lib.Material) -> dict:
 class SyntheticVt(tfds.core.GeneratorBasedBuilder):
   """Simulated visuo-tactile recordings of materials with known properties."""
 
-  VERSION = tfds.core.Version("1.0.0")
-  RELEASE_NOTES = {"1.0.0": "First release."}
+  VERSION = tfds.core.Version("1.1.0")
+  RELEASE_NOTES = {
+      "1.0.0": "First release.",
+      "1.1.0": "Worlds of 100 and 300 materials; random materials drawn "
+               "within the catalogue's ranges per family, with its deceptive "
+               "materials' rate (default and small are unchanged).",
+  }
   BUILDER_CONFIGS = [
       SyntheticVtConfig(name="default", description="25 materials x 10 trials, "
                         "numbered and named as PFN-VT."),
       SyntheticVtConfig(name="small", num_materials=6, num_trials=4,
                         description="6 materials x 4 trials, for tests."),
+      SyntheticVtConfig(name="world100", num_materials=100, num_trials=5,
+                        description="The catalogue and 75 random materials, "
+                        "5 trials each (3 train, 1 validate, 1 test)."),
+      SyntheticVtConfig(name="world300", num_materials=300, num_trials=4,
+                        description="The catalogue and 275 random materials, "
+                        "4 trials each (2 train, 1 validate, 1 test)."),
   ]
 
   def _materials(self) -> tuple[materials_lib.Material, ...]:
