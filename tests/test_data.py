@@ -300,6 +300,54 @@ def test_material_splits():
     splits.material_splits(range(1, 26), "half")
 
 
+def test_a_fixed_held_out_set_is_shared_by_every_split_and_size():
+  ids = range(1, 301)
+  catalogue_unknown = range(16, 26)
+  by_size = {n: splits.material_splits(ids, "random", 3, n, seed=4,
+                                       num_unknown=60,
+                                       unknown_ids=catalogue_unknown)
+             for n in (15, 120)}
+  held_out = by_size[15][0].unknown
+  assert len(held_out) == 60 and set(catalogue_unknown) <= set(held_out)
+  for n, group in by_size.items():
+    for s in group:
+      assert s.unknown == held_out and len(s.known) == n
+      assert not set(s.known) & set(held_out)
+  assert len({s.known for s in by_size[120]}) == 3
+  # The same split index nests: 15 known are the first of its 120.
+  assert set(by_size[15][1].known) <= set(by_size[120][1].known)
+  # Without num_unknown, nothing changes: the rest are unknown.
+  plain = splits.material_splits(ids, "random", 1, 120, seed=4)[0]
+  assert len(plain.unknown) == 180
+  with pytest.raises(ValueError, match="num_known must be between 1 and 240"):
+    splits.material_splits(ids, "random", 1, 241, num_unknown=60)
+  with pytest.raises(ValueError, match=r"unknown_ids \[301\] are not"):
+    splits.material_splits(ids, "random", 1, 15, num_unknown=60,
+                           unknown_ids=[301])
+  with pytest.raises(ValueError, match="must count the 10 unknown_ids"):
+    splits.material_splits(ids, "random", 1, 15, num_unknown=5,
+                           unknown_ids=catalogue_unknown)
+  with pytest.raises(ValueError, match="for kind='random'"):
+    splits.material_splits(range(1, 26), num_unknown=5)
+
+
+def test_materials_outside_a_fixed_held_out_set_are_neither_part(small_data_dir):
+  config = defaults.data_config()
+  config.update(name="synthetic_vt/small", data_dir=str(small_data_dir))
+  config.split.update(kind="random", count=2, num_known=3, num_unknown=2,
+                      unknown_ids=(6,))
+  data = data_lib.load(config)
+  for s in data.splits:
+    assert s.known.sum() == 3 and s.unknown.sum() == 2 and s.unknown[5]
+    assert not np.any(s.known & s.unknown)
+    unknown = data.indices(s, "unknown")
+    assert set(data.material[unknown]) == set(np.flatnonzero(s.unknown))
+    unused = ~(s.known | s.unknown)
+    assert unused.sum() == 1 and not np.isin(data.material[unknown],
+                                             np.flatnonzero(unused)).any()
+  assert np.array_equal(data.splits[0].unknown, data.splits[1].unknown)
+
+
 # --- command line ---------------------------------------------------------------
 
 

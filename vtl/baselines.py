@@ -8,7 +8,10 @@ run it is compared with, so every comparison is member by member:
   and splits, in ``baselines/classification`` of the run directory;
 - ``pca``: the first principal components of the edge crops, fitted on the
   known materials' training crops of each member's split;
-- ``untrained``: the encoder at the members' initial weights.
+- ``untrained``: the encoder at the members' initial weights;
+- ``texture``: hand-crafted texture statistics of the edge crops
+  (`preprocess.texture_features`: radial power spectrum and orientation
+  statistics), no learning; the probe sees all of them.
 
 `BASELINES` maps each name to the function that computes its latents; a new
 baseline is one more entry (and its name in `vtl.defaults.BASELINES`).
@@ -105,6 +108,16 @@ def pca_latents(data: data_lib.VisuoTactileData, split: int, components: int,
   return out.reshape(*data.edges.shape[:2], components)
 
 
+def texture_latents(data: data_lib.VisuoTactileData,
+                    chunk: int = 256) -> np.ndarray:
+  """(N, crops, F) `preprocess.texture_features` of every crop of `data`."""
+  crops = data.edges.reshape(-1, *data.edges.shape[2:])
+  out = np.concatenate([
+      preprocess.texture_features(preprocess.decode_edges(crops[i:i + chunk]))
+      for i in range(0, len(crops), chunk)])
+  return out.reshape(*data.edges.shape[:2], out.shape[-1])
+
+
 # A baseline: (the run's directory, its data, the run in memory, whether to
 # show progress) -> its latents for the run's members.
 Baseline = Callable[[rundir.RunDir, data_lib.VisuoTactileData,
@@ -132,6 +145,17 @@ def pca(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
       np.stack([per_split[m.split] for m in run.member_records]), data)
 
 
+def texture(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
+            run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
+  """Hand-crafted texture features of the edge crops, the same for every
+  member (only the probe, fitted on each member's known materials, differs)."""
+  del run_dir, progress
+  features = texture_latents(data)
+  return _model_latents(
+      np.broadcast_to(features, (len(run.member_records), *features.shape)),
+      data)
+
+
 def classification(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                    run: rundir.FinishedRun,
                    progress: bool = True) -> ModelLatents:
@@ -149,5 +173,6 @@ def classification(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
 BASELINES: dict[str, Baseline] = {
     "classification": classification,
     "pca": pca,
+    "texture": texture,
     "untrained": untrained,
 }

@@ -24,7 +24,7 @@ NUM_CROPS = 8  # rotated crops per image
 MODELS = ("visuo_tactile", "classification")
 # What the latent-space evaluation can score beside the proposed model
 # (`vtl.baselines.BASELINES` computes each).
-BASELINES = ("classification", "pca", "untrained")
+BASELINES = ("classification", "pca", "texture", "untrained")
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -41,8 +41,11 @@ def data_config() -> ml_collections.ConfigDict:
       validation_trials=1,
       test_trials=1,
       # Held-out materials: "paper" (1-15 known) or "random" (count seeded
-      # partitions with num_known known materials).
-      split=dict(kind="paper", count=1, num_known=15, seed=0),
+      # partitions with num_known known materials). num_unknown > 0: random
+      # splits score one fixed held-out set of that many (unknown_ids and a
+      # seeded draw), the known drawn from the rest (`vtl.data.splits`).
+      split=dict(kind="paper", count=1, num_known=15, seed=0, num_unknown=0,
+                 unknown_ids=()),
       # Image augmentation: rotated crops per trial (paper: 8 of 200x200),
       # area-resampled to `resize` pixels if not 0 (a smaller network input
       # with the same field of view).

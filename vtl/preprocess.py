@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+import scipy.fft
 
 from vtl.defaults import CALIBRATION_STEPS  # noqa: F401 -- the paper's numbers
 from vtl.defaults import CROP_SIZE  # noqa: F401
@@ -563,3 +564,59 @@ def encode_edges(edges: np.ndarray) -> np.ndarray:
 def decode_edges(encoded):
   """uint8 from `encode_edges` -> float32 in [-1, 1]; numpy or jax arrays."""
   return encoded.astype("float32") / 127.5 - 1
+
+
+# Radial bands of `texture_features`: log-spaced from 2 cycles per crop to
+# the Nyquist frequency (0.5 cycles per pixel).
+TEXTURE_BANDS = 8
+TEXTURE_FEATURES = (tuple(f"band_{k}" for k in range(TEXTURE_BANDS))
+                    + ("coherence", "fourfold", "log_energy"))
+
+
+def texture_features(crops) -> np.ndarray:
+  """Hand-crafted texture statistics of edge crops, invariant to rotation.
+
+  The floor of what an image's texture tells without learning: the log power
+  in `TEXTURE_BANDS` log-spaced radial bands of the crop's spectrum (its
+  scale and strength of texture, Hann-windowed, floored at 1e-6 of the
+  crop's power), and three statistics of its gradient orientations,
+  weighted by gradient energy: the coherence (|second circular harmonic|,
+  1 for one direction, e.g. ribs), the |fourth harmonic| (1 for one
+  direction or two perpendicular ones: with a low coherence, a weave or a
+  lattice) and the log mean gradient energy.
+
+  Args:
+    crops: (..., S, S) edge crops, float in [-1, 1] (`decode_edges`).
+
+  Returns:
+    (..., len(TEXTURE_FEATURES)) float64, in the order of TEXTURE_FEATURES.
+  """
+  crops = _numeric_array(crops, "crops")
+  if crops.ndim < 2 or crops.shape[-1] != crops.shape[-2]:
+    raise ValueError(f"crops must be (..., S, S) square, got {crops.shape}")
+  _check_finite(crops, "crops")
+  lead, size = crops.shape[:-2], crops.shape[-1]
+  flat = crops.reshape(-1, size, size).astype(np.float32)
+  window = np.outer(np.hanning(size), np.hanning(size)).astype(np.float32)
+  centred = flat - flat.mean(axis=(-2, -1), keepdims=True)
+  power = (np.abs(scipy.fft.rfft2(centred * window, workers=-1))**2).reshape(
+      len(flat), -1)
+  radius = np.sqrt(np.fft.rfftfreq(size)[None, :]**2
+                   + np.fft.fftfreq(size)[:, None]**2).ravel()
+  band = np.digitize(radius, np.geomspace(2.0 / size, 0.5,
+                                          TEXTURE_BANDS + 1)) - 1
+  members = (band[:, None] == np.arange(TEXTURE_BANDS)).astype(np.float32)
+  band_power = (power @ members) / members.sum(axis=0)
+  floor = 1e-6 * power.mean(axis=1, keepdims=True) + 1e-20
+  gy, gx = np.gradient(flat, axis=(-2, -1))
+  energy = gx**2 + gy**2
+  total = energy.sum(axis=(-2, -1)) + 1e-12
+  # energy * exp(2i theta) = (gx + i gy)^2; energy * exp(4i theta) = that^2 / energy.
+  twice = (gx**2 - gy**2) + 2j * gx * gy
+  coherence = np.abs(twice.sum(axis=(-2, -1))) / total
+  fourfold = np.abs((twice**2 / np.maximum(energy, 1e-12)).sum(
+      axis=(-2, -1))) / total
+  features = np.concatenate(
+      [np.log(band_power + floor), coherence[:, None], fourfold[:, None],
+       np.log(energy.mean(axis=(-2, -1)) + 1e-12)[:, None]], axis=1)
+  return features.astype(np.float64).reshape(*lead, len(TEXTURE_FEATURES))

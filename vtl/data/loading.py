@@ -54,10 +54,13 @@ class Split:
     name: e.g. "paper" or "random-2".
     known: (M,) bool, the materials trained on.
     scale: the tactile scale fitted on the known materials' training trials.
+    unknown: (M,) bool, the held-out materials scored as unknown: every
+      material not known, or a fixed held-out set (`split.num_unknown`).
   """
   name: str
   known: np.ndarray
   scale: preprocess.TactileScale
+  unknown: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +120,7 @@ class VisuoTactileData:
     split = self.splits[split] if isinstance(split, int) else split
     known = split.known[self.material]
     if part == "unknown":
-      return np.flatnonzero(~known)
+      return np.flatnonzero(split.unknown[self.material])
     if part not in splits_lib.ROLE_NAMES:
       raise ValueError(f"part must be one of {list(splits_lib.ROLE_NAMES)} or "
                        f"'unknown', got {part!r}")
@@ -281,13 +284,15 @@ def load(config: Mapping | None = None, num_taxels: int = 16,
   split_config = config["split"]
   material_splits = splits_lib.material_splits(
       material_ids, split_config["kind"], split_config["count"],
-      split_config["num_known"], split_config["seed"])
+      split_config["num_known"], split_config["seed"],
+      split_config["num_unknown"], split_config["unknown_ids"])
   splits = []
   for s in material_splits:
     known = np.isin(material_ids, s.known)
     train = known[material] & (role == splits_lib.TRAIN)
     splits.append(Split(s.name, known,
-                        preprocess.fit_tactile_scale(tactile[train])))
+                        preprocess.fit_tactile_scale(tactile[train]),
+                        np.isin(material_ids, s.unknown)))
   info = dict(dataset=dataset.name, config=dataset.builder_config.name
               if dataset.builder_config else None,
               version=str(dataset.version), data_dir=str(dataset.data_dir),

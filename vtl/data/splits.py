@@ -8,7 +8,14 @@ Two independent choices, as in the paper:
 - *material splits*: the known materials are trained on, the unknown ones
   are never used for fitting anything, tactile scale included. ``paper`` is
   the paper's split (1-15 known, 16-25 unknown); ``random`` draws `count`
-  seeded partitions with `num_known` known materials each.
+  seeded partitions with `num_known` known materials each. With
+  `num_unknown` > 0, a random split's unknown materials are instead one
+  fixed held-out set of that many, the same for every split, `num_known` and
+  `count` (so the points of a study over `num_known` score the same
+  materials): the materials listed in `unknown_ids` (e.g. the paper's
+  unknown 16-25, to score the catalogue on its own) and a seeded draw from
+  the others; the known ones are drawn from the rest, and materials in
+  neither are not used at all.
 """
 
 from __future__ import annotations
@@ -59,15 +66,17 @@ def trial_roles(material: np.ndarray, trial: np.ndarray,
 
 @dataclasses.dataclass(frozen=True)
 class MaterialSplit:
-  """Known and unknown materials, by material id."""
+  """Known and unknown materials, by material id; a material in neither is
+  not used (only with a fixed held-out set)."""
   name: str
   known: tuple[int, ...]
   unknown: tuple[int, ...]
 
 
 def material_splits(material_ids: Sequence[int], kind: str = "paper",
-                    count: int = 1, num_known: int = 15,
-                    seed: int = 0) -> tuple[MaterialSplit, ...]:
+                    count: int = 1, num_known: int = 15, seed: int = 0,
+                    num_unknown: int = 0, unknown_ids: Sequence[int] = ()
+                    ) -> tuple[MaterialSplit, ...]:
   """The held-out-material splits of a dataset.
 
   Args:
@@ -76,12 +85,20 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
     count: number of random splits (must be 1 for "paper").
     num_known: known materials per random split.
     seed: seed of the random splits; split k uses (seed, k).
+    num_unknown: random splits only: 0, every material not known is unknown;
+      else the size of the fixed held-out set, drawn with `seed` alone.
+    unknown_ids: with `num_unknown`, materials always in the held-out set
+      (counted in `num_unknown`).
   """
   ids = sorted(int(i) for i in material_ids)
   if kind == "paper":
     if count != 1:
       raise ValueError("there is one paper split; use kind='random' for "
                        f"count={count}")
+    if num_unknown or unknown_ids:
+      raise ValueError("the paper split holds out 16-25; num_unknown and "
+                       "unknown_ids are for kind='random', got num_unknown="
+                       f"{num_unknown}, unknown_ids={list(unknown_ids)}")
     if ids != list(PAPER_KNOWN + PAPER_UNKNOWN):
       raise ValueError("the paper split needs materials numbered 1-25 (PFN-VT "
                        f"or synthetic_vt's default); this dataset has {ids}. "
@@ -92,13 +109,38 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
                      f"{list(SPLIT_KINDS)}")
   if count < 1:
     raise ValueError(f"count must be >= 1, got {count}")
-  if not 1 <= num_known < len(ids):
-    raise ValueError(f"num_known must be between 1 and {len(ids) - 1} for "
-                     f"{len(ids)} materials, got {num_known}")
+  if num_unknown < 0:
+    raise ValueError(f"num_unknown must be >= 0, got {num_unknown}")
+  listed = sorted(int(i) for i in unknown_ids)
+  missing = sorted(set(listed) - set(ids))
+  if missing:
+    raise ValueError(f"unknown_ids {missing} are not materials of this "
+                     f"dataset (ids {ids[0]}-{ids[-1]})")
+  if listed and not len(listed) <= num_unknown:
+    raise ValueError(f"num_unknown ({num_unknown}) must count the "
+                     f"{len(listed)} unknown_ids; set it to at least "
+                     f"{len(listed)}")
+  held_out = ()
+  pool = ids
+  if num_unknown:
+    if num_unknown > len(ids) - 1:
+      raise ValueError(f"num_unknown must be at most {len(ids) - 1} for "
+                       f"{len(ids)} materials, got {num_unknown}")
+    others = [i for i in ids if i not in listed]
+    drawn = np.random.default_rng(seed).permutation(others)
+    held_out = tuple(sorted(listed + [int(i) for i in
+                                      drawn[:num_unknown - len(listed)]]))
+    pool = [i for i in ids if i not in held_out]
+  if not 1 <= num_known <= len(pool) - (0 if num_unknown else 1):
+    raise ValueError(
+        f"num_known must be between 1 and "
+        f"{len(pool) - (0 if num_unknown else 1)} for {len(ids)} materials"
+        + (f" with {num_unknown} held out" if num_unknown else "")
+        + f", got {num_known}")
   splits = []
   for k in range(count):
-    order = np.random.default_rng((seed, k)).permutation(ids)
-    splits.append(MaterialSplit(f"random-{k}",
-                                tuple(sorted(int(i) for i in order[:num_known])),
-                                tuple(sorted(int(i) for i in order[num_known:]))))
+    order = np.random.default_rng((seed, k)).permutation(pool)
+    known = tuple(sorted(int(i) for i in order[:num_known]))
+    unknown = held_out or tuple(sorted(int(i) for i in order[num_known:]))
+    splits.append(MaterialSplit(f"random-{k}", known, unknown))
   return tuple(splits)
