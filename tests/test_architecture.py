@@ -24,7 +24,7 @@ LAYERS = (
     ("vtl.train", "vtl.sweep"),
     ("vtl.baselines", "vtl.predict", "vtl.bench"),
     ("vtl.evaluate",),
-    ("vtl.main",),
+    ("vtl.main", "vtl.curves"),
 )
 
 

@@ -344,3 +344,38 @@ def material_world(worlds: dict[str, dict[str, np.ndarray]],
   if title:
     fig.suptitle(title)
   return _save(fig, path, dpi=100)
+
+
+def learning_curve(curve: dict, path: str | pathlib.Path | None):
+  """A `vtl.curves.learning_curve`: validation MSE per epoch against its
+  plateau and the per-material-mean floor, and the unknown probe rho of
+  each property at the kept checkpoints against its chance p95."""
+  fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+  steps = np.asarray(curve["epochs"]) * curve["steps_per_epoch"]
+  for row in curve["validation_mse_per_member"]:
+    left.plot(steps, row, color="0.7", lw=0.8)
+  left.plot(steps, curve["validation_mse"], color="k", label="member mean")
+  plateau = curve["plateau"]
+  left.axhline(plateau["best"] * 1.05, color="tab:blue", ls=":",
+               label=f"plateau +5% ({plateau['steps_within']} steps)")
+  left.axhline(curve["material_mean_floor"], color="tab:red", ls="--",
+               label=f"per-material mean {curve['material_mean_floor']:.4f}")
+  left.set_xlabel("optimiser steps per member")
+  left.set_ylabel("validation MSE")
+  left.legend(fontsize=7)
+  left.grid(alpha=0.3)
+  points = curve["checkpoints"]
+  if points:
+    at = [c["steps"] for c in points]
+    for k, name in enumerate(points[0]["probe_rho"]):
+      color = f"C{k}"
+      right.plot(at, [c["probe_rho"][name] for c in points], marker="o",
+                 color=color, label=name)
+      right.plot(at, [c["probe_rho_p95"][name] for c in points], ls=":",
+                 color=color)
+  right.axhline(0, color="0.5", lw=0.8)
+  right.set_xlabel("optimiser steps per member")
+  right.set_ylabel("unknown probe rho (dotted: chance p95)")
+  right.legend(fontsize=7)
+  right.grid(alpha=0.3)
+  return _save(fig, path, dpi=90)

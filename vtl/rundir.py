@@ -72,6 +72,7 @@ BASELINES_DIR = "baselines"
 EVALUATION_TIMINGS_FILE = "evaluation_timings.json"
 TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
+LEARNING_CURVE_FILE = "learning_curve.json"
 
 TRAIN_COMMAND = "python -m vtl.main --config CONFIG --workdir DIR"
 
@@ -297,13 +298,37 @@ class RunDir:
     `abstract_state`, read without writing; None if there is none."""
     if not self.checkpoints_dir.is_dir():
       return None
+    manager = self._reader()
+    try:
+      return latest_state(manager, abstract_state)
+    finally:
+      manager.close()
+
+  def _reader(self) -> ocp.CheckpointManager:
     ocp = _orbax()
-    manager = ocp.CheckpointManager(
+    return ocp.CheckpointManager(
         self.checkpoints_dir, options=ocp.CheckpointManagerOptions(
             read_only=True, create=False, save_interval_steps=0,
             enable_async_checkpointing=False))
+
+  def checkpoint_steps(self) -> list[int]:
+    """The epochs of the kept checkpoints, in order; [] if none."""
+    if not self.checkpoints_dir.is_dir():
+      return []
+    manager = self._reader()
     try:
-      return latest_state(manager, abstract_state)
+      return sorted(int(s) for s in manager.all_steps())
+    finally:
+      manager.close()
+
+  def restore_step(self, ensemble: Ensemble, members: Member,
+                   step: int) -> TrainState:
+    """The checkpoint of epoch `step`'s state on the ensemble's mesh, read
+    without writing."""
+    manager = self._reader()
+    try:
+      return manager.restore(step, args=_orbax().args.StandardRestore(
+          ensemble.abstract_state(members)))
     finally:
       manager.close()
 
@@ -378,6 +403,12 @@ class RunDir:
 
   def read_evaluation_timings(self) -> dict:
     return self._read_if_there(EVALUATION_TIMINGS_FILE) or {}
+
+  def write_learning_curve(self, curve: Mapping) -> None:
+    (self.path / LEARNING_CURVE_FILE).write_text(_dumps(curve))
+
+  def read_learning_curve(self) -> dict | None:
+    return self._read_if_there(LEARNING_CURVE_FILE)
 
   # -- the finished marker ---------------------------------------------------
 
