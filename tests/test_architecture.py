@@ -105,9 +105,12 @@ def test_prediction_and_the_pure_core_stay_off_training():
   assert "vtl.train" not in imported_modules(PACKAGE / "predict.py")
   assert not {m for m in imported_modules(PACKAGE / "ensemble.py")
               if unit(m) == "vtl.data"}
+  # main chains training and evaluation; curves, beside it, only reads a
+  # run's checkpoints through train's loaders and scores them as evaluate does.
   for path in PACKAGE.rglob("*.py"):
     chains = {"vtl.train", "vtl.evaluate"} <= imported_modules(path)
-    assert not chains or module_name(path) == "vtl.main", path
+    assert not chains or module_name(path) in ("vtl.main", "vtl.curves"), path
+  assert "train_lib.train(" not in (PACKAGE / "curves.py").read_text()
 
 
 LIGHT = """

@@ -375,3 +375,67 @@ def test_probes_are_fitted_and_scored_in_each_propertys_fit_space():
   # A linear probe on the raw values scores less here: the spaces differ.
   linear = evaluate.member_metrics(latents, known, _reference(values), (1e-3,))
   assert np.all(linear["unknown"]["probe_r2"][1:] < out["unknown"]["probe_r2"][1:])
+
+
+def test_each_held_out_part_is_scored_and_tested_on_its_own_materials():
+  # 10 known, 6 held out in two parts of 3+3, 4 unused. The latent carries
+  # the property on part "a" only: "a" scores perfectly and beats chance,
+  # "b" does not, and the unused materials change nothing.
+  rng = np.random.default_rng(3)
+  props = rng.normal(size=(20, 3))
+  latents = rng.normal(size=(20, 4))
+  ids = np.arange(20)
+  known = ids < 10
+  a, b = (ids >= 10) & (ids < 15), (ids >= 15) & (ids < 20)
+  unknown = a | b
+  latents[known | a, :3] = props[known | a]
+  ref = _reference(props)
+  parts = {"unknown": unknown, "a": a, "b": b}
+  evaluation = defaults.evaluation_config()
+  evaluation.update(probe_alphas=(1e-6,), permutations=999)
+  material = np.stack([latents, latents])
+  sample = material.copy()
+  summary, per_member = evaluate.score_model(
+      material, sample, np.stack([known, known]), {"ground_truth": ref},
+      evaluation, {p: np.stack([rows, rows]) for p, rows in parts.items()})
+  assert set(summary["properties"]) == {"unknown", "a", "b", "known"}
+  scores = {p: summary["properties"][p]["ground_truth"]["roughness"]
+            for p in ("a", "b")}
+  assert scores["a"]["probe_rho"]["mean"] == pytest.approx(1.0)
+  assert scores["a"]["chance"]["probe_rho"]["p_value"] < 0.05
+  assert scores["b"]["chance"]["probe_rho"]["p_value"] > 0.05
+  assert per_member[0]["ground_truth"]["a"]["prediction"].shape == (5, 3)
+  # The unused materials are in no part: changing them changes no score.
+  moved = latents.copy()
+  moved[~(known | unknown)] += 100
+  again, _ = evaluate.score_model(
+      np.stack([moved, moved]), sample, np.stack([known, known]),
+      {"ground_truth": ref}, evaluation,
+      {p: np.stack([rows, rows]) for p, rows in parts.items()})
+  assert again["properties"] == summary["properties"]
+  with pytest.raises(ValueError, match="includes known materials"):
+    evaluate.member_metrics(latents, known, ref, (1.0,),
+                            held_out={"unknown": ids >= 5})
+
+
+def test_a_larger_world_scores_its_catalogue_and_random_materials_apart():
+  from types import SimpleNamespace  # noqa: PLC0415
+  ids = np.arange(1, 41)  # the catalogue's 25, then 15 random
+  unknown = np.isin(ids, [16, 17, 18, 19, 20, 30, 31, 32, 33])
+  split = SimpleNamespace(name="random-0", known=ids <= 10, unknown=unknown)
+  data = SimpleNamespace(material_ids=ids, splits=(split,),
+                         info={"dataset": "synthetic_vt"})
+  record = rundir.MemberRecord(0, 0, "random-0", tuple(range(1, 11)), None)
+  parts = evaluate.held_out_parts(data, [record])
+  np.testing.assert_array_equal(parts["unknown"][0], unknown)
+  np.testing.assert_array_equal(parts["unknown_catalogue"][0],
+                                unknown & (ids <= 25))
+  np.testing.assert_array_equal(parts["unknown_random"][0],
+                                unknown & (ids > 25))
+  # A part with too few is left out; not a synthetic world: only "unknown".
+  split.unknown = np.isin(ids, [16, 17, 18, 19, 20, 30])
+  assert list(evaluate.held_out_parts(data, [record])) == [
+      "unknown", "unknown_catalogue"]
+  data.info = {"dataset": "pfn_vt"}
+  split.unknown = unknown
+  assert list(evaluate.held_out_parts(data, [record])) == ["unknown"]

@@ -166,3 +166,23 @@ def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
     numbers = [k for k in a if "/" in k]
     np.testing.assert_allclose([float(a[k]) for k in numbers],
                                [float(b[k]) for k in numbers], rtol=1e-6)
+
+
+def test_the_scaling_study_trains_every_point_about_the_same_steps(tmp_path):
+  config = configuration.load_config(str(CONFIGS / "sweep_scaling.py"))
+  points = sweep.expand(config, tmp_path)
+  assert [p.values["data.split.num_known"] for p in points] == [15, 30, 60,
+                                                                120]
+  base = configuration.load_config(config.base)
+  steps = []
+  for point in points:
+    run = base.copy_and_resolve_references()
+    run.update_from_flattened_dict(point.values)
+    assert run.data.name == "synthetic_vt/world300"
+    assert run.seeds * run.data.split.count == 8
+    assert run.data.split.num_unknown == 60
+    assert set(range(16, 26)) <= set(run.data.split.unknown_ids)
+    # 4 trials a material: 2 train; 8 crops; batch 15.
+    per_epoch = run.data.split.num_known * 2 * 8 // run.train.batch_size
+    steps.append(run.train.epochs * per_epoch)
+  assert min(steps) >= 4096 and max(steps) < 4096 * 1.1

@@ -128,6 +128,7 @@ def learning_curve(workdir: str | pathlib.Path,
   headline_ref = "ground_truth" if "ground_truth" in refs else "proxies"
   refs = {headline_ref: refs[headline_ref]}
   known = evaluate.known_materials(data, records)
+  held_out = evaluate.held_out_parts(data, records)
   dataset = distributed.put_replicated(train_lib.device_dataset(data),
                                        ensemble.mesh)
   checkpoints = []
@@ -137,7 +138,7 @@ def learning_curve(workdir: str | pathlib.Path,
         ensemble, state.params, state.batch_stats, dataset, members, data)
     flat = latents.sample.reshape(len(records), -1, latents.sample.shape[-1])
     summary, _ = evaluate.score_model(latents.material, flat, known, refs,
-                                      config.evaluation)
+                                      config.evaluation, held_out)
     scores = summary["properties"]["unknown"][headline_ref]
     checkpoints.append({
         "epoch": int(step), "steps": int(step) * steps_per_epoch,

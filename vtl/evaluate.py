@@ -67,9 +67,14 @@ log = logging.getLogger("vtl")
 HEADLINE = report.HEADLINE
 # A run's own model, by config.model.name, as the summary names it.
 MODEL_KEYS = {"visuo_tactile": "proposed", "classification": "classification"}
-# The materials every metric is scored on: those no member's training saw,
-# and (in-sample) the member's own known ones.
+# The materials every metric is scored on: the member's held-out ones
+# ("unknown", which no member's training saw, and in a synthetic world larger
+# than the catalogue also its catalogue and its random materials apart,
+# `held_out_parts`) and, in-sample, its own known ones.
 MATERIAL_SETS = ("unknown", "known")
+WORLD_PARTS = ("unknown_catalogue", "unknown_random")
+# A held-out part is scored only where every member holds out this many.
+MIN_PART_MATERIALS = 4
 
 
 def check_settings(evaluation: ml_collections.ConfigDict) -> None:
@@ -167,7 +172,8 @@ SCORES = tuple(report.SCORES)
 
 
 def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
-                   alphas: Sequence[float], k: int = 3) -> dict:
+                   alphas: Sequence[float], k: int = 3,
+                   held_out: Mapping[str, np.ndarray] | None = None) -> dict:
   """Every metric of one member against one reference.
 
   Everything that is chosen or fitted sees the known materials only: each
@@ -182,9 +188,11 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
     known: (M,) bool, the materials the member trained on.
     reference: property values of the same M materials.
     alphas: the probe's candidate penalties; k: retrieval neighbourhood.
+    held_out: {part: (M,) bool} the materials scored as held out (never
+      fitted on), "unknown" among them; default {"unknown": ~known}.
 
   Returns:
-    {"unknown" / "known": {"unit_rho", "probe_r2", "probe_rho": (P,),
+    {each held-out part / "known": {"unit_rho", "probe_r2", "probe_rho": (P,),
     "prediction": (rows, P) the probe's, in fit space, "unit_latents": (rows, P) each
     property's chosen unit times its sign}, "units", "signs", "alpha": (P,),
     "retrieval": fraction of unknown materials hit, "probe": the Probe}. On
@@ -192,12 +200,13 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
   """
   latents = np.asarray(latents, np.float64)
   known = np.asarray(known, bool)
+  held_out = _held_out_parts(known, held_out)
   values = reference.fit_values
   alpha = metrics.choose_alpha(latents[known], values[known], tuple(alphas))
   probe = metrics.fit_probe(latents[known], values[known], alpha)
   units, signs = metrics.choose_units(latents[known], values[known])
   out = {"probe": probe, "units": units, "signs": signs, "alpha": alpha}
-  for part, rows in (("unknown", ~known), ("known", known)):
+  for part, rows in (*held_out.items(), ("known", known)):
     prediction = probe.predict(latents[rows])
     out[part] = {"unit_rho": metrics.signed_unit_rho(latents[rows], values[rows],
                                                      units, signs),
@@ -208,49 +217,69 @@ def member_metrics(latents: np.ndarray, known: np.ndarray, reference: Reference,
                  "prediction": prediction,
                  "unit_latents": latents[rows][:, units] * signs}
   headline = reference.headline()
+  unknown = held_out["unknown"]
   hits = metrics.retrieval_hits(latents[known], headline[known],
-                                latents[~known], headline[~known],
+                                latents[unknown], headline[unknown],
                                 min(k, int(known.sum())))
   out["retrieval"] = float(hits.mean())
   return out
 
 
-def unknown_permutations(known: np.ndarray, count: int,
-                         seed: int) -> list[np.ndarray]:
-  """Per member, (count, its unknown materials) orders of its unknown
-  materials: draw d ranks every material by one random key, so members
-  that hold out the same materials get the same permutation (their scores
-  are not independent, and their mean is tested as one statistic)."""
-  keys = np.random.default_rng(seed).random((count, known.shape[1]))
-  return [np.argsort(keys[:, ~row], axis=1, kind="stable") for row in known]
+def _held_out_parts(known: np.ndarray, held_out: Mapping | None) -> dict:
+  """The held-out parts to score, checked: "unknown" first, none overlapping
+  the known materials."""
+  parts = {"unknown": ~known} if held_out is None else dict(held_out)
+  if "unknown" not in parts:
+    raise ValueError(f"held_out needs an 'unknown' part, got {list(parts)}")
+  for part, rows in parts.items():
+    if np.any(np.asarray(rows, bool) & known):
+      raise ValueError(f"held-out part {part!r} includes known materials")
+  return {"unknown": np.asarray(parts.pop("unknown"), bool),
+          **{p: np.asarray(r, bool) for p, r in parts.items()}}
+
+
+def unknown_permutations(known: np.ndarray, count: int, seed: int,
+                         held_out: np.ndarray | None = None
+                         ) -> list[np.ndarray]:
+  """Per member, (count, its held-out materials) orders of its held-out
+  materials (`held_out`, (E, M) bool; default every material not known):
+  draw d ranks every material by one random key, so members that hold out
+  the same materials get the same permutation (their scores are not
+  independent, and their mean is tested as one statistic), and a subset of
+  them is permuted as the whole set is."""
+  held_out = ~np.asarray(known, bool) if held_out is None else held_out
+  keys = np.random.default_rng(seed).random((count, held_out.shape[1]))
+  return [np.argsort(keys[:, row], axis=1, kind="stable") for row in held_out]
 
 
 def chance_levels(per_member: Sequence[Mapping], values: np.ndarray,
-                  known: np.ndarray, permutations: Sequence[np.ndarray]
+                  known: np.ndarray, permutations: Sequence[np.ndarray],
+                  part: str = "unknown", held_out: np.ndarray | None = None
                   ) -> dict[str, list[dict]]:
   """{score: per property, the member-mean score's chance level}
-  (`metrics.chance`): the unknown materials' values permuted, the units and
-  probes left as fitted on the known materials.
+  (`metrics.chance`) on held-out part `part`: its materials' values
+  permuted, the units and probes left as fitted on the known materials.
 
   Args:
     per_member: each member's `member_metrics` against one reference.
     values: (M, P) that reference's values in fit space (`fit_values`).
     known: (E, M) bool.
-    permutations: `unknown_permutations`.
+    permutations: `unknown_permutations` of the same part.
+    held_out: (E, M) bool, the part's materials; default every one not known.
   """
+  held_out = ~np.asarray(known, bool) if held_out is None else held_out
   null = {score: [] for score in SCORES}
-  for m, rows, orders in zip(per_member, known, permutations):
-    truth = values[~rows]
-    probe = metrics.permutation_scores(m["unknown"]["prediction"], truth, orders)
-    unit = metrics.permutation_scores(m["unknown"]["unit_latents"], truth,
-                                      orders)
+  for m, rows, orders in zip(per_member, held_out, permutations):
+    truth = values[rows]
+    probe = metrics.permutation_scores(m[part]["prediction"], truth, orders)
+    unit = metrics.permutation_scores(m[part]["unit_latents"], truth, orders)
     null["probe_rho"].append(probe["rho"])
     null["probe_r2"].append(probe["r2"])
     null["unit_rho"].append(unit["rho"])
   out = {}
   for score, draws in null.items():
     mean_null = np.mean(draws, axis=0)  # (D, P): the member mean, per draw
-    observed = np.mean([m["unknown"][score] for m in per_member], axis=0)
+    observed = np.mean([m[part][score] for m in per_member], axis=0)
     out[score] = [metrics.chance(mean_null[:, p], observed[p])
                   for p in range(values.shape[1])]
   return out
@@ -258,18 +287,21 @@ def chance_levels(per_member: Sequence[Mapping], values: np.ndarray,
 
 def probe_error(metrics_of_member: Mapping, known: np.ndarray,
                 reference: Reference, material_ids: np.ndarray,
-                material_id: int, property_name: str
+                material_id: int, property_name: str,
+                unknown: np.ndarray | None = None
                 ) -> tuple[float, float] | None:
   """The probe's |error| on `property_name` for one unknown material, in
   units of the known materials' std (both in the property's fit space), and
   the median of the member's other unknown materials' errors; None if the
-  member trained on it."""
-  unknown_ids = np.asarray(material_ids)[~known]
+  member did not hold it out. `unknown`: (M,) bool, default every material
+  not known."""
+  unknown = ~np.asarray(known, bool) if unknown is None else unknown
+  unknown_ids = np.asarray(material_ids)[unknown]
   where = np.flatnonzero(unknown_ids == material_id)
   if not len(where):
     return None
   column = reference.property_names.index(property_name)
-  truth = reference.fit_values[~known, column]
+  truth = reference.fit_values[unknown, column]
   prediction = metrics_of_member["unknown"]["prediction"][:, column]
   scale = max(float(reference.fit_values[known, column].std()), 1e-12)
   errors = np.abs(prediction - truth) / scale
@@ -280,7 +312,9 @@ def probe_error(metrics_of_member: Mapping, known: np.ndarray,
 
 def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
                 refs: Mapping[str, Reference],
-                evaluation: ml_collections.ConfigDict) -> tuple[dict, list[dict]]:
+                evaluation: ml_collections.ConfigDict,
+                held_out: Mapping[str, np.ndarray] | None = None
+                ) -> tuple[dict, list[dict]]:
   """Aggregated metrics of one model over its members, and the raw metrics
   per member.
 
@@ -289,25 +323,33 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
       input (for dead units); known: (E, M) bool.
     evaluation: the config's evaluation section (probe penalties, retrieval
       neighbourhood, permutations and their seed).
+    held_out: {part: (E, M) bool} the held-out parts scored, each with its
+      chance levels (`held_out_parts`); default {"unknown": ~known}.
   """
-  per_member = [{name: member_metrics(material[e], known[e], ref,
-                                      evaluation.probe_alphas,
-                                      evaluation.retrieval_k)
+  held_out = ({"unknown": ~np.asarray(known, bool)} if held_out is None
+              else dict(held_out))
+  per_member = [{name: member_metrics(
+      material[e], known[e], ref, evaluation.probe_alphas,
+      evaluation.retrieval_k, {p: rows[e] for p, rows in held_out.items()})
                  for name, ref in refs.items()} for e in range(len(material))]
-  permutations = unknown_permutations(known, evaluation.permutations,
-                                      evaluation.permutation_seed)
+  permutations = {part: unknown_permutations(
+      known, evaluation.permutations, evaluation.permutation_seed, rows)
+                  for part, rows in held_out.items()}
+  parts = (*held_out, "known")
   dead = [int(metrics.dead_units(sample[e]).sum()) for e in range(len(sample))]
   spread = [metrics.effective_dimension(m) for m in material]
   summary = {"latent_dim": int(material.shape[-1]),
              "dead_units": report.over_members(dead),
              "effective_dim": report.over_members(spread),
-             "retrieval": {}, "properties": {p: {} for p in MATERIAL_SETS}}
+             "retrieval": {}, "properties": {p: {} for p in parts}}
   for name, ref in refs.items():
     of_ref = [m[name] for m in per_member]
     summary["retrieval"][name] = report.over_members(
         [m["retrieval"] for m in of_ref])
-    levels = chance_levels(of_ref, ref.fit_values, known, permutations)
-    for part in MATERIAL_SETS:
+    levels = {part: chance_levels(of_ref, ref.fit_values, known,
+                                  permutations[part], part, rows)
+              for part, rows in held_out.items()}
+    for part in parts:
       summary["properties"][part][name] = {}
       for j, prop in enumerate(ref.property_names):
         entry = {score: report.over_members([m[part][score][j] for m in of_ref])
@@ -315,8 +357,8 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
         entry.update(unit=[int(m["units"][j]) for m in of_ref],
                      sign=[int(m["signs"][j]) for m in of_ref],
                      alpha=[float(m["alpha"][j]) for m in of_ref])
-        if part == "unknown":
-          entry["chance"] = {score: levels[score][j] for score in SCORES}
+        if part in levels:
+          entry["chance"] = {score: levels[part][score][j] for score in SCORES}
         summary["properties"][part][name][prop] = entry
   return summary, per_member
 
@@ -338,6 +380,29 @@ def material_edge_energy(data: data_lib.VisuoTactileData) -> np.ndarray:
       preprocess.decode_edges(edges)).mean() for edges in data.edges])
   return np.array([per_trial[data.material == m].mean()
                    for m in range(len(data.material_ids))])
+
+
+def held_out_parts(data: data_lib.VisuoTactileData,
+                   member_records: Sequence[rundir.MemberRecord]
+                   ) -> dict[str, np.ndarray]:
+  """{part: (E, M) bool} the materials each member holds out: "unknown"
+  (its split's unknown materials: every one it did not train on, or the
+  split's fixed held-out set) and, in a synthetic_vt world with random
+  materials beyond the catalogue, "unknown_catalogue" and "unknown_random",
+  each where every member holds out at least `MIN_PART_MATERIALS`."""
+  unknown = np.stack([
+      data.splits[baselines_lib.split_index(data, m.split)].unknown
+      for m in member_records])
+  parts = {"unknown": unknown}
+  catalogue = np.isin(data.material_ids,
+                      [m.id for m in materials_lib.CATALOGUE])
+  if (data.info.get("dataset") == "synthetic_vt" and catalogue.any()
+      and not catalogue.all()):
+    for part, rows in zip(WORLD_PARTS, (unknown & catalogue,
+                                        unknown & ~catalogue)):
+      if rows.sum(axis=1).min() >= MIN_PART_MATERIALS:
+        parts[part] = rows
+  return parts
 
 
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
@@ -404,6 +469,7 @@ def evaluate_run(workdir: str | pathlib.Path,
   model_key = MODEL_KEYS[config.model.name]
   records, state = run.member_records, run.state
   known = known_materials(data, records)
+  held_out = held_out_parts(data, records)
   latents = {model_key: baselines_lib.ensemble_latents(
       run.ensemble, state.best_params, state.best_batch_stats, run.dataset,
       run.members, data)}
@@ -422,7 +488,7 @@ def evaluate_run(workdir: str | pathlib.Path,
   for name, lat in latents.items():
     flat = lat.sample.reshape(lat.sample.shape[0], -1, lat.sample.shape[-1])
     models_summary[name], per_member[name] = score_model(
-        lat.material, flat, known, refs, evaluation)
+        lat.material, flat, known, refs, evaluation, held_out)
   if model_key != "proposed":
     reconstruction = None  # a classifier reconstructs nothing
   elif reconstruction is None:
@@ -433,7 +499,8 @@ def evaluate_run(workdir: str | pathlib.Path,
   summary = run_summary(
       workdir, data, run, model_key, headline_ref, refs, models_summary,
       reconstruction,
-      _deceptive(per_member.get(model_key), known, refs[headline_ref], data))
+      _deceptive(per_member.get(model_key), known, held_out["unknown"],
+                 refs[headline_ref], data))
   report.validate(summary)
   tactile = (tactile_examples(data, run)
              if evaluation.plots and model_key == "proposed" else None)
@@ -472,7 +539,10 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
               "permutations": int(config.evaluation.permutations),
               "retrieval_k": int(config.evaluation.retrieval_k),
               "members": [{"index": m.index, "seed": m.seed, "split": m.split,
-                           "known": list(m.known)}
+                           "known": list(m.known),
+                           "unknown": data.material_ids[data.splits[
+                               baselines_lib.split_index(data, m.split)]
+                               .unknown].tolist()}
                           for m in run.member_records]},
       "headline": {"part": "unknown", "reference": headline_ref,
                    "properties": list(HEADLINE), "model": model_key},
@@ -492,7 +562,8 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
 
 
 def _deceptive(per_member: Sequence[Mapping] | None, known: np.ndarray,
-               reference: Reference, data: data_lib.VisuoTactileData) -> list:
+               unknown: np.ndarray, reference: Reference,
+               data: data_lib.VisuoTactileData) -> list:
   """The paper's failure cases, where the dataset has them by name."""
   out = []
   if per_member is None:
@@ -502,7 +573,7 @@ def _deceptive(per_member: Sequence[Mapping] | None, known: np.ndarray,
     if names.get(material_id) != name:
       continue
     errors = [probe_error(r[reference.name], known[e], reference,
-                          data.material_ids, material_id, prop)
+                          data.material_ids, material_id, prop, unknown[e])
               for e, r in enumerate(per_member)]
     errors = [x for x in errors if x is not None]
     out.append({"material_id": material_id, "name": name, "why": why,

@@ -2,11 +2,12 @@
 
 `vtl.evaluate` computes the numbers; this module checks their shape against
 `SUMMARY_SCHEMA`, writes them in words and draws them. summary.json, schema
-version 2::
+version 3::
 
     run          workdir, dataset, model, epochs, epochs_done, permutations,
                  retrieval_k,
-                 members: [{index, seed, split, known: [material ids]}]
+                 members: [{index, seed, split, known, unknown: [material
+                           ids]}]
     headline     part ("unknown"), reference, properties, model: what the
                  headline table shows
     references   {name: {properties, units, material_ids, values (M x P)}}
@@ -15,7 +16,7 @@ version 2::
                           properties: {part: {reference: {property:
                               {probe_rho, probe_r2, unit_rho: STAT,
                                unit, sign, alpha: [per member],
-                               chance: {score: CHANCE} (unknown only)}}}}}}
+                               chance: {score: CHANCE} (held-out parts)}}}}}}
     reconstruction  {part: {loss, mse_x, mse_y, mse_z: STAT}} (the proposed
                  model's best parameters; normalised units)
     comparisons  [{baseline, reference, property, metric, difference: STAT,
@@ -35,9 +36,12 @@ stay as fitted on the known materials) and the observed mean's one-sided
 p-value. Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
 on the known materials (its penalty by leave-one-out on them), and unit_rho,
 the rho of the unit chosen (with its sign) on the known materials. Models: "proposed", and the
-baselines "classification", "pca", "untrained". Parts: "unknown" (materials
-no member trained on; the probe is fitted on the known ones and scored here)
-and "known" (in-sample).
+baselines "classification", "pca", "texture", "untrained". Parts: "unknown"
+(the member's held-out materials, which it never trained on; the probe is
+fitted on the known ones and scored here), in a synthetic world larger than
+the catalogue also "unknown_catalogue" and "unknown_random" (the held-out
+materials of each kind alone, each with its own chance levels), and "known"
+(in-sample). Version 3 added the members' unknown materials and those parts.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ import numpy as np
 from vtl import metrics
 from vtl import plots
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 HEADLINE = ("roughness", "hardness", "friction")
 # The scores of a latent space, headline first, as report.md names them.
 SCORES = {"probe_rho": "probe ρ", "probe_r2": "probe R²",
@@ -101,11 +105,13 @@ SUMMARY_SCHEMA = {
                     "retrieval_k": {"type": "integer"},
                     "members": {"type": "array", "minItems": 1, "items": {
                         "type": "object",
-                        "required": ["index", "seed", "split", "known"],
+                        "required": ["index", "seed", "split", "known",
+                                     "unknown"],
                         "properties": {"index": {"type": "integer"},
                                        "seed": {"type": "integer"},
                                        "split": {"type": "string"},
-                                       "known": _INTEGERS}}}}},
+                                       "known": _INTEGERS,
+                                       "unknown": _INTEGERS}}}}},
         "headline": {"type": "object",
                      "required": ["part", "reference", "properties", "model"],
                      "properties": {"part": {"enum": ["unknown"]},
@@ -319,12 +325,22 @@ def _with_chance(entry: Mapping, score: str) -> str:
   return text if chance is None else f"{text} (p {chance[score]['p_value']:.3f})"
 
 
+# What a part of the materials is, where its name does not say it.
+PART_NOTES = {
+    "known": " (the probe scored on the materials it was fitted on)",
+    "unknown_catalogue": " (the held-out materials of the 25-material "
+                         "catalogue alone; p from permuting them alone)",
+    "unknown_random": " (the held-out random materials alone; p from "
+                      "permuting them alone)",
+}
+
+
 def property_table(summary: Mapping, part: str, reference: str,
                    names: Sequence[str], scores: Sequence[str] = ("probe_rho",
                                                                    "probe_r2")
                    ) -> str:
   """A markdown table: models x (each score per property), with p-values on
-  the unknown materials."""
+  the held-out parts."""
   head = ("| model | " + " | ".join(f"{p} {SCORES[s]}" for s in scores
                                     for p in names) + " |")
   lines = [head, "|---" * (1 + len(scores) * len(names)) + "|"]
@@ -416,15 +432,15 @@ def markdown(summary: Mapping) -> str:
       out.append(f"| {_title(baseline)} | {prop} | " + " | ".join(
           _difference(c[score]) for score in SCORES) + " |")
     out.append("")
+  parts = list(next(iter(summary["models"].values()))["properties"])
   for name, reference in summary["references"].items():
     props = reference["properties"]
-    for part in ("unknown", "known"):
+    for part in parts:
       if name == ref and part == "unknown":
         continue
-      note = (" (the probe scored on the materials it was fitted on)"
-              if part == "known" else "")
-      out += [f"## {part.capitalize()} materials, against the "
-              f"{name.replace('_', ' ')}{note}", "",
+      note = PART_NOTES.get(part, "")
+      out += [f"## {part.replace('_', ' ').capitalize()} materials, against "
+              f"the {name.replace('_', ' ')}{note}", "",
               property_table(summary, part, name, props), ""]
   out += ["## Retrieval, dead units, effective dimension", "",
           "Retrieval: the fraction of unknown materials whose nearest known "

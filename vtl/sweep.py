@@ -38,8 +38,12 @@ from vtl import rundir
 
 log = logging.getLogger("vtl")
 
-# Fields that make up each point's ensemble, never swept.
-ENSEMBLE_FIELDS = ("seed", "seeds", "data.split")
+# Fields that make up each point's ensemble, never swept: its seeds and the
+# drawing of its splits. How many materials a split knows (num_known) is a
+# property of every member alike, and may be swept (the scaling study).
+ENSEMBLE_FIELDS = ("seed", "seeds", "data.split.kind", "data.split.count",
+                   "data.split.seed", "data.split.num_unknown",
+                   "data.split.unknown_ids")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,53 @@
+"""One point of the scaling study: how the number of known materials changes
+what the latent space knows about held-out ones (issue: the paper's claim).
+
+    python -m vtl.main --config configs/scaling.py:known=60 --workdir runs/scaling/k60
+    python launch/sweep.py --config configs/sweep_scaling.py --workdir runs/scaling
+
+synthetic_vt/world300 (the catalogue and 275 random materials, 4 trials
+each); one fixed held-out set of 60 materials, the paper's unknown 16-25
+and 50 random ones, the same at every point; `known` known materials drawn
+from the other 240 (the known sets of one split index nest across points);
+2 seeds x 4 splits = 8 members. Table I's network on edge crops resized to
+`size` px (same field of view), Adam 1e-3, batch 15, the paper's MSE, for
+about `steps` optimiser steps a member whatever `known` is (epochs =
+steps / steps per epoch). Scored against the untrained encoder, PCA, the
+texture features and, where the registry has it, the supervised ceiling.
+Arguments: known, steps, size, seeds, splits.
+"""
+
+import math
+
+from vtl import configuration
+from vtl import defaults
+
+default = configuration.sibling(__file__, "default")
+
+WORLD = "synthetic_vt/world300"
+TRIALS, HELD_OUT = 4, 60
+CATALOGUE_UNKNOWN = tuple(range(16, 26))
+BASELINES = ("pca", "texture", "untrained", "supervised")
+
+
+def epochs_for(known: int, steps: int, batch_size: int = 15,
+               crops: int = defaults.NUM_CROPS) -> int:
+  """Epochs that give about `steps` optimiser steps to a member with `known`
+  materials of TRIALS trials (1 validates, 1 tests)."""
+  per_epoch = known * (TRIALS - 2) * crops // batch_size
+  return max(1, math.ceil(steps / per_epoch))
+
+
+def get_config(arg=None):
+  arg = configuration.parse_arg(arg, known=60, steps=4096, size=64, seeds=2,
+                                splits=4)
+  config = default.get_config(f"seeds={arg.seeds},splits={arg.splits},"
+                              f"epochs={epochs_for(arg.known, arg.steps)}")
+  config.data.name = WORLD
+  config.data.split.update(num_known=arg.known, num_unknown=HELD_OUT,
+                           unknown_ids=CATALOGUE_UNKNOWN)
+  config.data.crops.resize = arg.size
+  config.model.image_size = arg.size
+  config.train.checkpoint_every = 5
+  config.evaluation.baselines = tuple(
+      b for b in BASELINES if b in defaults.BASELINES)
+  return config
