@@ -13,11 +13,11 @@ shapes, fraction of deceptive materials) as JSON with the commit.
 import argparse
 import json
 import pathlib
-import subprocess
 
 import numpy as np
 
 from vtl import plots
+from vtl import provenance
 from vtl.data import materials
 
 
@@ -38,10 +38,9 @@ def main() -> None:
   first = len(materials.CATALOGUE) + 1
   drawn = [materials.random_material(i, (args.seed, i))
            for i in range(first, first + args.count)]
-  commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True,
-                          check=False).stdout.strip()
-  record = dict(commit=commit, count=args.count, seed=args.seed,
+  git = provenance.git_state()
+  commit = (git["commit"] or "unknown")[:7]
+  record = dict(**git, count=args.count, seed=args.seed,
                 catalogue=materials.world_statistics(materials.CATALOGUE),
                 random=materials.world_statistics(drawn))
   args.json.parent.mkdir(parents=True, exist_ok=True)

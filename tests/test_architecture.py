@@ -16,7 +16,7 @@ PACKAGE = ROOT / "vtl"
 # of its own layer or above; ``vtl.data`` and its submodules count as one.
 # (``vtl`` itself, whose version every module may read, imports nothing.)
 LAYERS = (
-    ("vtl", "vtl.defaults", "vtl.metrics", "vtl.layers"),
+    ("vtl", "vtl.defaults", "vtl.metrics", "vtl.layers", "vtl.provenance"),
     ("vtl.configuration", "vtl.runtime", "vtl.preprocess"),
     ("vtl.properties", "vtl.models", "vtl.distributed", "vtl.plots"),
     ("vtl.data", "vtl.ensemble", "vtl.report", "vtl.torch_reference"),

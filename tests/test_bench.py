@@ -13,6 +13,7 @@ import jax
 import pytest
 
 from vtl import bench
+from vtl import provenance
 
 
 def test_forward_macs_of_the_paper_network_by_hand():
@@ -166,7 +167,7 @@ def _git(directory, *args):
 
 def test_git_state_is_the_checked_out_commit_or_none(tmp_path):
   # Not a repository.
-  assert bench.git_state(tmp_path) == {"commit": None,
+  assert provenance.git_state(tmp_path) == {"commit": None,
                                        "uncommitted_changes": None}
   _git(tmp_path, "init", "-q")
   (tmp_path / "f.txt").write_text("one\n")
@@ -175,12 +176,12 @@ def test_git_state_is_the_checked_out_commit_or_none(tmp_path):
        "one")
   head = _git(tmp_path, "rev-parse", "HEAD").strip()
   assert re.fullmatch(r"[0-9a-f]{40}", head)
-  assert bench.git_state(tmp_path) == {"commit": head,
+  assert provenance.git_state(tmp_path) == {"commit": head,
                                        "uncommitted_changes": False}
   (tmp_path / "scratch.txt").write_text("untracked files do not count\n")
-  assert not bench.git_state(tmp_path)["uncommitted_changes"]
+  assert not provenance.git_state(tmp_path)["uncommitted_changes"]
   (tmp_path / "f.txt").write_text("two\n")
-  assert bench.git_state(tmp_path) == {"commit": head,
+  assert provenance.git_state(tmp_path) == {"commit": head,
                                        "uncommitted_changes": True}
 
 

@@ -55,6 +55,8 @@ from importlib import metadata
 
 import numpy as np
 
+from vtl import provenance
+
 IMPLS = ("vtl", "vtl_bf16", "torch")
 # The compute dtype of each JAX implementation.
 JAX_DTYPES = {"vtl": "float32", "vtl_bf16": "bfloat16"}
@@ -307,29 +309,6 @@ def format_table(records: Sequence[dict], gemm: float) -> str:
   return "\n".join(lines)
 
 
-def _git(directory: pathlib.Path, *args: str) -> str | None:
-  """git's output in `directory`, or None without git or outside a
-  repository."""
-  try:
-    result = subprocess.run(["git", "-C", str(directory), *args],
-                            capture_output=True, text=True, check=False)
-  except OSError:  # no git
-    return None
-  return result.stdout if result.returncode == 0 else None
-
-
-def git_state(directory: str | os.PathLike | None = None) -> dict:
-  """``{"commit": ..., "uncommitted_changes": ...}`` of the checkout where
-  `directory` lies (vtl's own source by default): the commit checked out and
-  whether tracked files differ from it; both None outside git."""
-  directory = pathlib.Path(directory or pathlib.Path(__file__).parent)
-  commit = _git(directory, "rev-parse", "HEAD")
-  status = _git(directory, "status", "--porcelain", "--untracked-files=no")
-  if not commit or status is None:
-    return {"commit": None, "uncommitted_changes": None}
-  return {"commit": commit.strip(), "uncommitted_changes": bool(status.strip())}
-
-
 def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
                now: datetime.datetime | None = None) -> dict:
   """The records of one run with what they ran on: JSON-ready.
@@ -454,7 +433,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     phases = main_job_phases(args.main)
     print("main job: " + json.dumps(phases, indent=2))
     records.append({"impl": "main_job", **phases})
-  result = record_set(records, argv, git_state())
+  result = record_set(records, argv, provenance.git_state())
   path = args.json or default_json_path(
       datetime.datetime.fromisoformat(result["date"]), result["hostname"])
   write_record_set(path, result)
