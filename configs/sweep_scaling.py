@@ -6,10 +6,11 @@
 Each point is configs/scaling.py (synthetic_vt/world300, 60 fixed held-out
 materials: the paper's unknown 16-25 and 50 random; 8 members) with
 data.split.num_known and train.epochs zipped so that every point trains
-about `steps` optimiser steps a member. The summary plots the unknown probe
-rho of each property per point; summary.json of each run holds every
-member's scores, the held-out catalogue and random materials apart, with
-chance levels. Runs are resumable: relaunch to finish what is missing.
+about `steps` optimiser steps a member. scaling.png plots every model's
+held-out probe rho of each property against num_known (all held-out
+materials, then the catalogue's and the random ones apart) with 95%
+intervals and the chance p95; sweep_scores.json holds every member's
+scores with the commit and config. Runs are resumable: relaunch to finish what is missing.
 Arguments: steps, size (crop pixels), smoke (configs/smoke.py with 2 and 3
 known materials, 1 epoch: checks the machinery).
 """
@@ -35,7 +36,7 @@ def get_config(arg=None):
   return configuration.sweep_config(
       base, {"data": {"split": {"num_known": known}},
              "train": {"epochs": epochs}},
-      kind="zip",
+      kind="zip", study_x="data.split.num_known", study_figure="scaling.png",
       headline=tuple(f"models/proposed/properties/unknown/ground_truth/{p}/"
                      "probe_rho" for p in ("roughness", "hardness",
                                            "friction")))

@@ -11,7 +11,10 @@ runs what is missing. ``--executor local`` runs them here, ``--parallel`` at
 a time; ``slurm`` submits one job each with submitit and waits;
 ``submitit_local`` goes through submitit's local executor instead (the Slurm
 path without a cluster). When all are done it writes
-``<workdir>/sweep_summary.csv`` and ``sweep_summary.png``.
+``<workdir>/sweep_summary.csv`` and ``sweep_summary.png``, every member's
+held-out scores with the commit and config in ``sweep_scores.json``, and,
+for a sweep config with ``study_x`` (e.g. configs/sweep_scaling.py), the
+scores against that field in ``study_figure``.
 """
 
 import json
@@ -26,6 +29,8 @@ from absl import logging as absl_logging
 from ml_collections import config_flags
 
 from vtl import configuration
+from vtl import plots
+from vtl import provenance
 from vtl import sweep
 
 _CONFIG = config_flags.DEFINE_config_file(
@@ -87,6 +92,14 @@ def main(argv):
                               workdir / "sweep_summary.png")
   log.info("%d of %d run(s) in %s; plotted %s", len(rows), len(points),
            workdir / "sweep_summary.csv", ", ".join(drawn) or "nothing")
+  scores = sweep.member_scores(points)
+  (workdir / "sweep_scores.json").write_text(json.dumps(
+      {**provenance.git_state(), "config": configuration.to_dict(config),
+       "rows": scores}, indent=1, default=str) + "\n")
+  if scores and config.study_x:
+    plots.study(scores, config.study_x, workdir / config.study_figure)
+    log.info("every member's scores in %s, figure %s",
+             workdir / "sweep_scores.json", workdir / config.study_figure)
   if failures:
     for failure in failures:
       log.error("%s", failure)

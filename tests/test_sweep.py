@@ -12,6 +12,7 @@ import pytest
 from test_distributed import subprocess_env
 
 from vtl import configuration
+from vtl import plots
 from vtl import rundir
 from vtl import sweep
 
@@ -186,3 +187,45 @@ def test_the_scaling_study_trains_every_point_about_the_same_steps(tmp_path):
     per_epoch = run.data.split.num_known * 2 * 8 // run.train.batch_size
     steps.append(run.train.epochs * per_epoch)
   assert min(steps) >= 4096 and max(steps) < 4096 * 1.1
+
+
+def _summary(rho_by_model, catalogue=None):
+  def entry(rho):
+    return {"probe_rho": {"mean": float(np.mean(rho)), "ci95": [-1.0, 1.0],
+                          "per_member": list(rho)},
+            "chance": {"probe_rho": {"mean": 0.0, "p95": 0.3,
+                                     "p_value": 0.5}}}
+  parts = lambda rho: {"unknown": {"ground_truth": {  # noqa: E731
+      p: entry(rho) for p in ("roughness", "hardness", "friction")}}}
+  models = {m: {"properties": parts(rho)} for m, rho in rho_by_model.items()}
+  if catalogue is not None:
+    models["proposed"]["properties"]["unknown_catalogue"] = {
+        "ground_truth": {"hardness": entry(catalogue)}}
+  return {"headline": {"reference": "ground_truth",
+                       "properties": ["roughness", "hardness", "friction"]},
+          "run": {"members": [{"index": 0}, {"index": 1}]}, "models": models}
+
+
+def test_member_scores_read_every_members_held_out_scores(tmp_path):
+  points = []
+  for known, rho in ((15, [0.1, 0.3]), (30, [0.5, 0.7])):
+    point = sweep.Point(f"num_known={known}", {"data.split.num_known": known},
+                        tmp_path / str(known))
+    run = rundir.RunDir(point.workdir)
+    point.workdir.mkdir()
+    run.write_summary(_summary({"proposed": rho, "pca": [0.0, 0.2]},
+                               catalogue=[0.9, 0.8]), "")
+    run.mark_finished(1)
+    points.append(point)
+  unfinished = sweep.Point("num_known=60", {"data.split.num_known": 60},
+                           tmp_path / "60")
+  rows = sweep.member_scores(points + [unfinished])
+  # 2 points x 2 models x 3 properties on "unknown", + 2 catalogue rows.
+  assert len(rows) == 2 * 2 * 3 + 2
+  mine = [r for r in rows if r["model"] == "proposed" and r["part"] ==
+          "unknown" and r["property"] == "friction"]
+  assert [r["per_member"] for r in mine] == [[0.1, 0.3], [0.5, 0.7]]
+  assert [r["mean"] for r in mine] == [pytest.approx(0.2), pytest.approx(0.6)]
+  assert {r["p_value"] for r in rows} == {0.5}
+  figure = plots.study(rows, "data.split.num_known", tmp_path / "study.png")
+  assert figure.stat().st_size > 0

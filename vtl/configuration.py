@@ -119,7 +119,8 @@ def load_config(spec: str) -> ml_collections.ConfigDict:
 
 
 def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
-                 headline: Sequence[str] = ("validation/loss", "unknown/loss")
+                 headline: Sequence[str] = ("validation/loss", "unknown/loss"),
+                 study_x: str = "", study_figure: str = "study.png"
                  ) -> ml_collections.ConfigDict:
   """A sweep config: what `vtl.sweep.expand` turns into runs.
 
@@ -132,6 +133,8 @@ def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
       the last varying fastest in a product.
     kind: "product" (every combination) or "zip" (the i-th values together).
     headline: summary paths plotted per point (each with "mean" and "std").
+    study_x, study_figure: a swept field to plot the held-out scores of
+      every model against, and the figure's name.
   """
   config = ml_collections.ConfigDict()
   # The main job's config file that every point starts from, with arguments.
@@ -142,4 +145,8 @@ def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
   config.axes = ml_collections.ConfigDict(axes)
   # Summary paths drawn per point, e.g. "validation/loss" (its mean and std).
   config.headline = tuple(headline)
+  # A numeric swept field to plot every model's held-out scores against
+  # (`vtl.plots.study`), and the figure's file name; "" for none.
+  config.study_x = study_x
+  config.study_figure = study_figure
   return config

@@ -379,3 +379,45 @@ def learning_curve(curve: dict, path: str | pathlib.Path | None):
   right.legend(fontsize=7)
   right.grid(alpha=0.3)
   return _save(fig, path, dpi=90)
+
+
+def study(rows: Sequence[dict], x_field: str, path: str | pathlib.Path | None,
+          title: str = ""):
+  """A sweep's scores against one swept field (`vtl.sweep.member_scores`
+  rows): a panel per held-out part (row) and property (column), a line per
+  model with its 95% interval over the members, and the proposed model's
+  chance p95 dotted."""
+  parts = list(dict.fromkeys(r["part"] for r in rows))
+  props = list(dict.fromkeys(r["property"] for r in rows))
+  models = list(dict.fromkeys(r["model"] for r in rows))
+  fig, axes = plt.subplots(len(parts), len(props), squeeze=False,
+                           figsize=(4.2 * len(props), 3.4 * len(parts)),
+                           sharey=True)
+  for i, part in enumerate(parts):
+    for j, prop in enumerate(props):
+      ax = axes[i, j]
+      for k, model in enumerate(models):
+        mine = sorted((r for r in rows if (r["part"], r["property"],
+                                           r["model"]) == (part, prop, model)),
+                      key=lambda r: r["values"][x_field])
+        if not mine:
+          continue
+        x = [r["values"][x_field] for r in mine]
+        mean = np.array([r["mean"] for r in mine])
+        low = np.array([r["ci95"][0] for r in mine])
+        high = np.array([r["ci95"][1] for r in mine])
+        ax.errorbar(x, mean, yerr=[mean - low, high - mean], marker="o",
+                    capsize=3, color=f"C{k}", label=model)
+        if model == "proposed":
+          ax.plot(x, [r["chance_p95"] for r in mine], ls=":", color="0.4",
+                  label="chance p95 (proposed)")
+      ax.axhline(0, color="0.6", lw=0.8)
+      ax.set_title(f"{prop}, {part.replace('_', ' ')}", fontsize=9)
+      ax.set_xlabel(x_field.split(".")[-1])
+      ax.set_xscale("log", base=2)
+      ax.grid(alpha=0.3)
+  axes[0, 0].set_ylabel("probe rho, member mean and 95% interval")
+  axes[0, -1].legend(fontsize=7)
+  if title:
+    fig.suptitle(title)
+  return _save(fig, path, dpi=90)

@@ -274,6 +274,42 @@ def collect(points: Sequence[Point], path: str | pathlib.Path) -> list[dict]:
   return rows
 
 
+# The held-out parts `member_scores` reads, where a run's summary has them.
+SCORED_PARTS = ("unknown", "unknown_catalogue", "unknown_random")
+
+
+def member_scores(points: Sequence[Point], score: str = "probe_rho",
+                  parts: Sequence[str] = SCORED_PARTS) -> list[dict]:
+  """Every finished point's every model's `score` on each held-out part and
+  headline property, per member, with its member mean, 95% interval and
+  chance level: one dict a (point, model, part, property)."""
+  rows = []
+  for point in points:
+    summary = (rundir.RunDir(point.workdir).read_summary()
+               if is_finished(point) else None)
+    if summary is None:
+      continue
+    reference = summary["headline"]["reference"]
+    for model, of_model in summary["models"].items():
+      for part in parts:
+        for prop in summary["headline"]["properties"]:
+          entry = of_model["properties"].get(part, {}).get(reference, {}).get(
+              prop)
+          if entry is None:
+            continue
+          stat, chance = entry[score], entry.get("chance", {}).get(score, {})
+          rows.append({"run": point.name, "values": dict(point.values),
+                       "model": model, "part": part, "property": prop,
+                       "reference": reference, "score": score,
+                       "mean": stat["mean"], "ci95": stat["ci95"],
+                       "per_member": stat["per_member"],
+                       "chance_mean": chance.get("mean"),
+                       "chance_p95": chance.get("p95"),
+                       "p_value": chance.get("p_value"),
+                       "members": summary["run"]["members"]})
+  return rows
+
+
 def plot_headline(rows: Sequence[Mapping], headline: Sequence[str],
                   path: str | pathlib.Path) -> list[str]:
   """One panel per headline path: its mean per point, +- its std over the
