@@ -16,6 +16,7 @@ PACKAGE = ROOT / "vtl"
 # of its own layer or above; ``vtl.data`` and its submodules count as one.
 # (``vtl`` itself, whose version every module may read, imports nothing.)
 LAYERS = (
+    ("vtl.errors",),
     ("vtl", "vtl.defaults", "vtl.metrics", "vtl.layers"),
     ("vtl.configuration", "vtl.runtime", "vtl.preprocess"),
     ("vtl.properties", "vtl.models", "vtl.distributed", "vtl.plots"),

@@ -241,6 +241,8 @@ def _vt_folder_config(tmp_path, root):
 @pytest.mark.parametrize("damage, message", [
     (lambda root: (root / "2" / "01.png").write_bytes(b"not a png"),
      r"2/01\.png: not a readable image"),
+    (lambda root: (root / "2" / "01.png").write_bytes(b""),
+     r"2/01\.png: an empty file \(0 bytes\), not an image"),
     (lambda root: np.save(root / "3" / "00.npy", np.zeros((950, 16))),
      r"3/00\.npy: tactile array must have shape \(time, taxels, 3\), got "
      r"\(950, 16\)"),
@@ -259,6 +261,14 @@ def test_bad_files_give_errors_naming_the_file(tmp_path, damage, message):
   damage(root)
   with pytest.raises(files.DataError, match=message):
     data_lib.load(_vt_folder_config(tmp_path, root))
+
+
+def test_an_empty_image_file_is_a_one_line_error(tmp_path):
+  path = tmp_path / "photo.png"
+  path.write_bytes(b"")
+  with pytest.raises(files.DataError, match=r"photo\.png: an empty file "
+                     r"\(0 bytes\), not an image; replace or remove the file"):
+    files.read_image(path)
 
 
 def test_unknown_data_config_field_and_dataset_fail_loudly(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
 import pathlib
 import types
@@ -17,6 +18,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import ml_collections
+
+from vtl import errors
 
 
 def parse_arg(arg: str | None, **defaults: Any) -> ml_collections.ConfigDict:
@@ -143,3 +146,101 @@ def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
   # Summary paths drawn per point, e.g. "validation/loss" (its mean and std).
   config.headline = tuple(headline)
   return config
+
+
+# Every numeric field a run's config must keep in range: (dotted field, kind,
+# low, high), bounds inclusive, None for no bound; kind "int", "float"
+# (finite) or "positive" (finite and > 0). `validate` checks them before anything runs.
+FIELD_RANGES = (
+    ("seed", "int", 0, None),
+    ("seeds", "int", 1, None),
+    ("data.validation_trials", "int", 0, None),
+    ("data.test_trials", "int", 0, None),
+    ("data.split.count", "int", 1, None),
+    ("data.split.num_known", "int", 1, None),
+    ("data.split.seed", "int", 0, None),
+    ("data.crops.num_crops", "int", 1, None),
+    ("data.crops.size", "int", 8, None),
+    ("data.crops.max_rotation", "float", 0.0, 180.0),
+    ("data.crops.resize", "int", 0, None),
+    ("data.crops.seed", "int", 0, None),
+    ("data.edges.blur_sigma", "float", 0.0, None),
+    ("data.tactile.calibration_steps", "int", 1, None),
+    ("data.tactile.length", "int", 1, None),
+    ("model.image_size", "int", 8, None),
+    ("model.latent_dim", "int", 1, None),
+    ("train.epochs", "int", 1, None),
+    ("train.batch_size", "int", 1, None),
+    ("train.learning_rate", "positive", None, 10.0),
+    ("train.latent_decorrelation", "float", 0.0, None),
+    ("train.spectral_loss", "float", 0.0, None),
+    ("train.eval_every", "int", 1, None),
+    ("train.checkpoint_every", "int", 1, None),
+    ("train.keep_checkpoints", "int", 1, None),
+    ("train.eval_chunk", "int", 1, None),
+    ("train.member_group", "int", 0, None),
+    ("evaluation.classification_epochs", "int", 0, None),
+    ("evaluation.classification_batch_size", "int", 1, None),
+    ("evaluation.permutations", "int", 1, None),
+    ("evaluation.permutation_seed", "int", 0, None),
+    ("evaluation.retrieval_k", "int", 1, None),
+)
+
+
+def _range_text(kind: str, low: float | None, high: float | None) -> str:
+  what = "an integer" if kind == "int" else "a finite number"
+  if kind == "positive":
+    what, low = "a finite number > 0", None
+    if high is not None:
+      return f"{what} and <= {high}"
+  if low is not None and high is not None:
+    return f"{what} in [{low}, {high}]"
+  if low is not None:
+    return f"{what} >= {low}"
+  return f"{what} <= {high}" if high is not None else what
+
+
+def _out_of_range(value: Any, kind: str, low: float | None,
+                  high: float | None) -> bool:
+  if isinstance(value, bool) or not isinstance(value, (int, float)):
+    return True
+  if kind == "int" and not float(value).is_integer():
+    return True
+  if not math.isfinite(value) or (kind == "positive" and value <= 0):
+    return True
+  return (low is not None and value < low) or (high is not None
+                                                and value > high)
+
+
+def validate(config: ml_collections.ConfigDict | Mapping) -> None:
+  """Refuses a run's config with a field out of its range (`FIELD_RANGES`),
+  before anything trains, loads or writes. Every entry point calls it; the
+  checks against the data follow in `vtl.train.check_config`.
+
+  Raises:
+    vtl.errors.ConfigError: naming each bad field, its value and its range.
+  """
+  flat = flatten(to_dict(config))
+  bad = []
+  for field, kind, low, high in FIELD_RANGES:
+    if field not in flat:
+      continue  # a section this config's model or dataset does not have
+    value = flat[field]
+    if _out_of_range(value, kind, low, high):
+      bad.append(f"{field}={value!r}: must be {_range_text(kind, low, high)}")
+  alphas = flat.get("evaluation.probe_alphas", ())
+  if not alphas or any(_out_of_range(a, "positive", None, None)
+                       for a in alphas):
+    bad.append(f"evaluation.probe_alphas={alphas!r}: must be a non-empty list "
+               "of numbers > 0")
+  for field in ("model.encoder_channels", "model.decoder_channels",
+                "model.tactile_channels", "model.taxel_layout"):
+    values = flat.get(field, (1,))
+    if not values or any(_out_of_range(c, "int", 1, None) for c in values):
+      bad.append(f"{field}={values!r}: must be a non-empty list of integers "
+                 ">= 1")
+  if bad:
+    raise errors.ConfigError(
+        "config out of range: " + "; ".join(bad)
+        + ". Fix these fields in the config file or its --config.FIELD "
+        "overrides")

@@ -24,6 +24,7 @@ import ml_collections
 import numpy as np
 import tqdm
 
+from vtl import configuration
 from vtl import data as data_lib
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
@@ -35,6 +36,7 @@ from vtl.ensemble import EvalSet
 from vtl.ensemble import Member
 from vtl.ensemble import TrainState
 from vtl.ensemble import keep_best
+from vtl.errors import ConfigError
 from vtl.rundir import FinishedRun
 from vtl.rundir import MemberRecord
 
@@ -105,31 +107,32 @@ def device_dataset(data: data_lib.VisuoTactileData) -> Dataset:
 
 def check_config(config: ml_collections.ConfigDict,
                  data: data_lib.VisuoTactileData) -> None:
-  """Config choices that must agree with each other and with the data."""
+  """Config choices that must agree with each other and with the data,
+  after each field's range (`vtl.configuration.validate`).
+
+  Raises:
+    vtl.errors.ConfigError: naming the fields and what to change.
+  """
+  configuration.validate(config)
   side = data.edges.shape[-1]
   if config.model.image_size != side:
-    raise ValueError(f"model.image_size={config.model.image_size} but the data's "
+    raise ConfigError(f"model.image_size={config.model.image_size} but the data's "
                      f"edge crops are {side} px; set model.image_size={side} or "
                      "data.crops.resize to the model's input size")
   taxels = math.prod(config.model.taxel_layout)
   if data.tactile.shape[2] != taxels:
-    raise ValueError(f"the data has {data.tactile.shape[2]} taxels but "
+    raise ConfigError(f"the data has {data.tactile.shape[2]} taxels but "
                      f"model.taxel_layout {tuple(config.model.taxel_layout)} "
                      f"has {taxels}")
   if config.model.name == "classification":
     known = {int(s.known.sum()) for s in data.splits}
     if known != {config.model.num_classes}:
-      raise ValueError(f"model.num_classes={config.model.num_classes} but the "
+      raise ConfigError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
   samples = min(len(data.indices(s, "train")) for s in data.splits) * data.edges.shape[1]
   if samples < config.train.batch_size:
-    raise ValueError(f"train.batch_size={config.train.batch_size} exceeds the "
+    raise ConfigError(f"train.batch_size={config.train.batch_size} exceeds the "
                      f"{samples} training samples of a split")
-  for name in ("latent_decorrelation", "spectral_loss"):
-    weight = config.train[name]
-    if not (math.isfinite(weight) and weight >= 0):
-      raise ValueError(f"train.{name}={weight!r}: a loss term's weight must be "
-                       "finite and >= 0 (0 turns the term off)")
 
 
 class _TensorBoard:
@@ -255,13 +258,19 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
 
   checkpoints = run_dir.checkpoint_manager(config.train.keep_checkpoints)
   tensorboard = _TensorBoard(run_dir.tensorboard_dir)
-  state = rundir.latest_state(checkpoints,
-                               ensemble.abstract_state(members))
+  # A damaged latest checkpoint: resume from the one before (process 0 sets
+  # it aside; everyone then sees the same checkpoints).
+  state, damaged = rundir.restore_intact(
+      checkpoints, ensemble.abstract_state(members),
+      run_dir.damaged_checkpoints_dir if writes else None)
+  distributed.barrier("vtl: checkpoints restored")
+  if damaged and not writes:
+    checkpoints.reload()
+  start = 0 if state is None else int(distributed.to_host(state.epoch)[0])
   if state is None:
     state = ensemble.init(members)
   elif writes:
-    run_dir.truncate_metrics(checkpoints.latest_step())
-  start = int(distributed.to_host(state.epoch)[0])
+    run_dir.truncate_metrics(start)
   if start:
     log.info("resuming from the checkpoint of epoch %d", start)
   epochs = config.train.epochs
@@ -354,18 +363,23 @@ def best_losses(result: TrainResult) -> dict[str, dict[str, np.ndarray]]:
 
 def load_run(workdir: str | pathlib.Path,
              data: data_lib.VisuoTactileData | None = None,
-             config: ml_collections.ConfigDict | None = None) -> FinishedRun:
-  """Reads a run's config and latest checkpoint from `workdir`, writing nothing.
+             config: ml_collections.ConfigDict | None = None,
+             set_aside_damaged: bool = False) -> FinishedRun:
+  """Reads a run's config and latest intact checkpoint from `workdir`,
+  writing nothing unless `set_aside_damaged` (for a caller holding the
+  workdir's lock): then later checkpoints that do not restore move to
+  damaged_checkpoints/.
 
   Raises:
     vtl.rundir.RunNotFoundError: without config.json or without a checkpoint.
+    vtl.rundir.CheckpointError: no checkpoint restores.
   """
   run_dir = rundir.RunDir(workdir)
   config = run_dir.read_config() if config is None else config
   data = load_data(config) if data is None else data
   check_config(config, data)
   ensemble, members, evalsets, member_records = build_ensemble(config, data)
-  state = run_dir.restore_state(ensemble, members)
+  state, _ = run_dir.restore_state(ensemble, members, set_aside_damaged)
   epochs_done = int(distributed.to_host(state.epoch)[0])
   dataset = distributed.put_replicated(device_dataset(data), ensemble.mesh)
   return FinishedRun(config, state, member_records, ensemble, dataset, members,

@@ -14,17 +14,29 @@ from collections.abc import Iterator
 import cv2
 import numpy as np
 
+from vtl import errors
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 ARRAY_SUFFIX = ".npy"
 
 
-class DataError(ValueError):
+class DataError(errors.UserError, ValueError):
   """A data file or folder is not what vtl expects; the message says which and why."""
+
+
+class MissingDataError(errors.UserError, FileNotFoundError):
+  """A dataset's source files are not where the config says."""
 
 
 def decode_image(data: bytes, name: str) -> np.ndarray:
   """Image file bytes -> (H, W, 3) uint8 RGB (grey images are repeated to RGB)."""
-  array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+  if not data:
+    raise DataError(f"{name}: an empty file (0 bytes), not an image; replace "
+                    "or remove the file")
+  try:
+    array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+  except cv2.error:
+    array = None
   if array is None:
     raise DataError(f"{name}: not a readable image (corrupt, truncated, or "
                     "not PNG/JPEG/BMP); replace or remove the file")
@@ -138,7 +150,7 @@ def video_frames(path: str | pathlib.Path, fps: float,
     DataError: the file cannot be opened as a video.
   """
   if not fps > 0:
-    raise ValueError(f"fps must be > 0, got {fps}")
+    raise errors.UsageError(f"fps must be > 0, got {fps}")
   if not pathlib.Path(path).is_file():
     raise DataError(f"{path}: no such video file")
   capture = cv2.VideoCapture(str(path))
@@ -175,7 +187,7 @@ def camera_frames(index: int, fps: float, max_frames: int = 0
     DataError: the camera cannot be opened or stops sending.
   """
   if not fps > 0:
-    raise ValueError(f"fps must be > 0, got {fps}")
+    raise errors.UsageError(f"fps must be > 0, got {fps}")
   capture = cv2.VideoCapture(int(index))
   if not capture.isOpened():
     raise DataError(

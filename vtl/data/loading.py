@@ -128,7 +128,7 @@ def _check_fields(config: Mapping) -> None:
   expected = set(defaults.data_config())
   unknown = sorted(set(config) - expected)
   if unknown:
-    raise ValueError(f"unknown data config field(s) {unknown}; the fields are "
+    raise files.DataError(f"unknown data config field(s) {unknown}; the fields are "
                      f"{sorted(expected)}")
 
 
@@ -136,7 +136,7 @@ def builder(config: Mapping) -> tfds.core.DatasetBuilder:
   """The TFDS builder named by ``config.name`` (built or not)."""
   name = config["name"]
   if name.split("/")[0] not in DATASETS:
-    raise ValueError(f"unknown dataset {name!r}; choose one of {list(DATASETS)}"
+    raise files.DataError(f"unknown dataset {name!r}; choose one of {list(DATASETS)}"
                      " (synthetic_vt may name a config, e.g. synthetic_vt/small)")
   data_dir = config.get("data_dir") or default_data_dir()
   return tfds.builder(name, data_dir=str(data_dir), file_format="array_record")
@@ -154,7 +154,7 @@ def build(config: Mapping, overwrite: bool = False) -> tfds.core.DatasetBuilder:
           manual_dir=manual_dir, download_mode=mode))
     except AssertionError as e:  # TFDS's check of the manual directory
       if "Manual directory" in str(e):
-        raise FileNotFoundError(str(e)) from None
+        raise files.MissingDataError(str(e)) from None
       raise
   _check_source(dataset, manual_dir)
   return dataset
@@ -184,13 +184,13 @@ def _check_source(dataset: tfds.core.DatasetBuilder,
   source_path = pathlib.Path(source)
   if manual_dir and pathlib.Path(manual_dir).resolve() not in (
       source_path.resolve(), source_path.resolve().parent):
-    raise ValueError(f"{dataset.name} in {dataset.data_dir} was built from "
+    raise files.DataError(f"{dataset.name} in {dataset.data_dir} was built from "
                      f"{source}, not {manual_dir}; rebuild it with "
                      f"`python -m vtl.data build {dataset.name} --manual_dir "
                      f"{manual_dir} --overwrite` or use another data_dir")
   if source_path.exists() and files.fingerprint(source_path) != metadata.get(
       "source_fingerprint"):
-    raise ValueError(f"{source} has changed since {dataset.name} was built in "
+    raise files.DataError(f"{source} has changed since {dataset.name} was built in "
                      f"{dataset.data_dir}; rebuild it with `python -m vtl.data "
                      f"build {dataset.name} --manual_dir {source} --overwrite`")
 
@@ -209,7 +209,7 @@ def _prepare_trial(example: Mapping, kind: str, config: Mapping,
         num_crops=crops["num_crops"], crop_size=crops["size"],
         max_rotation=crops["max_rotation"], resize=crops["resize"], **edges)
   except ValueError as e:
-    raise ValueError(f"{name}: {e}") from None
+    raise files.DataError(f"{name}: {e}") from None
   tactile = np.asarray(example["tactile"])
   if tactile.ndim != 3 or tactile.shape[1] != num_taxels:
     raise files.DataError(
@@ -227,7 +227,7 @@ def _prepare_trial(example: Mapping, kind: str, config: Mapping,
       noise = (np.median(np.abs(np.diff(tactile, axis=0)), axis=0)
                / (0.6745 * np.sqrt(2)) / np.sqrt(max(len(tactile) / length, 1)))
   except ValueError as e:
-    raise ValueError(f"{name}: {e}") from None
+    raise files.DataError(f"{name}: {e}") from None
   return preprocess.encode_edges(edge_crops), sequence, noise.astype(np.float32)
 
 

@@ -18,6 +18,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vtl import errors
+
 TRAIN, VALIDATION, TEST = 0, 1, 2
 ROLE_NAMES = ("train", "validation", "test")
 SPLIT_KINDS = ("paper", "random")
@@ -47,7 +49,7 @@ def trial_roles(material: np.ndarray, trial: np.ndarray,
     ordered = rows[np.argsort(trial[rows], kind="stable")]
     held = validation_trials + test_trials
     if len(ordered) <= held:
-      raise ValueError(f"material index {m} has {len(ordered)} trial(s), too "
+      raise errors.ConfigError(f"material index {m} has {len(ordered)} trial(s), too "
                        f"few for {validation_trials} validation and "
                        f"{test_trials} test trial(s) plus one to train on")
     if test_trials:
@@ -80,21 +82,22 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
   ids = sorted(int(i) for i in material_ids)
   if kind == "paper":
     if count != 1:
-      raise ValueError("there is one paper split; use kind='random' for "
+      raise errors.ConfigError("there is one paper split; use kind='random' for "
                        f"count={count}")
     if ids != list(PAPER_KNOWN + PAPER_UNKNOWN):
-      raise ValueError("the paper split needs materials numbered 1-25 (PFN-VT "
+      raise errors.ConfigError("the paper split needs materials numbered 1-25 (PFN-VT "
                        f"or synthetic_vt's default); this dataset has {ids}. "
                        "Use kind='random'")
     return (MaterialSplit("paper", PAPER_KNOWN, PAPER_UNKNOWN),)
   if kind != "random":
-    raise ValueError(f"unknown split kind {kind!r}; choose one of "
+    raise errors.ConfigError(f"unknown split kind {kind!r}; choose one of "
                      f"{list(SPLIT_KINDS)}")
   if count < 1:
-    raise ValueError(f"count must be >= 1, got {count}")
+    raise errors.ConfigError(f"count must be >= 1, got {count}")
   if not 1 <= num_known < len(ids):
-    raise ValueError(f"num_known must be between 1 and {len(ids) - 1} for "
-                     f"{len(ids)} materials, got {num_known}")
+    raise errors.ConfigError(
+        f"data.split.num_known={num_known}: must be between 1 and "
+        f"{len(ids) - 1} for the {len(ids)} materials of this dataset")
   splits = []
   for k in range(count):
     order = np.random.default_rng((seed, k)).permutation(ids)
