@@ -6,8 +6,9 @@
         --executor slurm --gpus 1 --time 120 --partition gpu
 
 Every point of the sweep config (`vtl.sweep`) is one ``python -m vtl.main``
-run in ``<workdir>/runs/<point>``; finished runs are skipped, so relaunching
-runs what is missing. ``--executor local`` runs them here, ``--parallel`` at
+run in ``<workdir>/runs/<point>``; finished runs, and runs another launch is
+running (their workdir locked), are skipped, so relaunching runs what is
+missing. ``--executor local`` runs them here, ``--parallel`` at
 a time; ``slurm`` submits one job each with submitit and waits;
 ``submitit_local`` goes through submitit's local executor instead (the Slurm
 path without a cluster). When all are done it writes

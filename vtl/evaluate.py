@@ -49,8 +49,10 @@ import ml_collections
 import numpy as np
 
 from vtl import baselines as baselines_lib
+from vtl import configuration
 from vtl import data as data_lib
 from vtl import distributed
+from vtl import errors
 from vtl import metrics
 from vtl import preprocess
 from vtl import properties as properties_lib
@@ -488,15 +490,21 @@ def main(argv: Sequence[str] | None = None) -> None:
   parser.add_argument("--workdir", required=True, help="the run's directory")
   parser.add_argument("--no_plots", action="store_true",
                       help="skip plots/*.png")
+  parser.add_argument("--debug", action="store_true",
+                      help="show the traceback of a user error too")
   args = parser.parse_args(argv)
-  runtime.setup()
-  workdir = pathlib.Path(args.workdir)
-  config = rundir.RunDir(workdir).read_config()
-  if args.no_plots:
-    config.evaluation.plots = False
-  data = train_lib.load_data(config)
-  run = train_lib.load_run(workdir, data, config)
-  summary = evaluate_run(workdir, data, run)
+  with errors.reported("vtl.evaluate", args.debug):
+    runtime.setup()
+    workdir = pathlib.Path(args.workdir)
+    run_dir = rundir.RunDir(workdir)
+    config = run_dir.read_config()
+    configuration.validate(config)
+    if args.no_plots:
+      config.evaluation.plots = False
+    with run_dir.lock():  # it writes the evaluation's files and baselines
+      data = train_lib.load_data(config)
+      run = train_lib.load_run(workdir, data, config, set_aside_damaged=True)
+      summary = evaluate_run(workdir, data, run)
   print(report.headline_table(summary))
 
 

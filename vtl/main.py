@@ -18,6 +18,7 @@ Config arguments and overrides::
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import pathlib
 import time
@@ -27,7 +28,9 @@ from absl import app
 from absl import flags
 from ml_collections import config_flags
 
+from vtl import configuration
 from vtl import distributed
+from vtl import errors
 from vtl import evaluate
 from vtl import rundir
 from vtl import runtime
@@ -42,12 +45,28 @@ def train_and_evaluate(config: ml_collections.ConfigDict,
                        allow_config_change: bool = False) -> train.TrainResult:
   """The main job: load the data, train the ensemble, evaluate its latent space.
 
-  Writes best_losses.json (the losses `train` kept from each member's best
+  Holds the workdir's lock throughout (`vtl.rundir.WorkdirLock`). Writes best_losses.json (the losses `train` kept from each member's best
   evaluation), then (``config.evaluation.run``) the latent-space evaluation,
   timings.json, and last the finished marker (`vtl.rundir.RunDir.is_finished`).
+
+  Raises:
+    vtl.errors.UserError: a config out of range, a workdir another process
+      writes, a run of another config there, and the like.
   """
-  evaluate.check_settings(config.evaluation)  # fails before training
+  configuration.validate(config)  # fails before anything runs
+  evaluate.check_settings(config.evaluation)
   run_dir = rundir.RunDir(workdir)
+  # One writer per workdir, for the whole job; process 0 writes for all.
+  lock = (run_dir.lock() if distributed.is_main_process()
+          else contextlib.nullcontext())
+  with lock:
+    return _train_and_evaluate(config, run_dir, allow_config_change)
+
+
+def _train_and_evaluate(config: ml_collections.ConfigDict,
+                        run_dir: rundir.RunDir,
+                        allow_config_change: bool) -> train.TrainResult:
+  workdir = run_dir.path
   start = time.perf_counter()
   # Process 0 first: it builds the dataset if it is not there yet.
   data = distributed.main_process_first(lambda: train.load_data(config),
@@ -93,6 +112,8 @@ def define_flags() -> dict[str, flags.FlagHolder]:
       "allow_config_change": flags.DEFINE_bool(
           "allow_config_change", False,
           "Continue a run in --workdir although its config differs."),
+      "debug": flags.DEFINE_bool(
+          "debug", False, "Show the traceback of a user error too."),
   }
   flags.mark_flags_as_required(["config", "workdir"])
   return holders
@@ -101,15 +122,54 @@ def define_flags() -> dict[str, flags.FlagHolder]:
 def main(argv, holders: dict[str, flags.FlagHolder]):
   if len(argv) > 1:
     raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-  config = holders["config"].value
-  log = runtime.setup()
-  distributed.initialize(config.distributed)
-  if not distributed.is_main_process():
-    log.setLevel(logging.WARNING)  # process 0 reports for all
-  train_and_evaluate(config, holders["workdir"].value,
-                     allow_config_change=holders["allow_config_change"].value)
+  with errors.reported("vtl.main", holders["debug"].value):
+    config = _config(holders["config"])
+    configuration.validate(config)
+    log = runtime.setup()
+    distributed.initialize(config.distributed)
+    if not distributed.is_main_process():
+      log.setLevel(logging.WARNING)  # process 0 reports for all
+    train_and_evaluate(config, holders["workdir"].value,
+                       allow_config_change=holders["allow_config_change"].value)
+
+
+def _error_text(error: BaseException) -> str:
+  # ml_collections quotes a typo's message and puts "Did you mean" after a
+  # newline: '\\'epoch\\'\\nDid you mean "epochs" instead of "epoch"?'
+  text = str(error).replace("\\n", " ").replace("\\'", "").strip("'\"")
+  if isinstance(error, (AttributeError, KeyError)):
+    name, _, rest = text.partition(" ")
+    text = f"no field {name!r}" + (f": {rest}" if rest else "")
+  return errors.one_line(text)
+
+
+def _config(holder: flags.FlagHolder) -> ml_collections.ConfigDict:
+  """--config's value; its file loads here, so its errors are the user's."""
+  path = config_flags.get_config_filename(flags.FLAGS[holder.name])
+  if not pathlib.Path(path).is_file():
+    raise errors.ConfigError(
+        f"--config: no config file {path} (from {pathlib.Path.cwd()}); give "
+        "the path of one, e.g. --config configs/smoke.py")
+  try:
+    config = holder.value
+    configuration.to_dict(config)  # a file that failed to load raises here
+    return config
+  except (OSError, AttributeError, KeyError, TypeError, ValueError) as error:
+    raise errors.ConfigError(f"--config: {_error_text(error)}") from error
+
+
+def parse_flags(argv: list[str]) -> list[str]:
+  """absl's flag parsing, with a config override's typo (raised while
+  parsing) as a one-line error."""
+  with errors.reported("vtl.main", "--debug" in argv):
+    try:
+      return app.parse_flags_with_usage(argv)
+    except (AttributeError, KeyError, TypeError, ValueError) as error:
+      raise errors.ConfigError(f"--config override: {_error_text(error)} "
+                               "(the fields are the config file's)"
+                               ) from error
 
 
 if __name__ == "__main__":
   _holders = define_flags()
-  app.run(lambda argv: main(argv, _holders))
+  app.run(lambda argv: main(argv, _holders), flags_parser=parse_flags)

@@ -48,8 +48,10 @@ import jax
 import ml_collections
 import numpy as np
 
+from vtl import configuration
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
+from vtl import errors
 from vtl import metrics
 from vtl import preprocess
 from vtl import rundir
@@ -228,6 +230,7 @@ class Predictor:
     run_dir = rundir.RunDir(workdir)
     workdir = run_dir.path
     config = run_dir.read_config()
+    configuration.validate(config)
     if config.model.name != "visuo_tactile":
       raise PredictorNotFoundError(
           f"{workdir} trains {config.model.name}, which needs tactile input; "
@@ -235,9 +238,18 @@ class Predictor:
     member_records = run_dir.read_members()
     record = run_dir.read_predictor()
     ensemble = ensemble_lib.from_config(config)
-    state = run_dir.restore_state(ensemble,
-                                  Member.placeholders(len(member_records)))
+    # Reads only: a damaged latest checkpoint stays where it is.
+    state, damaged = run_dir.restore_state(
+        ensemble, Member.placeholders(len(member_records)))
     epochs_done = int(distributed.to_host(state.epoch)[0])
+    fitted_on = [d for d in damaged if d.step == record["epochs_done"]]
+    if fitted_on:
+      raise PredictorNotFoundError(
+          f"{run_dir.path / rundir.PREDICTOR_FILE}'s probes belong to the "
+          f"checkpoint of epoch {fitted_on[0].step}, which is damaged "
+          f"({fitted_on[0].file}: {fitted_on[0].error}); re-run python -m "
+          f"vtl.evaluate --workdir {workdir} to set it aside and refit them "
+          f"on the intact checkpoint of epoch {epochs_done}")
     if epochs_done != record["epochs_done"]:
       raise PredictorNotFoundError(
           f"{run_dir.path / rundir.PREDICTOR_FILE} was fitted on the "
@@ -313,7 +325,7 @@ class Predictor:
     """
     num_crops = self.num_crops if num_crops is None else int(num_crops)
     if num_crops < 1:
-      raise ValueError(f"num_crops must be >= 1, got {num_crops}")
+      raise errors.UsageError(f"num_crops must be >= 1, got {num_crops}")
     image, notes = self.prepare(image, num_crops, source)
     for note in notes:
       warnings.warn(note, stacklevel=3)
@@ -389,7 +401,7 @@ class Predictor:
   def _reference(self, name: str | None) -> PropertyModel:
     name = self.headline if name is None else name
     if name not in self.references:
-      raise ValueError(f"unknown reference {name!r}; this run has "
+      raise errors.UsageError(f"unknown reference {name!r}; this run has "
                        f"{sorted(self.references)}")
     return self.references[name]
 
@@ -557,6 +569,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                       help="images per network call")
   parser.add_argument("--benchmark", action="store_true",
                       help="print images/s and latency on this machine")
+  parser.add_argument("--debug", action="store_true",
+                      help="show the traceback of a user error too")
   args = parser.parse_args(argv)
   if not (args.images or args.video or args.camera is not None
           or args.benchmark):
@@ -564,13 +578,8 @@ def main(argv: Sequence[str] | None = None) -> None:
   if args.images and (args.video or args.camera is not None):
     parser.error("give image files or --video / --camera, not both")
   runtime.setup()
-  try:
+  with errors.reported("vtl.predict", args.debug):
     _run(args)
-  except (FileNotFoundError, files.DataError, ValueError) as e:
-    print(f"vtl.predict: error: {e}", file=sys.stderr)
-    raise SystemExit(1) from None
-  except KeyboardInterrupt:
-    raise SystemExit(130) from None
 
 
 def _run(args) -> None:

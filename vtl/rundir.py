@@ -20,6 +20,8 @@ and carries the format's version; everyone else goes through `RunDir`.
 | ``evaluation_timings.json`` | evaluation | its wall seconds per baseline |
 | ``timings.json`` | main job | wall seconds of each phase |
 | ``finished.json`` | main job, last | marks a finished run |
+| ``lock.json`` | main job, evaluation | the writer's pid, host, start time, while it runs |
+| ``damaged_checkpoints/`` | main job, evaluation | checkpoints that did not restore, set aside |
 
 A directory of another format version is refused: its files may mean
 something else. Writing is process 0's job in a multi-process run; the
@@ -30,16 +32,24 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import datetime
+import fcntl
 import json
+import logging
+import os
 import pathlib
+import re
+import socket
+import sys
 from collections.abc import Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Self
 
 import ml_collections
 import numpy as np
 
 import vtl
 from vtl import configuration
+from vtl import errors
 from vtl import metrics
 from vtl import preprocess
 
@@ -72,8 +82,12 @@ BASELINES_DIR = "baselines"
 EVALUATION_TIMINGS_FILE = "evaluation_timings.json"
 TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
+LOCK_FILE = "lock.json"
+DAMAGED_CHECKPOINTS_DIR = "damaged_checkpoints"
 
 TRAIN_COMMAND = "python -m vtl.main --config CONFIG --workdir DIR"
+
+log = logging.getLogger("vtl")
 
 
 def _orbax():
@@ -82,16 +96,294 @@ def _orbax():
   return importlib.import_module("orbax.checkpoint")
 
 
-class RunNotFoundError(FileNotFoundError):
+class RunNotFoundError(errors.UserError, FileNotFoundError):
   """A workdir without a run (no config.json, members.json or checkpoint)."""
 
 
-class RunFormatError(ValueError):
+class RunFormatError(errors.UserError, ValueError):
   """A workdir written in another format version of the run directory."""
 
 
-class ConfigMismatchError(ValueError):
+class ConfigMismatchError(errors.UserError, ValueError):
   """The workdir holds a run of another config."""
+
+
+class WorkdirLockedError(errors.UserError, RuntimeError):
+  """Another process is writing the workdir; the message names it."""
+
+
+class CheckpointError(errors.UserError, RuntimeError):
+  """No checkpoint of the run restores."""
+
+
+def _this_host() -> str:
+  return socket.gethostname()
+
+
+def _process_alive(pid: int) -> bool:
+  try:
+    os.kill(pid, 0)
+  except ProcessLookupError:
+    return False
+  except PermissionError:  # another user's process
+    return True
+  return True
+
+
+def _try_flock(fd: int) -> bool | None:
+  """Takes `fd`'s exclusive flock without waiting: True if taken, False if
+  another process holds it, None where the file system has no flock."""
+  try:
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+  except BlockingIOError:
+    return False
+  except OSError:
+    return None
+  return True
+
+
+def _parse_holder(data: bytes) -> dict:
+  try:
+    holder = json.loads(data.decode())
+  except (UnicodeDecodeError, ValueError):
+    return {}
+  return holder if isinstance(holder, dict) else {}
+
+
+class WorkdirLock:
+  """One writer per workdir: ``lock.json`` holds the writer's pid, host,
+  start time and command, and stays open under an exclusive `fcntl.flock`
+  while it writes.
+
+  A second writer is refused with `WorkdirLockedError`. A lock whose holder
+  is gone (same host, and no process holds its flock or its pid is dead) is
+  taken over with a warning; one of another host is refused, since its
+  holder may still run: delete the file once that process is known gone.
+  """
+
+  def __init__(self, directory: str | pathlib.Path, command: str = ""):
+    self.directory = pathlib.Path(directory)
+    self.path = self.directory / LOCK_FILE
+    self.command = command or " ".join(sys.argv)
+    self._fd: int | None = None
+
+  def __enter__(self) -> Self:
+    self.acquire()
+    return self
+
+  def __exit__(self, *exc_info) -> None:
+    self.release()
+
+  def acquire(self) -> None:
+    """Takes the lock.
+
+    Raises:
+      WorkdirLockedError: another live process holds it, naming its pid,
+        host and start time.
+    """
+    self.directory.mkdir(parents=True, exist_ok=True)
+    holder = {"pid": os.getpid(), "host": _this_host(),
+              "started": datetime.datetime.now().astimezone().isoformat(
+                  timespec="seconds"),
+              "command": self.command}
+    for _ in range(5):
+      self._fd = self._publish(holder)
+      if self._fd is not None:
+        return
+      self._refuse_or_clear()
+    raise WorkdirLockedError(f"{self.path} keeps changing: other processes "
+                             "are taking the lock; try again later")
+
+  def _publish(self, holder: Mapping) -> int | None:
+    """Writes the holder to a private file, flocks it, then links it in as
+    ``lock.json`` (atomic: a reader never sees half a record); None if a
+    lock file is there."""
+    temporary = self.path.with_name(f".{LOCK_FILE}.{os.getpid()}.tmp")
+    fd = os.open(temporary, os.O_CREAT | os.O_TRUNC | os.O_RDWR, 0o644)
+    try:
+      os.write(fd, (json.dumps(dict(holder)) + "\n").encode())
+      os.fsync(fd)
+      _try_flock(fd)
+      try:
+        os.link(temporary, self.path)
+      except FileExistsError:
+        os.close(fd)
+        return None
+      except OSError:  # no hard links here: create it exclusively instead
+        os.close(fd)
+        try:
+          fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o644)
+        except FileExistsError:
+          return None
+        _try_flock(fd)
+        os.write(fd, (json.dumps(dict(holder)) + "\n").encode())
+        os.fsync(fd)
+      return fd
+    finally:
+      temporary.unlink(missing_ok=True)
+
+  def _refuse_or_clear(self) -> None:
+    """Raises for a live holder; removes a stale lock file."""
+    try:
+      fd = os.open(self.path, os.O_RDWR)
+    except FileNotFoundError:
+      return  # released meanwhile
+    try:
+      free = _try_flock(fd)
+      try:
+        if os.stat(self.path).st_ino != os.fstat(fd).st_ino:
+          return  # replaced meanwhile: look again
+      except FileNotFoundError:
+        return
+      holder = _parse_holder(os.pread(fd, 1 << 16, 0))
+      pid = int(holder.get("pid", -1))
+      same_host = holder.get("host") == _this_host()
+      gone = same_host and (free is True
+                            or (free is None and not _process_alive(pid)))
+      if not gone:
+        raise WorkdirLockedError(lock_message(self.path, holder))
+      log.warning("%s: taking over a stale lock of pid %s on this host "
+                  "(started %s), which no longer runs", self.path, pid,
+                  holder.get("started", "?"))
+      os.unlink(self.path)
+    finally:
+      os.close(fd)
+
+  def release(self) -> None:
+    """Removes the lock file (if still ours) and drops the flock."""
+    if self._fd is None:
+      return
+    try:
+      if os.stat(self.path).st_ino == os.fstat(self._fd).st_ino:
+        os.unlink(self.path)
+    except FileNotFoundError:
+      pass
+    finally:
+      os.close(self._fd)
+      self._fd = None
+
+
+def lock_message(path: pathlib.Path, holder: Mapping) -> str:
+  """The one line that refuses a second writer of the workdir."""
+  return (f"{path.parent} is being written by another process: pid "
+          f"{holder.get('pid', '?')} on host {holder.get('host', '?')}, started "
+          f"{holder.get('started', '?')} ({holder.get('command', '?')}). Wait "
+          "for it to end or use another --workdir; if that process is gone "
+          f"(e.g. its host crashed), delete {path}")
+
+
+def lock_holder(directory: str | pathlib.Path) -> dict | None:
+  """Who holds `directory`'s lock ({pid, host, started, command}), or None
+  when nobody does or the lock is stale (its holder on this host is gone).
+  Reads only."""
+  path = pathlib.Path(directory) / LOCK_FILE
+  try:
+    fd = os.open(path, os.O_RDONLY)
+  except FileNotFoundError:
+    return None
+  try:
+    free = _try_flock(fd)
+    if free:
+      fcntl.flock(fd, fcntl.LOCK_UN)
+    holder = _parse_holder(os.pread(fd, 1 << 16, 0))
+  finally:
+    os.close(fd)
+  same_host = holder.get("host") == _this_host()
+  if same_host and (free is True or (
+      free is None and not _process_alive(int(holder.get("pid", -1))))):
+    return None
+  return holder
+
+
+@dataclasses.dataclass(frozen=True)
+class DamagedCheckpoint:
+  """A checkpoint that did not restore."""
+  step: int  # its epoch
+  file: pathlib.Path  # the file found unreadable, else its step directory
+  error: str  # the error, on one line
+  moved_to: pathlib.Path | None  # where it was set aside; None: left in place
+
+
+# The JSON files of an orbax checkpoint, checked to name a damaged one.
+_CHECKPOINT_JSON = ("_CHECKPOINT_METADATA", "_METADATA", "_sharding")
+
+
+def _damaged_file(step_dir: pathlib.Path, error: BaseException) -> pathlib.Path:
+  """The file of `step_dir` behind `error`: a JSON file that does not parse,
+  else a path of it the error names, else `step_dir`."""
+  for path in sorted(step_dir.rglob("*")):
+    if path.is_file() and (path.name in _CHECKPOINT_JSON
+                           or path.parent.name == "array_metadatas"):
+      try:
+        json.loads(path.read_bytes().decode())
+      except (UnicodeDecodeError, ValueError):
+        return path
+  named = re.search(re.escape(str(step_dir)) + r"[^\s\"':]*", str(error))
+  return pathlib.Path(named.group(0)) if named else step_dir
+
+
+def _set_aside(step_dir: pathlib.Path, damaged_dir: pathlib.Path) -> pathlib.Path:
+  """Moves a checkpoint's directory into `damaged_dir` (never deleting, never
+  replacing an earlier one)."""
+  damaged_dir.mkdir(parents=True, exist_ok=True)
+  target, n = damaged_dir / step_dir.name, 1
+  while target.exists():
+    target, n = damaged_dir / f"{step_dir.name}.{n}", n + 1
+  os.rename(step_dir, target)
+  return target
+
+
+def restore_intact(manager: ocp.CheckpointManager, abstract_state: TrainState,
+                   damaged_dir: pathlib.Path | None = None
+                   ) -> tuple[TrainState | None, list[DamagedCheckpoint]]:
+  """The latest checkpoint of `manager` that restores, shaped like
+  `abstract_state`, and the later ones that did not.
+
+  Each damaged checkpoint is logged in one line (epoch, file, error) and,
+  with `damaged_dir`, moved there (out of the manager's count of kept
+  checkpoints; the manager reloads). Without it nothing is written.
+
+  Returns:
+    (state, damaged): state None when there is no checkpoint.
+
+  Raises:
+    CheckpointError: checkpoints exist but none restores (a model changed
+      under --allow_config_change does this too); nothing is moved.
+  """
+  failures = []
+  state = restored = None
+  for step in sorted(manager.all_steps(), reverse=True):
+    try:
+      state = manager.restore(step,
+                              args=_orbax().args.StandardRestore(abstract_state))
+      restored = step
+      break
+    except Exception as error:  # noqa: BLE001 - orbax, tensorstore and json raise many kinds
+      failures.append((step, error))
+  if state is None:
+    if failures:
+      step, error = failures[0]
+      raise CheckpointError(
+          f"none of the checkpoints {sorted(s for s, _ in failures)} in "
+          f"{manager.directory} restores (epoch {step}: "
+          f"{type(error).__name__}: {errors.one_line(error, 200)}). If the "
+          "model's config changed, resume with the run's own config; else "
+          "move the checkpoints folder aside to train anew")
+    return None, []
+  directory = pathlib.Path(manager.directory)
+  damaged = []
+  for step, error in failures:
+    step_dir = directory / str(step)
+    file = _damaged_file(step_dir, error)
+    text = f"{type(error).__name__}: {errors.one_line(error, 200)}"
+    moved = _set_aside(step_dir, damaged_dir) if damaged_dir else None
+    damaged.append(DamagedCheckpoint(step, file, text, moved))
+    log.warning("the checkpoint of epoch %d does not restore (%s: %s); %s, "
+                "using the checkpoint of epoch %d", step, file, text,
+                f"moved to {moved}" if moved else "left in place", restored)
+  if damaged_dir and failures:
+    manager.reload()
+  return state, damaged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +438,21 @@ def _dumps(content: Any) -> str:
   return json.dumps(content, indent=2) + "\n"
 
 
+def write_atomic(path: pathlib.Path, text: str) -> None:
+  """Writes `text` to `path` whole or not at all: into a temporary file
+  beside it, flushed to disk, then renamed over it, so a kill at any moment
+  leaves the old file or the new one, never half of one."""
+  temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+  try:
+    with open(temporary, "w") as f:
+      f.write(text)
+      f.flush()
+      os.fsync(f.fileno())
+    os.replace(temporary, path)
+  finally:
+    temporary.unlink(missing_ok=True)
+
+
 class RunDir:
   """One run's directory. Reading never writes; `check_config` then `start`
   begin or resume a run there."""
@@ -169,6 +476,19 @@ class RunDir:
   @property
   def plots_dir(self) -> pathlib.Path:
     return self.path / PLOTS_DIR
+
+  @property
+  def damaged_checkpoints_dir(self) -> pathlib.Path:
+    """Where checkpoints that do not restore are set aside."""
+    return (self.path / DAMAGED_CHECKPOINTS_DIR).absolute()
+
+  def lock(self, command: str = "") -> WorkdirLock:
+    """The workdir's writer lock, to hold (``with``) while writing here."""
+    return WorkdirLock(self.path, command)
+
+  def lock_holder(self) -> dict | None:
+    """Who writes here now (`lock_holder`), None if nobody."""
+    return lock_holder(self.path)
 
   def baseline(self, name: str) -> RunDir:
     """The run directory of baseline `name`'s own run."""
@@ -225,9 +545,9 @@ class RunDir:
     written is not finished, so an earlier finished marker goes."""
     self.path.mkdir(parents=True, exist_ok=True)
     (self.path / FINISHED_FILE).unlink(missing_ok=True)
-    (self.path / RUN_FILE).write_text(_dumps(
+    write_atomic(self.path / RUN_FILE, _dumps(
         {"format_version": FORMAT_VERSION, "vtl_version": vtl.__version__}))
-    (self.path / CONFIG_FILE).write_text(configuration.to_json(config) + "\n")
+    write_atomic(self.path / CONFIG_FILE, configuration.to_json(config) + "\n")
 
   def read_config(self) -> ml_collections.ConfigDict:
     """The config the run was trained with.
@@ -246,7 +566,7 @@ class RunDir:
   # -- members ---------------------------------------------------------------
 
   def write_members(self, records: Sequence[MemberRecord]) -> None:
-    (self.path / MEMBERS_FILE).write_text(_dumps([r.to_json() for r in records]))
+    write_atomic(self.path / MEMBERS_FILE, _dumps([r.to_json() for r in records]))
 
   def read_members(self) -> list[MemberRecord]:
     """Who each member of the run is.
@@ -264,9 +584,12 @@ class RunDir:
   # -- metrics ---------------------------------------------------------------
 
   def append_metrics(self, records: Iterable[Mapping]) -> None:
-    with open(self.path / METRICS_FILE, "a") as f:
-      for record in records:
-        f.write(json.dumps(record, sort_keys=True) + "\n")
+    """Adds `records` to metrics.jsonl: the file is rewritten with them and
+    renamed into place, so a kill leaves every record whole."""
+    path = self.path / METRICS_FILE
+    old = path.read_text() if path.exists() else ""
+    write_atomic(path, old + "".join(json.dumps(r, sort_keys=True) + "\n"
+                                     for r in records))
 
   def read_metrics(self) -> list[dict]:
     """Every evaluation record so far, in order; [] before the first."""
@@ -280,8 +603,8 @@ class RunDir:
     path = self.path / METRICS_FILE
     if path.exists():
       kept = [r for r in self.read_metrics() if r["epoch"] <= epoch]
-      path.write_text("".join(json.dumps(r, sort_keys=True) + "\n"
-                              for r in kept))
+      write_atomic(path, "".join(json.dumps(r, sort_keys=True) + "\n"
+                                 for r in kept))
 
   # -- checkpoints -----------------------------------------------------------
 
@@ -292,35 +615,45 @@ class RunDir:
         self.checkpoints_dir, options=ocp.CheckpointManagerOptions(
             max_to_keep=keep, enable_async_checkpointing=False))
 
-  def restore_latest(self, abstract_state: TrainState) -> TrainState | None:
-    """The latest checkpoint's state, shaped (and sharded) like
-    `abstract_state`, read without writing; None if there is none."""
+  def restore_latest(self, abstract_state: TrainState,
+                     set_aside: bool = False
+                     ) -> tuple[TrainState | None, list[DamagedCheckpoint]]:
+    """The latest checkpoint that restores, shaped (and sharded) like
+    `abstract_state` (None if there is none), and the later ones that did
+    not (`restore_intact`): moved to damaged_checkpoints/ if `set_aside`
+    (a writer holding the lock), else left and nothing written."""
     if not self.checkpoints_dir.is_dir():
-      return None
+      return None, []
     ocp = _orbax()
     manager = ocp.CheckpointManager(
         self.checkpoints_dir, options=ocp.CheckpointManagerOptions(
-            read_only=True, create=False, save_interval_steps=0,
+            read_only=not set_aside, create=False, save_interval_steps=0,
             enable_async_checkpointing=False))
     try:
-      return latest_state(manager, abstract_state)
+      return restore_intact(manager, abstract_state,
+                            self.damaged_checkpoints_dir if set_aside else None)
     finally:
       manager.close()
 
-  def restore_state(self, ensemble: Ensemble, members: Member) -> TrainState:
-    """The latest checkpoint's state on the ensemble's mesh, read without
-    writing; `members` (or `Member.placeholders`) give its shapes.
+  def restore_state(self, ensemble: Ensemble, members: Member,
+                    set_aside: bool = False
+                    ) -> tuple[TrainState, list[DamagedCheckpoint]]:
+    """The latest intact checkpoint's state on the ensemble's mesh and the
+    damaged ones after it (`restore_latest`); `members` (or
+    `Member.placeholders`) give its shapes.
 
     Raises:
       RunNotFoundError: without a checkpoint.
+      CheckpointError: none restores.
     """
-    state = self.restore_latest(ensemble.abstract_state(members))
+    state, damaged = self.restore_latest(ensemble.abstract_state(members),
+                                         set_aside)
     if state is None:
       raise RunNotFoundError(
           f"{self.path} has no checkpoint: its training has not finished an "
           f"epoch. Run python -m vtl.main --config CONFIG --workdir "
           f"{self.path} to train it")
-    return state
+    return state, damaged
 
   # -- results ---------------------------------------------------------------
 
@@ -330,21 +663,21 @@ class RunDir:
     return json.loads(path.read_text()) if path.is_file() else None
 
   def write_best_losses(self, content: Mapping) -> None:
-    (self.path / BEST_LOSSES_FILE).write_text(_dumps(content))
+    write_atomic(self.path / BEST_LOSSES_FILE, _dumps(content))
 
   def read_best_losses(self) -> dict | None:
     return self._read_if_there(BEST_LOSSES_FILE)
 
   def write_summary(self, summary: Mapping, report: str) -> None:
     """summary.json and its report.md."""
-    (self.path / SUMMARY_FILE).write_text(_dumps(summary))
-    (self.path / REPORT_FILE).write_text(report)
+    write_atomic(self.path / SUMMARY_FILE, _dumps(summary))
+    write_atomic(self.path / REPORT_FILE, report)
 
   def read_summary(self) -> dict | None:
     return self._read_if_there(SUMMARY_FILE)
 
   def write_predictor(self, record: Mapping) -> None:
-    (self.path / PREDICTOR_FILE).write_text(json.dumps(record) + "\n")
+    write_atomic(self.path / PREDICTOR_FILE, json.dumps(record) + "\n")
 
   def read_predictor(self) -> dict:
     """predictor.json, checked for its version.
@@ -368,13 +701,13 @@ class RunDir:
     return record
 
   def write_timings(self, timings: Mapping) -> None:
-    (self.path / TIMINGS_FILE).write_text(_dumps(timings))
+    write_atomic(self.path / TIMINGS_FILE, _dumps(timings))
 
   def read_timings(self) -> dict:
     return json.loads((self.path / TIMINGS_FILE).read_text())
 
   def write_evaluation_timings(self, timings: Mapping) -> None:
-    (self.path / EVALUATION_TIMINGS_FILE).write_text(_dumps(timings))
+    write_atomic(self.path / EVALUATION_TIMINGS_FILE, _dumps(timings))
 
   def read_evaluation_timings(self) -> dict:
     return self._read_if_there(EVALUATION_TIMINGS_FILE) or {}
@@ -383,25 +716,15 @@ class RunDir:
 
   def mark_finished(self, epochs: int) -> None:
     """Written last by the main job: everything it writes is there."""
-    (self.path / FINISHED_FILE).write_text(_dumps(
+    write_atomic(self.path / FINISHED_FILE, _dumps(
         {"epochs": int(epochs), "vtl_version": vtl.__version__}))
 
   def is_finished(self) -> bool:
     return (self.path / FINISHED_FILE).is_file()
 
 
-class PredictorNotFoundError(FileNotFoundError):
+class PredictorNotFoundError(errors.UserError, FileNotFoundError):
   """A workdir whose run cannot predict (unfinished, unevaluated, stale)."""
-
-
-def latest_state(manager: ocp.CheckpointManager,
-                 abstract_state: TrainState) -> TrainState | None:
-  """`manager`'s latest checkpoint, shaped like `abstract_state`; None if none."""
-  step = manager.latest_step()
-  if step is None:
-    return None
-  return manager.restore(step,
-                         args=_orbax().args.StandardRestore(abstract_state))
 
 
 def save_checkpoint(manager: ocp.CheckpointManager, epoch: int,

@@ -7,8 +7,8 @@ product or a zip of their values. Each point becomes one run of
 seeds x splits, as always; seeds and splits are never swept), started here
 one after another or N at a time (`run_local`), or submitted to Slurm with
 submitit (`run_submitit`). A run the main job marked finished
-(`vtl.rundir.RunDir.is_finished`) is skipped, so relaunching a sweep runs only what is
-missing. `collect` then reads every run's ``summary.json`` (or, before the
+(`vtl.rundir.RunDir.is_finished`) is skipped, and so is one running now (its
+workdir locked), so relaunching a sweep runs only what is missing. `collect` then reads every run's ``summary.json`` (or, before the
 main job writes one, ``best_losses.json``) into ``sweep_summary.csv``, one
 row per point, and `plot_headline` draws the headline columns per point
 with error bars of the standard deviation over the ensemble.
@@ -149,11 +149,18 @@ def run_main(command: Sequence[str], workdir: str | pathlib.Path) -> str:
 
 
 def pending(points: Sequence[Point]) -> list[Point]:
-  """The points whose run has not finished; logs the others as skipped."""
-  todo = [p for p in points if not is_finished(p)]
+  """The points whose run has neither finished nor is running (its workdir
+  locked by a live process); logs the others as skipped."""
+  todo = []
   for p in points:
-    if p not in todo:
+    if is_finished(p):
       log.info("skipping %s: finished", p.name)
+    elif (holder := rundir.RunDir(p.workdir).lock_holder()) is not None:
+      log.info("skipping %s: running (pid %s on %s, started %s)", p.name,
+               holder.get("pid", "?"), holder.get("host", "?"),
+               holder.get("started", "?"))
+    else:
+      todo.append(p)
   return todo
 
 
