@@ -2,8 +2,11 @@
 
 import csv
 import json
+import logging
+import os
 import pathlib
 import shutil
+import socket
 import subprocess
 import sys
 
@@ -166,3 +169,25 @@ def test_a_local_sweep_then_submitit_give_one_table(small_data_dir, tmp_path):
     numbers = [k for k in a if "/" in k]
     np.testing.assert_allclose([float(a[k]) for k in numbers],
                                [float(b[k]) for k in numbers], rtol=1e-6)
+
+
+def test_pending_skips_a_running_point_and_a_finished_one(tmp_path, caplog):
+  points = [sweep.Point(name, {}, tmp_path / "runs" / name)
+            for name in ("finished", "running", "stale", "new")]
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  finished = rundir.RunDir(points[0].workdir)
+  finished.start(config)
+  finished.mark_finished(3)
+  # A lock left by a process of this host that has ended: not running.
+  child = subprocess.Popen([sys.executable, "-c", "pass"])
+  child.wait()
+  points[2].workdir.mkdir(parents=True)
+  (points[2].workdir / rundir.LOCK_FILE).write_text(json.dumps(
+      {"pid": child.pid, "host": socket.gethostname(), "started": "then"}))
+  with rundir.RunDir(points[1].workdir).lock("python -m vtl.main"):
+    with caplog.at_level(logging.INFO, logger="vtl"):
+      todo = sweep.pending(points)
+  assert [p.name for p in todo] == ["stale", "new"]
+  assert "skipping finished: finished" in caplog.text
+  assert f"skipping running: running (pid {os.getpid()} on " in caplog.text
+  assert sweep.pending(points[1:2]) == points[1:2]  # released: runs again

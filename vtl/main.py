@@ -67,6 +67,7 @@ def _train_and_evaluate(config: ml_collections.ConfigDict,
                         run_dir: rundir.RunDir,
                         allow_config_change: bool) -> train.TrainResult:
   workdir = run_dir.path
+  run_dir.check_config(config, allow_config_change)  # before loading data
   start = time.perf_counter()
   # Process 0 first: it builds the dataset if it is not there yet.
   data = distributed.main_process_first(lambda: train.load_data(config),
