@@ -146,9 +146,15 @@ def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,
 
 
 def test_evaluate_says_when_a_workdir_holds_no_run(main_job, smoke_data,
-                                                   tmp_path):
-  with pytest.raises(rundir.RunNotFoundError, match="holds no vtl run"):
+                                                   tmp_path, capsys):
+  with pytest.raises(SystemExit) as exit_info:
     evaluate.main(["--workdir", str(tmp_path)])
+  assert exit_info.value.code == 1
+  error = capsys.readouterr().err
+  assert error.startswith("vtl.evaluate: error: ") and "holds no vtl run" in error
+  assert error.count("\n") == 1  # one line, no traceback
+  with pytest.raises(rundir.RunNotFoundError, match="holds no vtl run"):
+    evaluate.main(["--workdir", str(tmp_path), "--debug"])
   rundir.RunDir(tmp_path).start(main_job[1])  # a run that never trained
   with pytest.raises(rundir.RunNotFoundError, match="has no checkpoint"):
     train.load_run(tmp_path, smoke_data)

@@ -98,15 +98,15 @@ def test_user_errors_are_one_line_without_a_traceback(small_data_dir, tmp_path,
                       r"process: pid \d+ on host "),
       "locked evaluate": (_command("vtl.evaluate", "--workdir", locked.path),
                           r"vtl.evaluate: error: .*locked is being written"),
-      "epochs": (_command("vtl.main", "--config", smoke, data,
+      "epochs": (_command("vtl.main", "--config", f"{smoke}:epochs=2", data,
                           "--config.train.epochs=-1", "--workdir",
                           tmp_path / "new"),
                  r"vtl.main: error: config out of range: train.epochs=-1: "
                  r"must be an integer >= 1"),
-      "missing config": (_command("vtl.main", "--config", "nowhere.py",
+      "missing config": (_command("vtl.main", "--config", "nowhere.py:seeds=2",
                                   "--workdir", tmp_path / "new"),
                          r"vtl.main: error: --config: no config file "
-                         r"nowhere.py"),
+                         r"nowhere.py \("),
       "mismatch": (_command("vtl.main", "--config", smoke, data,
                             "--config.train.epochs=5", "--workdir", other.path),
                    r"vtl.main: error: .*holds a run of another config; "

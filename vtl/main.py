@@ -146,7 +146,8 @@ def _error_text(error: BaseException) -> str:
 
 def _config(holder: flags.FlagHolder) -> ml_collections.ConfigDict:
   """--config's value; its file loads here, so its errors are the user's."""
-  path = config_flags.get_config_filename(flags.FLAGS[holder.name])
+  # The file, without the config's arguments after the colon.
+  path = config_flags.get_config_filename(flags.FLAGS[holder.name]).split(":")[0]
   if not pathlib.Path(path).is_file():
     raise errors.ConfigError(
         f"--config: no config file {path} (from {pathlib.Path.cwd()}); give "

@@ -25,15 +25,17 @@ and carries the format's version; everyone else goes through `RunDir`.
 
 A directory of another format version is refused: its files may mean
 something else. Writing is process 0's job in a multi-process run; the
-callers decide who writes, this module only how.
+callers decide who writes, this module only how: one writer at a time
+(`WorkdirLock`), every file whole (`write_atomic`), and a checkpoint that
+does not restore set aside for the one before (`restore_intact`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import datetime
 import fcntl
+import importlib
 import json
 import logging
 import os
@@ -454,8 +456,9 @@ def write_atomic(path: pathlib.Path, text: str) -> None:
 
 
 class RunDir:
-  """One run's directory. Reading never writes; `check_config` then `start`
-  begin or resume a run there."""
+  """One run's directory. Reading never writes (a writer holding `lock` may
+  ask `restore_latest` to set damaged checkpoints aside); `check_config`
+  then `start` begin or resume a run there."""
 
   def __init__(self, path: str | pathlib.Path):
     self.path = pathlib.Path(path)
