@@ -25,6 +25,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vtl import errors
+
 TRAIN, VALIDATION, TEST = 0, 1, 2
 ROLE_NAMES = ("train", "validation", "test")
 SPLIT_KINDS = ("paper", "random")
@@ -54,7 +56,7 @@ def trial_roles(material: np.ndarray, trial: np.ndarray,
     ordered = rows[np.argsort(trial[rows], kind="stable")]
     held = validation_trials + test_trials
     if len(ordered) <= held:
-      raise ValueError(f"material index {m} has {len(ordered)} trial(s), too "
+      raise errors.ConfigError(f"material index {m} has {len(ordered)} trial(s), too "
                        f"few for {validation_trials} validation and "
                        f"{test_trials} test trial(s) plus one to train on")
     if test_trials:
@@ -93,50 +95,53 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
   ids = sorted(int(i) for i in material_ids)
   if kind == "paper":
     if count != 1:
-      raise ValueError("there is one paper split; use kind='random' for "
+      raise errors.ConfigError("there is one paper split; use kind='random' for "
                        f"count={count}")
     if num_unknown or unknown_ids:
-      raise ValueError("the paper split holds out 16-25; num_unknown and "
+      raise errors.ConfigError("the paper split holds out 16-25; num_unknown and "
                        "unknown_ids are for kind='random', got num_unknown="
                        f"{num_unknown}, unknown_ids={list(unknown_ids)}")
     if ids != list(PAPER_KNOWN + PAPER_UNKNOWN):
-      raise ValueError("the paper split needs materials numbered 1-25 (PFN-VT "
+      raise errors.ConfigError("the paper split needs materials numbered 1-25 (PFN-VT "
                        f"or synthetic_vt's default); this dataset has {ids}. "
                        "Use kind='random'")
     return (MaterialSplit("paper", PAPER_KNOWN, PAPER_UNKNOWN),)
   if kind != "random":
-    raise ValueError(f"unknown split kind {kind!r}; choose one of "
+    raise errors.ConfigError(f"unknown split kind {kind!r}; choose one of "
                      f"{list(SPLIT_KINDS)}")
   if count < 1:
-    raise ValueError(f"count must be >= 1, got {count}")
+    raise errors.ConfigError(f"count must be >= 1, got {count}")
   if num_unknown < 0:
-    raise ValueError(f"num_unknown must be >= 0, got {num_unknown}")
+    raise errors.ConfigError(
+        f"data.split.num_unknown={num_unknown}: must be >= 0")
   listed = sorted(int(i) for i in unknown_ids)
   missing = sorted(set(listed) - set(ids))
   if missing:
-    raise ValueError(f"unknown_ids {missing} are not materials of this "
-                     f"dataset (ids {ids[0]}-{ids[-1]})")
+    raise errors.ConfigError(
+        f"data.split.unknown_ids {missing} are not materials of this dataset "
+        f"(ids {ids[0]}-{ids[-1]})")
   if listed and not len(listed) <= num_unknown:
-    raise ValueError(f"num_unknown ({num_unknown}) must count the "
-                     f"{len(listed)} unknown_ids; set it to at least "
-                     f"{len(listed)}")
+    raise errors.ConfigError(
+        f"data.split.num_unknown={num_unknown} must count the {len(listed)} "
+        f"unknown_ids; set it to at least {len(listed)}")
   held_out = ()
   pool = ids
   if num_unknown:
     if num_unknown > len(ids) - 1:
-      raise ValueError(f"num_unknown must be at most {len(ids) - 1} for "
-                       f"{len(ids)} materials, got {num_unknown}")
+      raise errors.ConfigError(
+          f"data.split.num_unknown={num_unknown}: must be at most "
+          f"{len(ids) - 1} for the {len(ids)} materials of this dataset")
     others = [i for i in ids if i not in listed]
     drawn = np.random.default_rng(seed).permutation(others)
     held_out = tuple(sorted(listed + [int(i) for i in
                                       drawn[:num_unknown - len(listed)]]))
     pool = [i for i in ids if i not in held_out]
-  if not 1 <= num_known <= len(pool) - (0 if num_unknown else 1):
-    raise ValueError(
-        f"num_known must be between 1 and "
-        f"{len(pool) - (0 if num_unknown else 1)} for {len(ids)} materials"
-        + (f" with {num_unknown} held out" if num_unknown else "")
-        + f", got {num_known}")
+  most = len(pool) - (0 if num_unknown else 1)
+  if not 1 <= num_known <= most:
+    raise errors.ConfigError(
+        f"data.split.num_known={num_known}: must be between 1 and {most} for "
+        f"the {len(ids)} materials of this dataset"
+        + (f" with {num_unknown} held out" if num_unknown else ""))
   splits = []
   for k in range(count):
     order = np.random.default_rng((seed, k)).permutation(pool)
