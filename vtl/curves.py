@@ -34,6 +34,7 @@ import numpy as np
 from vtl import baselines as baselines_lib
 from vtl import data as data_lib
 from vtl import distributed
+from vtl import errors
 from vtl import evaluate
 from vtl import plots
 from vtl import preprocess
@@ -192,9 +193,14 @@ def main(argv: Sequence[str] | None = None) -> None:
       description="A run's learning curve: validation MSE, its plateau, and "
                   "the unknown probe rho at every kept checkpoint.")
   parser.add_argument("--workdir", required=True, help="the run's directory")
+  parser.add_argument("--debug", action="store_true",
+                      help="show the traceback of a user error too")
   args = parser.parse_args(argv)
-  runtime.setup()
-  print(format_curve(learning_curve(args.workdir)))
+  with errors.reported("vtl.curves", args.debug):
+    runtime.setup()
+    with rundir.RunDir(args.workdir).lock():  # it writes the curve's files
+      curve = learning_curve(args.workdir)
+  print(format_curve(curve))
 
 
 if __name__ == "__main__":

@@ -744,7 +744,7 @@ class RunDir:
     return self._read_if_there(EVALUATION_TIMINGS_FILE) or {}
 
   def write_learning_curve(self, curve: Mapping) -> None:
-    (self.path / LEARNING_CURVE_FILE).write_text(_dumps(curve))
+    write_atomic(self.path / LEARNING_CURVE_FILE, _dumps(curve))
 
   def read_learning_curve(self) -> dict | None:
     return self._read_if_there(LEARNING_CURVE_FILE)
