@@ -134,7 +134,13 @@ def learning_curve(workdir: str | pathlib.Path,
                                        ensemble.mesh)
   checkpoints = []
   for step in run_dir.checkpoint_steps():
-    state = run_dir.restore_step(ensemble, members, step)
+    try:
+      state = run_dir.restore_step(ensemble, members, step)
+    except Exception as error:  # noqa: BLE001 - as rundir.restore_intact
+      log.warning("the checkpoint of epoch %d does not restore (%s: %s); "
+                  "left out of the curve", step, type(error).__name__,
+                  errors.one_line(error, 200))
+      continue
     latents = baselines_lib.ensemble_latents(
         ensemble, state.params, state.batch_stats, dataset, members, data)
     flat = latents.sample.reshape(len(records), -1, latents.sample.shape[-1])
