@@ -12,7 +12,8 @@ small latent z:
 
 `ClassificationNet` (Table II) is the paper's comparison: image and tactile
 encoders, 10 features each, concatenated, a 4-unit tanh latent, logits over the
-known materials.
+known materials. `RegressionNet` is the supervised ceiling: Table I's image
+encoder (the same layers) with a linear head onto material properties.
 
 Batch norm follows every layer but each network's last; its statistics live in
 the ``batch_stats`` collection. Both networks are plain linen modules: call
@@ -206,6 +207,28 @@ def _check_images(images: jax.Array, image_size: int) -> None:
                      f"edge maps, got shape {tuple(images.shape)}")
 
 
+def image_encoder(channels: Sequence[int], latent_dim: int,
+                  latent_activation: str, dtype: str
+                  ) -> tuple[ConvBlocks, DenseBlock]:
+  """Table I's image encoder: the four convolutions and the latent layer.
+
+  Built in a module's ``setup`` (as its ``encoder`` and ``latent``), so every
+  network with this encoder has the same parameter names.
+  """
+  return (ConvBlocks(IMAGE_ENCODER, tuple(channels), prefix="conv",
+                     dtype=dtype),
+          DenseBlock(latent_dim, latent_activation))
+
+
+def encode_images(encoder: ConvBlocks, latent: DenseBlock, images: jax.Array,
+                  image_size: int, train: bool) -> jax.Array:
+  """(B, S, S, 1) edge images in [-1, 1] -> z (B, latent_dim) through
+  `image_encoder`'s layers."""
+  _check_images(images, image_size)
+  features = encoder(images, train)
+  return latent(features.reshape(images.shape[0], -1), train)
+
+
 class VisuoTactileNet(nn.Module):
   """The paper's encoder-decoder (Table I): edge image -> z -> tactile sequence.
 
@@ -251,9 +274,9 @@ class VisuoTactileNet(nn.Module):
     return shape[-1]
 
   def setup(self):
-    self.encoder = ConvBlocks(IMAGE_ENCODER, tuple(self.encoder_channels),
-                              prefix="conv", dtype=self.compute_dtype)
-    self.latent = DenseBlock(self.latent_dim, self.latent_activation)
+    self.encoder, self.latent = image_encoder(
+        self.encoder_channels, self.latent_dim, self.latent_activation,
+        self.compute_dtype)
     self.expand = DenseBlock(self.num_taxels * DECODER_SEED_STEPS, "relu")
     self.decoder = ConvBlocks(TACTILE_DECODER,
                               (*self.decoder_channels, NUM_AXES),
@@ -262,9 +285,8 @@ class VisuoTactileNet(nn.Module):
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
-    _check_images(images, self.image_size)
-    features = self.encoder(images, train)
-    return self.latent(features.reshape(images.shape[0], -1), train)
+    return encode_images(self.encoder, self.latent, images, self.image_size,
+                         train)
 
   def decode(self, z: jax.Array, train: bool = False) -> jax.Array:
     """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, 3) in (-1, 1)."""
@@ -387,9 +409,58 @@ class ClassificationNet(nn.Module):
     return self.classifier(z), z
 
 
+class RegressionNet(nn.Module):
+  """The supervised ceiling: `VisuoTactileNet`'s image encoder (the same
+  layers, `image_encoder`) and a linear head from z to material properties.
+
+  image (B, S, S, 1) -> conv encoder -> z (B, latent_dim) -> dense ->
+  (B, num_targets) standardised property estimates.
+
+  Attributes:
+    image_size, encoder_channels, latent_dim, latent_activation,
+    compute_dtype: as in `VisuoTactileNet`.
+    taxel_layout: unused by the network; kept so a run's data checks (taxel
+      count) read the same field as every model's.
+    num_targets: properties estimated (3: roughness, hardness, friction).
+  """
+  image_size: int = 200
+  encoder_channels: Sequence[int] = (32, 32, 32, 32)
+  latent_dim: int = 4
+  latent_activation: str = "relu"
+  taxel_layout: Sequence[int] = (4, 4)
+  num_targets: int = 3
+  compute_dtype: str = "float32"
+
+  def __post_init__(self):
+    _check_common(self.image_size, self.encoder_channels, self.latent_dim,
+                  self.latent_activation, self.taxel_layout,
+                  self.compute_dtype)
+    if self.num_targets < 1:
+      raise ValueError(f"num_targets must be at least 1, got {self.num_targets}")
+    super().__post_init__()
+
+  def setup(self):
+    self.encoder, self.latent = image_encoder(
+        self.encoder_channels, self.latent_dim, self.latent_activation,
+        self.compute_dtype)
+    self.head = nn.Dense(self.num_targets)
+
+  def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
+    """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
+    return encode_images(self.encoder, self.latent, images, self.image_size,
+                         train)
+
+  def __call__(self, images: jax.Array,
+               train: bool = False) -> tuple[jax.Array, jax.Array]:
+    """Returns (estimates (B, num_targets), z (B, latent_dim))."""
+    z = self.encode(images, train)
+    return self.head(z), z
+
+
 MODELS: dict[str, type[nn.Module]] = {
     "visuo_tactile": VisuoTactileNet,
     "classification": ClassificationNet,
+    "regression": RegressionNet,
 }
 
 
@@ -509,7 +580,9 @@ def main(argv: Sequence[str] | None = None) -> None:
   args = parser.parse_args(argv)
   model = model_from_config(defaults.model_config(args.net))
   titles = {"visuo_tactile": "VisuoTactileNet (Table I), paper defaults",
-            "classification": "ClassificationNet (Table II), paper defaults"}
+            "classification": "ClassificationNet (Table II), paper defaults",
+            "regression": "RegressionNet (Table I's encoder, a property "
+                          "head), defaults"}
   print(format_summary(summarize(model), titles[args.net]))
 
 
