@@ -1,9 +1,26 @@
-"""The hand-crafted texture floor: features that mean what they say."""
+"""The baselines: the hand-crafted texture floor's features mean what they
+say; the supervised ceiling shares the encoder, sees only the known
+materials' labels and takes the best setting of its cross-validation."""
 
+import dataclasses
+import functools
+import pathlib
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from vtl import baselines
+from vtl import configuration
+from vtl import defaults
+from vtl import models
 from vtl import preprocess as P
+from vtl import rundir
+from vtl import train
+
+smoke = configuration.config_module(
+    pathlib.Path(__file__).resolve().parents[1] / "configs" / "smoke.py")
 
 
 def _ribs(period: float, angle: float, size: int = 128) -> np.ndarray:
@@ -58,3 +75,144 @@ def test_texture_features_refuse_what_is_not_a_square_crop():
     P.texture_features(np.zeros((4, 32, 16)))
   with pytest.raises(ValueError, match="NaN|finite"):
     P.texture_features(np.full((32, 32), np.nan))
+
+
+# ----------------------------------------------------------------------------
+# The supervised ceiling.
+
+
+def _small_data(small_data_dir):
+  config = smoke.get_config()
+  config.data.data_dir = str(small_data_dir)
+  return config, train.load_data(config)
+
+
+def test_the_regression_net_shares_the_encoder_and_estimates_each_target():
+  config = defaults.model_config("regression")
+  config.update(image_size=64, encoder_channels=(4,) * 4)
+  model = models.model_from_config(config)
+  proposed = models.model_from_config(dict(
+      defaults.model_config("visuo_tactile"), image_size=64,
+      encoder_channels=(4,) * 4))
+  images = jnp.zeros((5, 64, 64, 1))
+  # Shapes only: nothing is computed.
+  variables = jax.eval_shape(model.init, jax.random.key(0), images)
+  estimates, z = jax.eval_shape(model.apply, variables, images)
+  assert estimates.shape == (5, len(defaults.SUPERVISED_TARGETS)) == (5, 3)
+  assert z.shape == (5, 4)
+  assert jax.eval_shape(functools.partial(model.apply, method="encode"),
+                        variables, images).shape == (5, 4)
+  theirs = jax.eval_shape(proposed.init, jax.random.key(0), images)
+  for part in ("encoder", "latent"):  # the same layers, the same names
+    assert (jax.tree_util.tree_structure(variables["params"][part]) ==
+            jax.tree_util.tree_structure(theirs["params"][part]))
+  assert set(variables["params"]) == {"encoder", "latent", "head"}
+
+
+def test_regression_targets_are_standardised_on_the_known_materials():
+  names = ("roughness", "hardness", "friction", "relief_frequency")
+  rng = np.random.default_rng(0)
+  values = rng.uniform(0.5, 20.0, size=(6, 4))
+  known = np.array([1, 1, 1, 1, 0, 0], bool)
+  scored = np.array([0, 0, 0, 0, 1, 0], bool)
+  out = train.regression_targets(values, names, known, scored)
+  np.testing.assert_allclose(out[known].mean(axis=0), 0, atol=1e-6)
+  np.testing.assert_allclose(out[known].std(axis=0), 1, atol=1e-5)
+  logged = np.log(values[:, 1])
+  np.testing.assert_allclose(
+      out[4, 1], (logged[4] - logged[:4].mean()) / logged[:4].std(), rtol=1e-5)
+  assert np.isnan(out[5]).all()  # neither known nor scored: never read
+  with pytest.raises(ValueError, match="needs the ground truth"):
+    train.check_config(defaults.supervised_config(smoke.get_config()),
+                       _fake_data_without_ground_truth())
+
+
+def _fake_data_without_ground_truth():
+  from vtl.data import loading  # noqa: PLC0415
+  m, n = 4, 8
+  split = loading.Split("paper", np.array([1, 1, 1, 0], bool),
+                        None, np.array([0, 0, 0, 1], bool))
+  return loading.VisuoTactileData(
+      edges=np.zeros((n, 4, 64, 64), np.uint8),
+      tactile=np.zeros((n, 90, 16, 3), np.float32),
+      noise=np.ones((n, 16, 3), np.float32),
+      material=np.arange(n) % m, trial=np.arange(n) // m,
+      role=np.zeros(n, np.int8), material_ids=np.arange(1, m + 1),
+      material_names=tuple("abcd"),
+      properties=np.full((m, 1), np.nan, np.float32),
+      property_names=("hardness",), splits=(split,), info={})
+
+
+def test_the_cross_validation_holds_out_known_materials_only(small_data_dir):
+  _, data = _small_data(small_data_dir)
+  folds = baselines.cross_validation_data(data, 3, seed=0)
+  assert len(folds.splits) == 3 * len(data.splits)
+  for j, split in enumerate(data.splits):
+    mine = folds.splits[j * 3:(j + 1) * 3]
+    held = np.stack([f.unknown for f in mine])
+    # Every known material is held out of exactly one fold, nothing else is.
+    np.testing.assert_array_equal(held.sum(axis=0), split.known.astype(int))
+    for fold in mine:
+      assert not (fold.known & fold.unknown).any()
+      np.testing.assert_array_equal(fold.known | fold.unknown, split.known)
+  members, _, _ = train.make_members(folds, 1, 0, 16)
+  # The held-out materials' labels are nowhere in the folds' members.
+  for i, fold in enumerate(folds.splits):
+    unseen = ~(fold.known | fold.unknown)
+    assert np.isnan(np.asarray(members.targets[i])[unseen]).all()
+  with pytest.raises(ValueError, match="supervised_folds=4"):
+    baselines.cross_validation_data(data, 4, seed=0)
+
+
+def test_the_supervised_training_uses_only_the_known_labels(small_data_dir,
+                                                           tmp_path):
+  config, data = _small_data(small_data_dir)
+  data = dataclasses.replace(data, splits=data.splits[:1])
+  unknown = data.splits[0].unknown
+  properties = data.properties.copy()
+  properties[unknown] = properties[unknown] * 3.0 + 1.0
+  perturbed = dataclasses.replace(data, properties=properties)
+  run_config = defaults.supervised_config(config, 1e-3, 0.1, 1)
+  params = []
+  for name, d in (("original", data), ("perturbed", perturbed)):
+    result = train.train(run_config, tmp_path / name, d, progress=False)
+    params.append(jax.tree_util.tree_leaves(
+        (result.run.state.params, result.run.state.batch_stats)))
+    # The held-out MSE does read them: an evaluation, not a fit.
+    losses = result.metrics[0]["unknown_loss"], result.metrics[0]["train_loss"]
+    assert np.isfinite(losses).all()
+  assert len(params[0]) > 10
+  for a, b in zip(*params):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
+  workdir, config, _ = main_job
+  supervised_dir = rundir.RunDir(workdir).baseline("supervised")
+  table = supervised_dir.read_cross_validation()
+  means = np.array([c["mean"] for c in table["candidates"]])  # (C, epochs)
+  c, epoch = np.unravel_index(np.argmax(means), means.shape)
+  chosen = table["chosen"]
+  assert (chosen["learning_rate"], chosen["weight_decay"], chosen["epochs"]) \
+      == (table["candidates"][c]["learning_rate"],
+          table["candidates"][c]["weight_decay"], epoch + 1)
+  assert len(table["candidates"]) == (
+      len(config.evaluation.supervised_learning_rates)
+      * len(config.evaluation.supervised_weight_decays))
+  # Each mean is over its recorded fold scores (members x folds).
+  scores = np.array(table["candidates"][c]["fold_scores"])
+  assert scores.shape == (means.shape[1], 2, config.evaluation.supervised_folds)
+  np.testing.assert_allclose(means[c], scores.mean(axis=(1, 2)))
+  # It may train as long as the proposed model did, and refits as chosen.
+  assert means.shape[1] >= config.train.epochs
+  refit = supervised_dir.read_config()
+  assert (refit.train.learning_rate, refit.train.weight_decay,
+          refit.train.epochs) == (chosen["learning_rate"],
+                                  chosen["weight_decay"], chosen["epochs"])
+  # Its folds hold out the members' known materials, never the unknown ones.
+  members = rundir.RunDir(workdir).read_members()
+  for fold in table["folds"]:
+    member = next(m for m in members
+                  if m.split == fold["split"].rpartition("/")[0])
+    assert set(fold["held_out"]) <= set(member.known)
+    assert set(fold["known"]) | set(fold["held_out"]) == set(member.known)

@@ -49,7 +49,7 @@ def test_the_summary_matches_its_schema_and_the_run(main_job):
   summary = json.loads((workdir / "summary.json").read_text())
   assert report.schema_errors(summary, report.SUMMARY_SCHEMA) == []
   assert set(summary["models"]) == {"proposed", "classification", "pca",
-                                    "texture", "untrained"}
+                                    "supervised", "texture", "untrained"}
   assert summary["headline"]["reference"] == "ground_truth"
   assert summary["run"]["epochs_done"] == config.train.epochs
   assert len(summary["run"]["members"]) == 2
@@ -64,8 +64,8 @@ def test_the_summary_matches_its_schema_and_the_run(main_job):
     assert "chance" not in model["properties"]["known"]["ground_truth"][
         "roughness"]
     assert len(entry["alpha"]) == 2 and set(entry["sign"]) <= {-1, 1}
-  # 3 headline properties x 3 scores x 4 baselines.
-  assert len(summary["comparisons"]) == 36
+  # 3 headline properties x 3 scores x 5 baselines.
+  assert len(summary["comparisons"]) == 45
   best = json.loads((workdir / "best_losses.json").read_text())
   assert (summary["reconstruction"]["unknown"]["mse_z"]["per_member"] ==
           pytest.approx(best["unknown"]["mse_z"]["per_member"]))

@@ -8,6 +8,9 @@ run it is compared with, so every comparison is member by member:
   and splits, in ``baselines/classification`` of the run directory;
 - ``pca``: the first principal components of the edge crops, fitted on the
   known materials' training crops of each member's split;
+- ``supervised``: the ceiling, the same image encoder with a head trained
+  on the known materials' ground-truth properties (`supervised`): labels
+  used, an upper bound on what the images say about unseen materials;
 - ``untrained``: the encoder at the members' initial weights;
 - ``texture``: hand-crafted texture statistics of the edge crops
   (`preprocess.texture_features`: radial power spectrum and orientation
@@ -20,7 +23,8 @@ baseline is one more entry (and its name in `vtl.defaults.BASELINES`).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -62,12 +66,13 @@ def _model_latents(sample: np.ndarray,
 
 
 def ensemble_latents(ensemble: Ensemble, params, batch_stats, dataset: Dataset,
-                     members: Member,
-                     data: data_lib.VisuoTactileData) -> ModelLatents:
+                     members: Member, data: data_lib.VisuoTactileData,
+                     output: str = "latent") -> ModelLatents:
   """Every member's latents of every crop of `data`, with parameters
-  `params` and `batch_stats` (E stacked)."""
+  `params` and `batch_stats` (E stacked): z, or with `output`
+  ``"prediction"`` the model's first output (`Ensemble.infer`)."""
   ids = np.arange(data.edges.shape[0] * data.edges.shape[1])
-  z = ensemble.infer(params, batch_stats, dataset, members, ids, "latent")
+  z = ensemble.infer(params, batch_stats, dataset, members, ids, output)
   return _model_latents(
       z.reshape(z.shape[0], *data.edges.shape[:2], z.shape[-1]), data)
 
@@ -170,9 +175,174 @@ def classification(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                           trained.members, data)
 
 
+def known_folds(known: np.ndarray, folds: int, seed: int) -> np.ndarray:
+  """(folds, M) bool: the known materials (M,) bool dealt at random (seeded)
+  into `folds` disjoint folds of near-equal size."""
+  ids = np.flatnonzero(known)
+  if not 2 <= folds <= len(ids):
+    raise ValueError(f"evaluation.supervised_folds={folds}: a cross-validation "
+                     f"over {len(ids)} known materials needs 2 to {len(ids)} "
+                     "folds")
+  order = np.random.default_rng(seed).permutation(ids)
+  out = np.zeros((folds, len(known)), bool)
+  for k, part in enumerate(np.array_split(order, folds)):
+    out[k, part] = True
+  return out
+
+
+def cross_validation_data(data: data_lib.VisuoTactileData, folds: int,
+                          seed: int) -> data_lib.VisuoTactileData:
+  """`data` with each split replaced by `folds` splits of its known
+  materials only: fold k trains on the others (its ``known``) and holds
+  fold k out (its ``unknown``); split j's fold k is split ``j * folds + k``,
+  named ``<split>/fold<k>``. The held-out materials are in none of them."""
+  splits = []
+  for j, split in enumerate(data.splits):
+    for k, fold in enumerate(known_folds(split.known, folds, seed + j)):
+      splits.append(dataclasses.replace(
+          split, name=f"{split.name}/fold{k}", known=split.known & ~fold,
+          unknown=fold))
+  return dataclasses.replace(data, splits=tuple(splits))
+
+
+def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
+                candidates: int, metrics: Sequence[dict]) -> np.ndarray:
+  """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run.
+
+  Member ``((j * folds + k) * seeds + s) * C + c`` (`train.with_candidates`
+  over `cross_validation_data`'s splits) is candidate c on fold k of member
+  ``j * seeds + s``. Its score at an epoch is 1 - its fold MSE (the
+  "unknown" loss, on standardised targets) / the fold's mean squared target:
+  > 0 where it estimates the held-out known materials better than their
+  training materials' mean does, 1 if exactly.
+  """
+  records = [r for r in metrics if "unknown_loss" in r]
+  epochs = max(r["epoch"] for r in records)
+  members = len(cv_data.splits) // folds * seeds
+  loss = np.full((members * folds * candidates, epochs), np.nan)
+  for r in records:
+    loss[r["member"], r["epoch"] - 1] = r["unknown_loss"]
+  scale = np.empty(len(cv_data.splits))
+  for i, split in enumerate(cv_data.splits):
+    targets = train_lib.regression_targets(
+        cv_data.properties, cv_data.property_names, split.known, split.unknown)
+    trials = cv_data.material[cv_data.indices(split, "unknown")]
+    scale[i] = np.mean(targets[trials] ** 2)
+  out = np.empty((candidates, epochs, members, folds))
+  for j_k in range(len(cv_data.splits)):
+    j, k = divmod(j_k, folds)
+    for s in range(seeds):
+      for c in range(candidates):
+        out[c, :, j * seeds + s, k] = 1 - loss[(j_k * seeds + s) * candidates
+                                               + c] / scale[j_k]
+  return out
+
+
+def check_supervised_settings(evaluation) -> None:
+  """Refuses a cross-validation grid of the supervised baseline that cannot
+  run (`defaults.evaluation_config` documents the fields).
+
+  Raises:
+    ValueError: naming the field, what it holds and what it needs.
+  """
+  for name, low, strict in (("supervised_learning_rates", 0.0, True),
+                            ("supervised_weight_decays", 0.0, False)):
+    values = tuple(evaluation[name])
+    if not values or not all(np.isfinite(v) and (v > low if strict else
+                                                 v >= low) for v in values):
+      raise ValueError(f"evaluation.{name}={values!r}: give at least one "
+                       f"candidate, each finite and {'>' if strict else '>='} "
+                       f"{low:g}")
+  if evaluation.supervised_folds < 2:
+    raise ValueError(f"evaluation.supervised_folds="
+                     f"{evaluation.supervised_folds}: a cross-validation needs "
+                     "at least 2 folds of the known materials")
+  if evaluation.supervised_epochs < 0:
+    raise ValueError(f"evaluation.supervised_epochs="
+                     f"{evaluation.supervised_epochs}: give the most epochs "
+                     "to try, or 0 for the run's train.epochs")
+
+
+def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
+               run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
+  """The supervised ceiling: the proposed model's image encoder with a head
+  onto the known materials' standardised ground truth
+  (`defaults.supervised_config`), its latents the head's estimates.
+
+  Its learning rate, weight decay and epochs are chosen by cross-validation
+  over folds of each member's known materials (every candidate on every
+  fold one member of a single ensemble, in ``baselines/supervised_cv``;
+  the setting with the best mean fold score of `fold_scores`), then it is
+  refitted on all known materials for the chosen epochs in
+  ``baselines/supervised``, whose ``cross_validation.json`` holds the
+  table. Both runs resume and are reused when finished.
+  """
+  evaluation = run.config.evaluation
+  grid = {"learning_rates": tuple(evaluation.supervised_learning_rates),
+          "weight_decays": tuple(evaluation.supervised_weight_decays)}
+  settings = train_lib.candidate_settings(grid)
+  cv_config = defaults.supervised_config(run.config)
+  cv_config.train.candidates = grid
+  cv_data = cross_validation_data(data, evaluation.supervised_folds,
+                                  run.config.data.split.seed)
+  tick = time.perf_counter()
+  cv = train_lib.train(cv_config, run_dir.baseline("supervised_cv").path,
+                       cv_data, progress=progress)
+  cv_seconds = time.perf_counter() - tick
+  scores = fold_scores(cv_data, evaluation.supervised_folds,
+                       run.config.seeds, len(settings),
+                       run_dir.baseline("supervised_cv").read_metrics())
+  mean = scores.mean(axis=(2, 3))  # (C, epochs)
+  c, epoch = np.unravel_index(np.argmax(mean), mean.shape)
+  chosen = dict(settings[c], epochs=int(epoch) + 1)
+  del cv
+  tick = time.perf_counter()
+  refit_dir = run_dir.baseline("supervised")
+  result = train_lib.train(
+      defaults.supervised_config(run.config, chosen["learning_rate"],
+                                 chosen["weight_decay"], chosen["epochs"]),
+      refit_dir.path, data, progress=progress)
+  trained = result.run
+  refit_dir.write_cross_validation({
+      "score": "out-of-fold R^2 of the standardised targets against the "
+               "fold's training materials' mean, per epoch, mean over "
+               "members and folds",
+      "targets": list(defaults.SUPERVISED_TARGETS),
+      "log_targets": list(defaults.SUPERVISED_LOG_TARGETS),
+      "folds": [{"split": s.name,
+                 "known": [int(m) for m in data.material_ids[s.known]],
+                 "held_out": [int(m) for m in data.material_ids[s.unknown]]}
+                for s in cv_data.splits],
+      "candidates": [dict(setting, mean=[float(v) for v in mean[i]],
+                          fold_scores=scores[i].tolist())
+                     for i, setting in enumerate(settings)],
+      "chosen": dict(chosen, mean=float(mean[c, epoch])),
+      # The same batch as the proposed model's, so the same steps per epoch
+      # on all known materials; epochs up to at least its.
+      "epochs": {"proposed": int(run.config.train.epochs),
+                 "tried": int(cv_config.train.epochs)},
+      "steps_per_epoch": {
+          "cross_validation": _steps(cv_config, cv_data),
+          "refit": _steps(trained.config, data)},
+      "wall_s": {"cross_validation": cv_seconds,
+                 "refit": time.perf_counter() - tick}})
+  # The estimates, not z: each unit is one property, so the unit score reads
+  # it directly, and the probe's linear map of them spans the head's.
+  return ensemble_latents(trained.ensemble, trained.state.params,
+                          trained.state.batch_stats, trained.dataset,
+                          trained.members, data, "prediction")
+
+
+def _steps(config, data: data_lib.VisuoTactileData) -> list[int]:
+  """Each split's optimiser steps per epoch under `config`."""
+  return [len(data.indices(s, "train")) * data.edges.shape[1]
+          // config.train.batch_size for s in data.splits]
+
+
 BASELINES: dict[str, Baseline] = {
     "classification": classification,
     "pca": pca,
+    "supervised": supervised,
     "texture": texture,
     "untrained": untrained,
 }

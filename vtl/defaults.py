@@ -21,10 +21,15 @@ SEQUENCE_LENGTH = 90  # the 900 stroking steps averaged in windows of 10
 CROP_SIZE = 200  # pixels of a square crop
 NUM_CROPS = 8  # rotated crops per image
 
-MODELS = ("visuo_tactile", "classification")
+MODELS = ("visuo_tactile", "classification", "regression")
 # What the latent-space evaluation can score beside the proposed model
 # (`vtl.baselines.BASELINES` computes each).
-BASELINES = ("classification", "pca", "texture", "untrained")
+BASELINES = ("classification", "pca", "supervised", "texture", "untrained")
+# The ground-truth properties the supervised ceiling (model "regression")
+# estimates, and those it fits in log space (strictly positive, spread over
+# decades).
+SUPERVISED_TARGETS = ("roughness", "hardness", "friction")
+SUPERVISED_LOG_TARGETS = ("hardness",)
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -70,6 +75,9 @@ def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
   if name == "visuo_tactile":  # Table I
     fields = dict(common, latent_activation="relu",
                   decoder_channels=(32, 32, 32))
+  elif name == "regression":  # Table I's encoder, a property head
+    fields = dict(common, latent_activation="relu",
+                  num_targets=len(SUPERVISED_TARGETS))
   elif name == "classification":  # Table II
     fields = dict(common, latent_activation="tanh",
                   tactile_channels=(32, 32, 32, 32),
@@ -117,6 +125,15 @@ def evaluation_config() -> ml_collections.ConfigDict:
       classification_epochs=0,
       # Its batch size (the paper's: 96).
       classification_batch_size=96,
+      # The supervised ceiling (`supervised_config`): candidate Adam(W)
+      # learning rates and decoupled weight decays, chosen with the epoch by
+      # leave-materials-out cross-validation in this many folds of each
+      # member's known materials; epochs at most (0: the run's
+      # train.epochs; never fewer).
+      supervised_learning_rates=(1e-3, 3e-3),
+      supervised_weight_decays=(0.0, 0.1),
+      supervised_folds=3,
+      supervised_epochs=0,
       # Candidate L2 penalties of the ridge probe on standardised latents;
       # each member and property takes the one with the least leave-one-out
       # error on its known materials.
@@ -191,6 +208,42 @@ def classification_config(config: ml_collections.ConfigDict
     config.train.epochs = parent.classification_epochs
   # Its own evaluation: defaults, so the parent's evaluation settings (which
   # do not change this training) never make its workdir refuse a resume.
+  config.evaluation = evaluation_config()
+  config.evaluation.baselines = ()
+  return config
+
+
+def supervised_config(config: ml_collections.ConfigDict,
+                      learning_rate: float | None = None,
+                      weight_decay: float = 0.0,
+                      epochs: int | None = None
+                      ) -> ml_collections.ConfigDict:
+  """The supervised ceiling trained on `config`'s data and members.
+
+  Model "regression": the proposed model's image encoder (the same sizes)
+  with a head onto `SUPERVISED_TARGETS`; the same seeds, splits, crops and
+  batch size as `config`, so an epoch is as many steps as the proposed
+  model's. Optimiser AdamW at `learning_rate` (None: `config`'s) and
+  decoupled `weight_decay`, for `epochs` (None: the largest the
+  cross-validation tries, `evaluation.supervised_epochs` or the run's,
+  whichever is more). Evaluated every epoch; no baselines of its own.
+  """
+  config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
+  proposed, parent = config.model, config.evaluation
+  config.model = model_config("regression")
+  config.model.update(image_size=proposed.image_size,
+                      encoder_channels=proposed.encoder_channels,
+                      latent_dim=proposed.latent_dim,
+                      latent_activation=proposed.latent_activation,
+                      taxel_layout=proposed.taxel_layout,
+                      compute_dtype=proposed.compute_dtype)
+  if learning_rate is not None:
+    config.train.learning_rate = learning_rate
+  config.train.weight_decay = weight_decay
+  config.train.epochs = (max(parent.supervised_epochs, config.train.epochs)
+                         if epochs is None else epochs)
+  config.train.update(latent_decorrelation=0.0, spectral_loss=0.0,
+                      eval_every=1)
   config.evaluation = evaluation_config()
   config.evaluation.baselines = ()
   return config

@@ -10,9 +10,10 @@
 `Ensemble` applies each once through `jax.vmap` over the member axis (in
 groups of members, `member_vmap`, to bound memory) under `jax.jit`, with the
 state donated. Members differ only by what `Member` holds: init key, data
-key, training samples (their split) and tactile scale. Two tasks share the
-machinery: `Reconstruction` (the paper's network, MSE) and `Classification`
-(its comparison network, cross entropy).
+key, training samples (their split), tactile scale, targets and optimiser
+hyperparameters. Three tasks share the machinery: `Reconstruction` (the
+paper's network, MSE), `Classification` (its comparison network, cross
+entropy) and `Regression` (the supervised ceiling, MSE on properties).
 """
 
 from __future__ import annotations
@@ -71,12 +72,20 @@ class Member:
     scale: its tactile scale, center and half_range (3,) each.
     classes: (M,) int32 class of each material for the classifier, -1 for
       the unknown materials.
+    targets: (M, T) float32 each material's regression targets (the
+      supervised ceiling's standardised properties), NaN where the member
+      may not see them (its unknown materials).
+    hyperparameters: None, or the optimiser's hyperparameters of this member
+      (() float32 each, e.g. learning_rate, weight_decay), replacing the
+      ones an `optax.inject_hyperparams` optimiser starts with.
   """
   init_key: jax.Array
   data_key: jax.Array
   train: jax.Array
   scale: preprocess.TactileScale
   classes: jax.Array
+  targets: jax.Array
+  hyperparameters: Any = None
 
   @classmethod
   def placeholders(cls, count: int) -> Member:
@@ -88,7 +97,7 @@ class Member:
                train=zeros,
                scale=preprocess.TactileScale(np.zeros((count, 3), np.float32),
                                              np.ones((count, 3), np.float32)),
-               classes=zeros)
+               classes=zeros, targets=np.zeros((count, 1, 1), np.float32))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,12 +221,41 @@ class Classification:
             "accuracy": (jnp.argmax(logits, -1) == safe).astype(jnp.float32)}
 
 
+@dataclasses.dataclass(frozen=True)
+class Regression:
+  """The supervised ceiling: edge image -> its material's standardised
+  properties (`Member.targets`), MSE.
+
+  Training sees the known materials' targets only; the "unknown" part's
+  loss is an evaluation on the held-out materials (in a cross-validation,
+  the fold's known materials held out of its training).
+  """
+  parts: tuple[str, ...] = EVALUATED_PARTS
+  loss_names: tuple[str, ...] = ("loss",)
+
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+    (images,), _ = Reconstruction().batch(dataset, member, ids)
+    return (images,), member.targets[dataset.material[ids // dataset.crops]]
+
+  def penalty(self, outputs, targets) -> jax.Array:
+    del outputs, targets
+    return jnp.float32(0)
+
+  def losses(self, outputs, targets, member: Member, ids, dataset):
+    del member, ids, dataset
+    estimates, _ = outputs
+    return {"loss": ((estimates - targets)**2).mean(axis=-1)}
+
+
 def task_for(model: nn.Module, decorrelation: float = 0.0,
              spectral: float = 0.0):
   """The task `model` trains on; `decorrelation`, `spectral`: the
-  `Reconstruction` loss terms' weights (the classifier has none)."""
-  return (Classification() if isinstance(model, models.ClassificationNet)
-          else Reconstruction(decorrelation=decorrelation, spectral=spectral))
+  `Reconstruction` loss terms' weights (the other tasks have none)."""
+  if isinstance(model, models.ClassificationNet):
+    return Classification()
+  if isinstance(model, models.RegressionNet):
+    return Regression()
+  return Reconstruction(decorrelation=decorrelation, spectral=spectral)
 
 
 # ----------------------------------------------------------------------------
@@ -228,8 +266,12 @@ def init_state(member: Member, *, model: nn.Module,
                tx: optax.GradientTransformation) -> TrainState:
   variables = model.init(member.init_key, *models.example_inputs(model))
   params, batch_stats = variables["params"], variables["batch_stats"]
+  opt_state = tx.init(params)
+  if member.hyperparameters is not None:
+    opt_state = opt_state._replace(hyperparams={
+        **opt_state.hyperparams, **member.hyperparameters})
   return TrainState(params=params, batch_stats=batch_stats,
-                    opt_state=tx.init(params), epoch=jnp.int32(0),
+                    opt_state=opt_state, epoch=jnp.int32(0),
                     best_params=params, best_batch_stats=batch_stats,
                     best_loss=jnp.float32(jnp.inf), best_epoch=jnp.int32(0))
 
@@ -496,12 +538,23 @@ def keep_best(state: TrainState, validation_loss: jax.Array) -> TrainState:
       best_epoch=jnp.where(better, state.epoch, state.best_epoch))
 
 
+def optimizer(config) -> optax.GradientTransformation:
+  """The run config's optimiser: Adam at ``train.learning_rate`` (the
+  paper's); for the supervised ceiling (model "regression") AdamW with
+  ``train.weight_decay``, its hyperparameters in the optimiser state so each
+  member can have its own (`Member.hyperparameters`)."""
+  if config.model.name == "regression":
+    return optax.inject_hyperparams(optax.adamw)(
+        learning_rate=config.train.learning_rate,
+        weight_decay=config.train.weight_decay)
+  return optax.adam(config.train.learning_rate)
+
+
 def from_config(config) -> Ensemble:
   """The run config's model and optimiser (its ``model`` and ``train``
   sections), jitted over members split across every device of every process
   (`distributed.ensemble_mesh`)."""
-  return Ensemble(models.model_from_config(config.model),
-                  optax.adam(config.train.learning_rate),
+  return Ensemble(models.model_from_config(config.model), optimizer(config),
                   config.train.batch_size, config.train.eval_chunk,
                   config.train.member_group, distributed.ensemble_mesh(),
                   config.train.latent_decorrelation,

@@ -33,8 +33,11 @@ What is measured, per member (its own seed and split):
    units are copies of one another); reconstruction MSE per axis.
 4. **Baselines** (`vtl.baselines`), scored by the same functions on the same
    members' splits: the paper's classification network (trained here on the
-   same seeds and splits, in ``baselines/classification``), the first
-   principal components of the edge crops, and the untrained encoder.
+   same seeds and splits, in ``baselines/classification``), the supervised
+   ceiling (the same image encoder trained on the known materials'
+   properties, tuned by cross-validation on them, in
+   ``baselines/supervised``), the first principal components of the edge
+   crops, texture features and the untrained encoder.
 """
 
 from __future__ import annotations
@@ -75,12 +78,15 @@ def check_settings(evaluation: ml_collections.ConfigDict) -> None:
   """Refuses evaluation settings the evaluation cannot run.
 
   Raises:
-    ValueError: naming an unknown baseline.
+    ValueError: naming an unknown baseline, or the supervised baseline's
+      setting that cannot be.
   """
   unknown = set(evaluation.baselines) - set(baselines_lib.BASELINES)
   if unknown:
     raise ValueError(f"evaluation.baselines: unknown {sorted(unknown)}; choose "
                      f"from {list(baselines_lib.BASELINES)}")
+  if "supervised" in evaluation.baselines:
+    baselines_lib.check_supervised_settings(evaluation)
 
 
 # ----------------------------------------------------------------------------

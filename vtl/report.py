@@ -60,6 +60,7 @@ MODEL_TITLES = {
     "proposed": "proposed (encoder-decoder)",
     "classification": "classification network",
     "pca": "PCA of edge crops",
+    "supervised": "supervised ceiling (labels used)",
     "untrained": "untrained encoder",
 }
 

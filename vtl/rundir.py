@@ -17,6 +17,7 @@ and carries the format's version; everyone else goes through `RunDir`.
 | ``summary.json``, ``report.md``, ``plots/`` | evaluation | the latent space's scores |
 | ``predictor.json`` | evaluation | each member's property probes, for `vtl.predict` |
 | ``baselines/NAME/`` | evaluation | a baseline's own run (a run directory itself) |
+| ``cross_validation.json`` | the supervised baseline | its hyperparameters' cross-validation table, in ``baselines/supervised/`` |
 | ``evaluation_timings.json`` | evaluation | its wall seconds per baseline |
 | ``timings.json`` | main job | wall seconds of each phase |
 | ``finished.json`` | main job, last | marks a finished run |
@@ -70,6 +71,7 @@ PLOTS_DIR = "plots"
 PREDICTOR_FILE = "predictor.json"
 BASELINES_DIR = "baselines"
 EVALUATION_TIMINGS_FILE = "evaluation_timings.json"
+CROSS_VALIDATION_FILE = "cross_validation.json"
 TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
 
@@ -372,6 +374,14 @@ class RunDir:
 
   def read_timings(self) -> dict:
     return json.loads((self.path / TIMINGS_FILE).read_text())
+
+  def write_cross_validation(self, table: Mapping) -> None:
+    """A baseline's hyperparameter cross-validation: every candidate's fold
+    scores and the chosen setting."""
+    (self.path / CROSS_VALIDATION_FILE).write_text(_dumps(table))
+
+  def read_cross_validation(self) -> dict | None:
+    return self._read_if_there(CROSS_VALIDATION_FILE)
 
   def write_evaluation_timings(self, timings: Mapping) -> None:
     (self.path / EVALUATION_TIMINGS_FILE).write_text(_dumps(timings))

@@ -25,6 +25,7 @@ import numpy as np
 import tqdm
 
 from vtl import data as data_lib
+from vtl import defaults
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
 from vtl import preprocess
@@ -60,18 +61,55 @@ def _pad(rows: Sequence[np.ndarray], multiple: int = 1) -> tuple[np.ndarray, np.
   return ids, mask
 
 
+def regression_targets(properties: np.ndarray,
+                       property_names: Sequence[str],
+                       fitted_on: np.ndarray,
+                       scored: np.ndarray | None = None) -> np.ndarray:
+  """The supervised ceiling's targets: (M, T) float32 `SUPERVISED_TARGETS`.
+
+  Each property (in log space for `SUPERVISED_LOG_TARGETS`) standardised by
+  its mean and standard deviation over the materials `fitted_on` (M,) bool;
+  rows of materials neither `fitted_on` nor `scored` (M,) bool are NaN, and
+  their values are never read. All NaN when the data lack a target's ground
+  truth (`check_config` refuses training a regression on them).
+  """
+  names = defaults.SUPERVISED_TARGETS
+  fitted_on = np.asarray(fitted_on, bool)
+  rows = fitted_on | (np.zeros_like(fitted_on) if scored is None
+                      else np.asarray(scored, bool))
+  out = np.full((len(fitted_on), len(names)), np.nan, np.float32)
+  if not set(names) <= set(property_names) or not fitted_on.any():
+    return out
+  values = np.asarray(properties, np.float64)[
+      :, [list(property_names).index(n) for n in names]][rows]
+  if not np.all(np.isfinite(values)):
+    return out
+  logged = [n in defaults.SUPERVISED_LOG_TARGETS for n in names]
+  if np.any(values[:, logged] <= 0):
+    return out
+  values[:, logged] = np.log(values[:, logged])
+  fit = values[fitted_on[rows]]
+  std = fit.std(axis=0)
+  out[rows] = (values - fit.mean(axis=0)) / np.where(std > 0, std, 1.0)
+  return out
+
+
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  eval_chunk: int) -> tuple[Member, dict[str, EvalSet],
                                            list[MemberRecord]]:
   """Members for every (split, seed) pair, their evaluation sets and records."""
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
-  keys, train, scales, classes, records = [], [], [], [], []
+  keys, train, scales, classes, targets, records = [], [], [], [], [], []
   parts = {p: [] for p in ensemble_lib.EVALUATED_PARTS}
   for k, split in enumerate(data.splits):
     known_ids = data.material_ids[split.known]
     class_of = np.full(len(data.material_ids), -1, np.int32)
     class_of[split.known] = np.arange(split.known.sum())
+    # Standardised on the known materials; the unknown ones are scored where
+    # the split holds them out of a known set's cross-validation fold.
+    split_targets = regression_targets(data.properties, data.property_names,
+                                       split.known, split.unknown)
     for s in range(seeds):
       keys.append(jax.random.fold_in(jax.random.fold_in(base, s), k))
       train.append(_sample_ids(data.indices(split, "train"), crops))
@@ -79,6 +117,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
         parts[p].append(_sample_ids(data.indices(split, p), crops))
       scales.append(split.scale)
       classes.append(class_of)
+      targets.append(split_targets)
       records.append(MemberRecord(len(records), s, split.name,
                                   tuple(int(i) for i in known_ids),
                                   split.scale))
@@ -93,7 +132,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       scale=preprocess.TactileScale(
           jnp.asarray(np.stack([sc.center for sc in scales])),
           jnp.asarray(np.stack([sc.half_range for sc in scales]))),
-      classes=jnp.asarray(np.stack(classes)))
+      classes=jnp.asarray(np.stack(classes)),
+      targets=jnp.asarray(np.stack(targets)))
   evalsets = {p: EvalSet(*_pad(parts[p], eval_chunk)) for p in parts}
   return members, evalsets, records
 
@@ -121,6 +161,18 @@ def check_config(config: ml_collections.ConfigDict,
     if known != {config.model.num_classes}:
       raise ValueError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
+  if config.model.name == "regression":
+    for split in data.splits:
+      targets = regression_targets(data.properties, data.property_names,
+                                   split.known)
+      if not np.all(np.isfinite(targets[split.known])):
+        raise ValueError(
+            f"model regression (the supervised baseline) needs the ground "
+            f"truth {list(defaults.SUPERVISED_TARGETS)} of every known "
+            f"material, finite, {list(defaults.SUPERVISED_LOG_TARGETS)} > 0; "
+            f"split {split.name} of {data.info.get('dataset', 'the data')} "
+            f"(properties {list(data.property_names)}) has not. Remove "
+            "'supervised' from evaluation.baselines for this dataset")
   samples = min(len(data.indices(s, "train")) for s in data.splits) * data.edges.shape[1]
   if samples < config.train.batch_size:
     raise ValueError(f"train.batch_size={config.train.batch_size} exceeds the "
@@ -323,10 +375,44 @@ def build_ensemble(config: ml_collections.ConfigDict,
   mesh = ensemble.mesh
   members, evalsets, member_records = make_members(
       data, config.seeds, config.seed, config.train.eval_chunk)
+  if "candidates" in config.train:
+    members, evalsets, member_records = with_candidates(
+        members, evalsets, member_records, config.train.candidates)
   members = distributed.put_members(members, mesh)
   evalsets = {p: EvalSet(*distributed.put_members((e.ids, e.mask), mesh))
               for p, e in evalsets.items()}
   return ensemble, members, evalsets, member_records
+
+
+def candidate_settings(candidates: Mapping) -> list[dict[str, float]]:
+  """Every {learning_rate, weight_decay} of a grid
+  {learning_rates: (...), weight_decays: (...)}, learning rate major."""
+  return [{"learning_rate": float(lr), "weight_decay": float(wd)}
+          for lr in candidates["learning_rates"]
+          for wd in candidates["weight_decays"]]
+
+
+def with_candidates(members: Member, evalsets: Mapping[str, EvalSet],
+                    records: Sequence[MemberRecord], candidates: Mapping
+                    ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
+  """Each member once per `candidate_settings(candidates)`, as member
+  `i * C + c` with candidate c's optimiser hyperparameters; its record's
+  split is suffixed ``/c<c>``. Everything else (keys, samples) as member i."""
+  settings = candidate_settings(candidates)
+  count = len(settings)
+  tiled = jax.tree_util.tree_map(lambda x: jnp.repeat(x, count, axis=0),
+                                 members)
+  tiled = tiled.replace(hyperparameters={
+      name: jnp.asarray(np.tile([s[name] for s in settings], len(records)),
+                        jnp.float32)
+      for name in settings[0]})
+  sets = {p: EvalSet(np.repeat(e.ids, count, axis=0),
+                     np.repeat(e.mask, count, axis=0))
+          for p, e in evalsets.items()}
+  tiled_records = [dataclasses.replace(r, index=r.index * count + c,
+                                       split=f"{r.split}/c{c}")
+                   for r in records for c in range(count)]
+  return tiled, sets, tiled_records
 
 
 def best_loss_summary(best: Mapping[str, Mapping[str, np.ndarray]],
