@@ -275,7 +275,9 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   the setting with the best mean fold score of `fold_scores`), then it is
   refitted on all known materials for the chosen epochs in
   ``baselines/supervised``, whose ``cross_validation.json`` holds the
-  table. Both runs resume and are reused when finished.
+  table; its parameters after those epochs are the ceiling's (the
+  cross-validation chose when to stop). Both runs resume and are reused
+  when finished.
   """
   evaluation = run.config.evaluation
   grid = {"learning_rates": tuple(evaluation.supervised_learning_rates),

@@ -35,7 +35,8 @@ stay as fitted on the known materials) and the observed mean's one-sided
 p-value. Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
 on the known materials (its penalty by leave-one-out on them), and unit_rho,
 the rho of the unit chosen (with its sign) on the known materials. Models: "proposed", and the
-baselines "classification", "pca", "untrained". Parts: "unknown" (materials
+baselines of `vtl.baselines.BASELINES` ("classification", "pca",
+"supervised", "texture", "untrained"). Parts: "unknown" (materials
 no member trained on; the probe is fitted on the known ones and scored here)
 and "known" (in-sample).
 """
@@ -478,7 +479,10 @@ def markdown(summary: Mapping) -> str:
           "-> known material, trained on the same seeds and splits); PCA: "
           "the first principal components of the edge crops, fitted on the "
           "known materials' training crops; untrained: the members' initial "
-          "weights.", ""]
+          "weights; supervised (a ceiling, labels used): the same image "
+          "encoder trained on the known materials' ground-truth properties, "
+          "tuned by cross-validation on them, its estimates scored as "
+          "latents.", ""]
   return "\n".join(out)
 
 
