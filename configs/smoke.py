@@ -33,6 +33,9 @@ def get_config(arg=None):
     config.evaluation.baselines = ()
   else:
     config.model.decoder_channels = (4, 4, 4)
+    # Every baseline, the supervised ceiling included, so the tests' smoke
+    # run covers them all.
+    config.evaluation.baselines = defaults.BASELINES
   config.model.update(image_size=64, encoder_channels=(4,) * 4)
   config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
                       eval_chunk=16)

@@ -36,12 +36,13 @@ stay as fitted on the known materials) and the observed mean's one-sided
 p-value. Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
 on the known materials (its penalty by leave-one-out on them), and unit_rho,
 the rho of the unit chosen (with its sign) on the known materials. Models: "proposed", and the
-baselines "classification", "pca", "texture", "untrained". Parts: "unknown"
-(the member's held-out materials, which it never trained on; the probe is
-fitted on the known ones and scored here), in a synthetic world larger than
-the catalogue also "unknown_catalogue" and "unknown_random" (the held-out
-materials of each kind alone, each with its own chance levels), and "known"
-(in-sample). Version 3 added the members' unknown materials and those parts.
+baselines of `vtl.baselines.BASELINES` ("classification", "pca",
+"supervised", "texture", "untrained"). Parts: "unknown" (the member's
+held-out materials, which it never trained on; the probe is fitted on the
+known ones and scored here), in a synthetic world larger than the catalogue
+also "unknown_catalogue" and "unknown_random" (the held-out materials of
+each kind alone, each with its own chance levels), and "known" (in-sample).
+Version 3 added the members' unknown materials and those parts.
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ MODEL_TITLES = {
     "proposed": "proposed (encoder-decoder)",
     "classification": "classification network",
     "pca": "PCA of edge crops",
+    "supervised": "supervised ceiling (labels used)",
+    "texture": "texture features of edge crops",
     "untrained": "untrained encoder",
 }
 
@@ -496,7 +499,10 @@ def markdown(summary: Mapping) -> str:
           "-> known material, trained on the same seeds and splits); PCA: "
           "the first principal components of the edge crops, fitted on the "
           "known materials' training crops; untrained: the members' initial "
-          "weights.", ""]
+          "weights; supervised (a ceiling, labels used): the same image "
+          "encoder trained on the known materials' ground-truth properties, "
+          "tuned by cross-validation on them, its estimates scored as "
+          "latents.", ""]
   return "\n".join(out)
 
 
