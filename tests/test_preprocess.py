@@ -1,5 +1,9 @@
 """Preprocessing of tactile recordings and images."""
 
+import copy
+import inspect
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -245,3 +249,69 @@ def test_resized_crops_keep_the_field_of_view():
       axis=(2, 4)), atol=1e-5)
   with pytest.raises(ValueError, match=r"crops must be \(n, S, S\)"):
     P.resize_crops(np.zeros((8, 10, 12)), 5)
+
+
+# --- purity ------------------------------------------------------------------
+
+
+def _purity_cases():
+  """Each public preprocessing function with inputs it must leave untouched."""
+  raw = raw_recording()
+  prepared = P.prepare_tactile(raw)
+  scale = P.fit_tactile_scale(prepared[None])
+  image = texture()
+  edges = P.edge_image(image)
+  params = P.crop_params(edges.shape, 3, num_crops=4, crop_size=64)
+  crops = P.extract_crops(edges, params, 64)
+  return {
+      "calibrate_tactile": (P.calibrate_tactile, (raw,), {}),
+      "resample_tactile": (P.resample_tactile, (prepared,), {}),
+      "prepare_tactile": (P.prepare_tactile, (raw,), {}),
+      "fit_tactile_scale": (P.fit_tactile_scale, (prepared[None],), {}),
+      "normalize_tactile": (P.normalize_tactile, (prepared, scale), {}),
+      "denormalize_tactile": (P.denormalize_tactile, (prepared, scale), {}),
+      "brightness": (P.brightness, (image,), {}),
+      "edge_image": (P.edge_image, (image,), {}),
+      "centre_crop_params": (P.centre_crop_params, (edges.shape,), {}),
+      "upscale": (P.upscale, (image[:40, :50], 300), {}),
+      "crop_params": (P.crop_params, (edges.shape, [3, 4]), {"num_crops": 4,
+                                                            "crop_size": 64}),
+      "extract_crops": (P.extract_crops, (edges, params, 64), {}),
+      "resize_crops": (P.resize_crops, (crops, 32), {}),
+      "edge_crops": (P.edge_crops, (image, 5), {"num_crops": 4,
+                                                "crop_size": 64,
+                                                "resize": 32}),
+      "encode_edges": (P.encode_edges, (crops,), {}),
+      "decode_edges": (P.decode_edges, (P.encode_edges(crops),), {}),
+      "min_image_side": (P.min_image_side, (64, 30.0), {}),
+  }
+
+
+def _public_functions():
+  return sorted(name for name, value in vars(P).items()
+                if inspect.isfunction(value) and not name.startswith("_")
+                and value.__module__ == P.__name__)
+
+
+def test_every_public_function_has_a_purity_case():
+  assert sorted(_purity_cases()) == _public_functions()
+
+
+@pytest.mark.parametrize("name", sorted(_purity_cases()))
+def test_preprocessing_leaves_its_inputs_unmodified(name):
+  function, args, kwargs = _purity_cases()[name]
+  before = copy.deepcopy((args, kwargs))
+  out = function(*args, **kwargs)
+  leaves, want_leaves = (jax.tree_util.tree_leaves(t)
+                         for t in ((args, kwargs), before))
+  assert len(leaves) == len(want_leaves) > 0
+  for got, want in zip(leaves, want_leaves):
+    assert type(got) is type(want), name
+    np.testing.assert_array_equal(got, want, err_msg=name)
+    if isinstance(got, np.ndarray):
+      assert got.dtype == want.dtype, name
+  # The output is new memory: writing to it cannot reach an input.
+  for leaf in jax.tree_util.tree_leaves(out):
+    for arg in leaves:
+      if isinstance(leaf, np.ndarray) and isinstance(arg, np.ndarray):
+        assert not np.shares_memory(leaf, arg), name
