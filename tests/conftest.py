@@ -1,6 +1,7 @@
 """Session-wide test setup: a compilation cache, datasets built once, and
 one finished, evaluated smoke run shared by the tests that read runs."""
 
+import os
 import pathlib
 
 import jax
@@ -20,11 +21,25 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
 @pytest.fixture(scope="session", autouse=True)
 def compilation_cache(tmp_path_factory):
-  """Tests compile the same small programs many times; compile each once."""
-  jax.config.update("jax_compilation_cache_dir",
-                    str(tmp_path_factory.mktemp("jax_cache")))
+  """Tests compile the same small programs many times; compile each once.
+
+  One cache for the session: this process's, and through
+  ``VTL_COMPILATION_CACHE`` (`runtime.enable_compilation_cache`) that of
+  every ``python -m vtl...`` the tests start (main jobs, sweeps, the
+  notebook's kernel), so they share compiled programs with each other and
+  with this process. Fresh each session: nothing carries over between runs.
+  """
+  path = str(tmp_path_factory.mktemp("jax_cache"))
+  jax.config.update("jax_compilation_cache_dir", path)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+  previous = os.environ.get("VTL_COMPILATION_CACHE")
+  os.environ["VTL_COMPILATION_CACHE"] = path
+  yield path
+  if previous is None:
+    del os.environ["VTL_COMPILATION_CACHE"]
+  else:
+    os.environ["VTL_COMPILATION_CACHE"] = previous
 
 
 @pytest.fixture(scope="session")

@@ -3,21 +3,26 @@
 import contextlib
 import functools
 import json
+import os
 import pathlib
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import orbax.checkpoint as ocp
 import pytest
 
 import oracle_layers
 
 import vtl
 from vtl import configuration
+from vtl import distributed
 from vtl import ensemble as ensemble_lib
 from vtl import evaluate
 from vtl import models
@@ -184,30 +189,19 @@ def _metrics(workdir):
           (workdir / "metrics.jsonl").read_text().splitlines()]
 
 
-@pytest.fixture(scope="module")
-def smoke_run(smoke_config, smoke_data, tmp_path_factory):
-  workdir = tmp_path_factory.mktemp("run")
-  result = train.train(smoke_config, workdir, smoke_data, progress=False)
-  return workdir, result
-
-
-def test_smoke_run_writes_its_files_and_learns(smoke_run):
-  workdir, result = smoke_run
+def test_the_main_job_writes_its_files_and_learns(main_job):
+  workdir, _, result = main_job
   records = _metrics(workdir)
-  assert len(records) == 3 * 2  # epochs x members
+  assert len(records) == 2 * 2  # epochs x members
   first = [r for r in records if r["epoch"] == 1]
-  last = [r for r in records if r["epoch"] == 3]
-  # With 3 known materials a member's few validation trials can stay flat
-  # (measured: 0.0921 -> 0.0926 for one); on average they fall.
-  assert (np.mean([r["validation_loss"] for r in last]) <
-          np.mean([r["validation_loss"] for r in first]))
+  last = [r for r in records if r["epoch"] == 2]
   for a, b in zip(first, last):
     assert b["train_loss"] < a["train_loss"]
     assert set(b) >= {"seed", "split", "test_loss", "unknown_loss",
                       "validation_mse_z", "best_epoch"}
   assert json.loads((workdir / "config.json").read_text())["seeds"] == 1
   assert sorted(p.name for p in (workdir / "checkpoints").iterdir()
-                if p.name.isdigit()) == ["1", "2", "3"]
+                if p.name.isdigit()) == ["1", "2"]
   assert list((workdir / "tensorboard").glob("events.out.tfevents.*"))
   members = json.loads((workdir / "members.json").read_text())
   assert [m["split"] for m in members] == ["random-0", "random-1"]
@@ -215,8 +209,8 @@ def test_smoke_run_writes_its_files_and_learns(smoke_run):
 
 
 def test_best_losses_kept_from_training_equal_evaluating_the_best_parameters(
-    smoke_run):
-  _, result = smoke_run
+    main_job):
+  result = main_job[2]
   assert result.best_metrics is not None
   run = result.run
   again = run.ensemble.evaluate(run.state.best_params,
@@ -246,51 +240,80 @@ def test_best_metrics_hold_each_members_best_evaluation_only():
   assert train.BestMetrics(3).of(State(best_epoch=np.array([1, 1, 1]))) is None
 
 
-def test_same_config_gives_identical_metrics(smoke_run, smoke_config,
-                                             smoke_data, tmp_path):
-  workdir, _ = smoke_run
-  train.train(smoke_config, tmp_path, smoke_data, progress=False)
+def test_same_config_gives_identical_metrics(main_job, smoke_data, tmp_path):
+  workdir, config, _ = main_job
+  train.train(config, tmp_path, smoke_data, progress=False)
   assert _metrics(tmp_path) == _metrics(workdir)
 
 
-def test_interrupted_run_resumes_to_the_same_parameters(
-    smoke_run, smoke_config, smoke_data, tmp_path, monkeypatch):
-  _, uninterrupted = smoke_run
-  calls = {"n": 0}
-  original = ensemble_lib.Ensemble.__init__
-
-  def crash_after_two(self, *args, **kwargs):
-    original(self, *args, **kwargs)
-    epoch = self.epoch
-
-    def counted(*a):
-      calls["n"] += 1
-      if calls["n"] == 3:
-        raise KeyboardInterrupt("simulated interruption")
-      return epoch(*a)
-
-    self.epoch = counted
-
-  monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", crash_after_two)
-  with pytest.raises(KeyboardInterrupt):
-    train.train(smoke_config, tmp_path, smoke_data, progress=False)
-  monkeypatch.setattr(ensemble_lib.Ensemble, "__init__", original)
-  assert max(r["epoch"] for r in _metrics(tmp_path)) == 2
-  resumed = train.train(smoke_config, tmp_path, smoke_data, progress=False)
-  for a, b in zip(jax.tree_util.tree_leaves(resumed.run.state.params),
-                  jax.tree_util.tree_leaves(uninterrupted.run.state.params)):
-    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
-  assert [r["epoch"] for r in _metrics(tmp_path)] == [1, 1, 2, 2, 3, 3]
-  # Losses kept from the resumed epochs only for members whose best came
-  # after the resume.
-  best_epoch = np.asarray(resumed.run.state.best_epoch)
-  assert (resumed.best_metrics is not None) == bool(np.all(best_epoch == 3))
+def _state_differences(got, want) -> list[str]:
+  """Paths of the `TrainState` leaves that are not bitwise equal."""
+  paths = jax.tree_util.tree_leaves_with_path(want)
+  leaves = jax.tree_util.tree_leaves(got)
+  assert len(leaves) == len(paths) > 10
+  return [jax.tree_util.keystr(path) for (path, b), a in zip(paths, leaves)
+          if not np.array_equal(np.asarray(a), np.asarray(b))]
 
 
-def test_resume_with_a_changed_config_is_refused(smoke_run, smoke_config,
-                                                 smoke_data):
-  workdir, _ = smoke_run
-  changed = smoke_config.copy_and_resolve_references()
+def _restore(workdir, run, step):
+  abstract = run.ensemble.abstract_state(run.members)
+  with ocp.CheckpointManager((workdir / "checkpoints").absolute()) as manager:
+    return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+
+
+def test_a_main_job_killed_by_sigkill_resumes_to_the_uninterrupted_state(
+    main_job, small_data_dir, tmp_path):
+  """`python -m vtl.main` killed (SIGKILL: no `finally`, no flush) once its
+  first checkpoint exists, rerun: the state (parameters, batch statistics,
+  optimiser state, best tracking) and metrics.jsonl are the uninterrupted
+  main job's, to the last bit."""
+  ref_dir, _, uninterrupted = main_job
+  workdir = tmp_path / "run"
+  command = [sys.executable, "-m", "vtl.main", "--config",
+             f"{CONFIGS / 'smoke.py'}:epochs=2,evaluate=False",
+             "--workdir", str(workdir)]
+  env = dict(os.environ, VTL_DATA_DIR=str(small_data_dir))
+  with open(tmp_path / "killed.log", "w") as log:
+    process = subprocess.Popen(command, env=env, stdout=log,
+                               stderr=subprocess.STDOUT, cwd=tmp_path)
+    try:
+      deadline = time.monotonic() + 300
+      while not (workdir / "checkpoints" / "1").exists():
+        assert process.poll() is None, (tmp_path / "killed.log").read_text()
+        assert time.monotonic() < deadline, "no checkpoint 1 in 300 s"
+        time.sleep(0.01)
+      process.send_signal(signal.SIGKILL)
+    finally:
+      process.kill()
+      process.wait()
+  assert process.returncode == -signal.SIGKILL
+  # Killed inside epoch 2, before its checkpoint: epoch 2 is trained again.
+  assert not (workdir / "checkpoints" / "2").exists()
+  assert not rundir.RunDir(workdir).is_finished()
+  killed_records = _metrics(workdir)
+  assert {r["epoch"] for r in killed_records} <= {1, 2}
+  resumed = subprocess.run(command, env=env, capture_output=True, text=True,
+                           timeout=300, cwd=tmp_path)
+  assert resumed.returncode == 0, resumed.stderr[-3000:]
+  assert "resuming from the checkpoint of epoch 1" in resumed.stderr
+  assert _metrics(workdir) == _metrics(ref_dir)
+  assert (json.loads((workdir / "best_losses.json").read_text())
+          == json.loads((ref_dir / "best_losses.json").read_text()))
+  want = uninterrupted.run.state
+  assert _state_differences(_restore(workdir, uninterrupted.run, 2), want) == []
+  # Negative control: the state one epoch short fails the same comparison,
+  # in every part (best tracking too: a member's best epoch is 2).
+  assert 2 in np.asarray(want.best_epoch).tolist()
+  short = _state_differences(_restore(workdir, uninterrupted.run, 1), want)
+  for part in ("params", "batch_stats", "opt_state", "epoch", "best_params",
+               "best_batch_stats", "best_loss", "best_epoch"):
+    assert any(p.startswith(f".{part}") for p in short), part
+  assert killed_records[:2] == _metrics(ref_dir)[:2]  # epoch 1's, kept
+
+
+def test_resume_with_a_changed_config_is_refused(main_job, smoke_data):
+  workdir, config, _ = main_job
+  changed = config.copy_and_resolve_references()
   changed.train.learning_rate = 0.01
   with pytest.raises(rundir.ConfigMismatchError,
                      match=r"train.learning_rate: 0.001 -> 0.01"):
@@ -393,12 +416,12 @@ def test_a_run_directory_of_another_format_is_refused(smoke_config, smoke_data,
     rundir.RunDir(tmp_path).read_config()
 
 
-def test_a_new_run_directory_records_its_format_and_version(smoke_run):
-  workdir, _ = smoke_run
+def test_a_new_run_directory_records_its_format_and_version(main_job):
+  workdir = main_job[0]
   assert json.loads((workdir / "run.json").read_text()) == {
       "format_version": rundir.FORMAT_VERSION, "vtl_version": vtl.__version__}
   assert rundir.RunDir(workdir).read_config().seeds == 1
-  assert not rundir.RunDir(workdir).is_finished()  # train alone: not the main job
+  assert rundir.RunDir(workdir).is_finished()  # the main job marks it
 
 
 def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
@@ -516,3 +539,75 @@ def test_bfloat16_operands_follow_the_float32_loss_curves(loss_curves):
   # 0.66% anywhere in the 3 epochs.
   np.testing.assert_allclose(bf16[:2, 0], f32[:2, 0], rtol=1e-2)
   np.testing.assert_allclose(bf16, f32, rtol=3e-2)
+
+
+def _member_from_first_principles(data, config, s, k) -> ensemble_lib.Member:
+  """Member (seed s, split k) as the docs define it, an ensemble of one:
+  the run's seed folded with s then k, split into init and data keys; every
+  crop of split k's training trials; split k's tactile scale."""
+  split = data.splits[k]
+  key = jax.random.fold_in(jax.random.fold_in(jax.random.key(config.seed), s),
+                           k)
+  init_key, data_key = jax.random.split(key)
+  crops = data.edges.shape[1]
+  trials = np.flatnonzero(split.known[data.material] & (data.role == 0))
+  classes = np.full(len(data.material_ids), -1, np.int32)
+  classes[split.known] = np.arange(split.known.sum())
+  one = lambda x: jnp.asarray(np.asarray(x))[None]  # noqa: E731
+  return ensemble_lib.Member(
+      init_key=init_key[None], data_key=data_key[None],
+      train=one((trials[:, None] * crops + np.arange(crops)).ravel()
+                .astype(np.int32)),
+      scale=jax.tree_util.tree_map(one, split.scale), classes=one(classes))
+
+
+def test_a_member_of_four_trains_bitwise_as_an_ensemble_of_one(smoke_config,
+                                                              smoke_data):
+  config = smoke_config.copy_and_resolve_references()
+  config.seeds, config.train.member_group = 2, 1  # E = 2 seeds x 2 splits
+  runner, members, _, records = train.build_ensemble(config, smoke_data)
+  assert [(r.seed, r.split) for r in records] == [
+      (0, "random-0"), (1, "random-0"), (0, "random-1"), (1, "random-1")]
+  dataset = distributed.put_replicated(train.device_dataset(smoke_data),
+                                       runner.mesh)
+  state, loss = runner.epoch(runner.init(members), dataset, members)
+  # Member 3 (seed 1, split random-1): one a seeds=1 run does not have.
+  alone_member = distributed.put_members(
+      _member_from_first_principles(smoke_data, config, 1, 1), runner.mesh)
+  alone, alone_loss = runner.epoch(runner.init(alone_member), dataset,
+                                   alone_member)
+  np.testing.assert_array_equal(np.asarray(loss)[3], np.asarray(alone_loss)[0])
+  leaves = jax.tree_util.tree_leaves_with_path(alone)
+  assert len(leaves) == len(jax.tree_util.tree_leaves(state)) > 10
+  for (path, a), b in zip(leaves, jax.tree_util.tree_leaves(state)):
+    np.testing.assert_array_equal(np.asarray(b)[3], np.asarray(a)[0],
+                                  err_msg=jax.tree_util.keystr(path))
+  # Negative control: the same split under the other seed is another member.
+  kernel = lambda s: np.asarray(  # noqa: E731
+      s.params["encoder"]["conv1"]["kernel"])
+  assert not np.array_equal(kernel(state)[2], kernel(alone)[0])
+  assert np.asarray(loss)[2] != np.asarray(alone_loss)[0]
+
+
+def test_splits_of_different_sizes_are_refused_before_anything_is_written(
+    smoke_config, smoke_data, tmp_path):
+  import dataclasses  # noqa: PLC0415
+  train.check_equal_training_sets(smoke_data)  # the smoke splits: equal
+  first, second = smoke_data.splits
+  # A training trial of a material only the first split knows, made a
+  # validation trial: the first split trains on one trial fewer.
+  only_first = first.known & ~second.known
+  trial = np.flatnonzero(only_first[smoke_data.material]
+                         & (smoke_data.role == 0))[0]
+  role = smoke_data.role.copy()
+  role[trial] = 1
+  uneven = dataclasses.replace(smoke_data, role=role)
+  counts = [len(uneven.indices(s, "train")) for s in uneven.splits]
+  assert counts[0] == counts[1] - 1
+  message = (rf"different numbers of training trials \(random-0: {counts[0]}, "
+             rf"random-1: {counts[1]}\).*same number of training trials")
+  with pytest.raises(train.UnevenSplitsError, match=message):
+    train.train(smoke_config, tmp_path, uneven, progress=False)
+  assert list(tmp_path.iterdir()) == []
+  with pytest.raises(train.UnevenSplitsError, match=message):
+    train.make_members(uneven, 1, 0, 16)

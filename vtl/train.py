@@ -51,13 +51,42 @@ def _sample_ids(trials: np.ndarray, crops: int) -> np.ndarray:
 
 def _pad(rows: Sequence[np.ndarray], multiple: int = 1) -> tuple[np.ndarray, np.ndarray]:
   """Stacks ragged rows of ids, each repeated to a common length, and a mask
-  of the original entries (an empty row becomes masked zeros)."""
+  of the original entries (an empty row becomes masked zeros). Evaluation
+  sets only: training sets are of equal size (`check_equal_training_sets`)."""
   length = max(1, max(len(r) for r in rows))
   length = math.ceil(length / multiple) * multiple
   ids = np.stack([np.resize(r if len(r) else np.zeros(1), length)
                   for r in rows]).astype(np.int32)
   mask = np.stack([np.arange(length) < len(r) for r in rows])
   return ids, mask
+
+
+class UnevenSplitsError(ValueError):
+  """The splits hold different numbers of training trials (see
+  `check_equal_training_sets`)."""
+
+
+def check_equal_training_sets(data: data_lib.VisuoTactileData) -> None:
+  """Refuses splits whose training sets differ in size.
+
+  Every member steps through `len(train) // batch_size` batches of its own
+  samples, in one program for all members, so members must hold equally
+  many: padding a shorter split by repeating its samples would train that
+  member on duplicates, and on another number of steps than it would get
+  alone.
+
+  Raises:
+    UnevenSplitsError: naming each split's training trial count.
+  """
+  counts = {s.name: len(data.indices(s, "train")) for s in data.splits}
+  if len(set(counts.values())) > 1:
+    listed = ", ".join(f"{name}: {n}" for name, n in counts.items())
+    raise UnevenSplitsError(
+        f"the splits hold different numbers of training trials ({listed}); "
+        "an ensemble trains every member on as many samples as the others. "
+        "Give every material the same number of training trials (drop the "
+        "extra recordings), or train the splits as separate runs "
+        "(data.split.count=1 with another data.split.seed each)")
 
 
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
@@ -82,14 +111,11 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       records.append(MemberRecord(len(records), s, split.name,
                                   tuple(int(i) for i in known_ids),
                                   split.scale))
-  if len({len(t) for t in train}) > 1:
-    log.warning("members have different numbers of training samples %s; "
-                "shorter ones repeat samples to the longest",
-                sorted({len(t) for t in train}))
+  check_equal_training_sets(data)
   init_keys, data_keys = zip(*(jax.random.split(key) for key in keys))
   members = Member(
       init_key=jnp.stack(init_keys), data_key=jnp.stack(data_keys),
-      train=jnp.asarray(_pad(train)[0]),
+      train=jnp.asarray(np.stack(train)),
       scale=preprocess.TactileScale(
           jnp.asarray(np.stack([sc.center for sc in scales])),
           jnp.asarray(np.stack([sc.half_range for sc in scales]))),
@@ -121,6 +147,7 @@ def check_config(config: ml_collections.ConfigDict,
     if known != {config.model.num_classes}:
       raise ValueError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
+  check_equal_training_sets(data)
   samples = min(len(data.indices(s, "train")) for s in data.splits) * data.edges.shape[1]
   if samples < config.train.batch_size:
     raise ValueError(f"train.batch_size={config.train.batch_size} exceeds the "
