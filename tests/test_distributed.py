@@ -6,14 +6,18 @@ joined on 127.0.0.1 (a member each). Both are compared member by member
 with the same run unsharded in this process (whose compiled programs the
 smoke runs of test_train and test_sweep reuse).
 
-How closely: the first epoch's training loss to 1e-5, everything after it
-to 2e-2. Float rounding differs with how many members one program computes
-(as it does with `member_group`), and at the smoke network's 1x1 feature
-maps Adam turns rounding in near-zero gradients into +-learning-rate steps:
-measured, 0.3% apart after 2 epochs (0.005% at a learning rate of 1e-5).
-A member given another's seed or data order differs in its first epoch by
-far more than 1e-5, one given another's split in everything by far more
-than 2e-2.
+How closely: the first epoch's training loss to 1e-5, every loss to 1e-2
+(measured: at most 0.28% apart after 2 epochs); the checkpointed
+parameters, best parameters and batch statistics to an RMS distance of a
+fifth of how far the last epoch moved them in the unsharded run. Float
+rounding differs with how many members one program computes (as it does
+with `member_group`), and at the smoke network's 1x1 feature maps Adam
+turns rounding in near-zero gradients into +-learning-rate steps, so single
+parameters differ by as much as training moves them (measured: max 6.4e-3
+apart after 2 epochs, which moved them by at most 6.0e-3), but few do: RMS
+1.5e-4 apart, against the last epoch's RMS movement of 1.7e-3 (1 epoch = 3
+optimiser steps). The negative control: the sharded run's own state one
+epoch short fails the same comparison.
 """
 
 import json
@@ -39,14 +43,13 @@ ARG = "epochs=2,evaluate=False"  # 2 members: 1 seed x 2 splits
 
 
 def subprocess_env(data_dir, **extra) -> dict:
-  """This checkout first on the path (it may not be the installed one), the
-  test data and a compilation cache shared by the tests' subprocesses."""
+  """This checkout first on the path (it may not be the installed one) and
+  the test data; the session's compilation cache comes with os.environ
+  (conftest.py)."""
   env = dict(os.environ)
   env["PYTHONPATH"] = os.pathsep.join(
       [str(ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
   env["VTL_DATA_DIR"] = str(data_dir)
-  cache = jax.config.jax_compilation_cache_dir
-  env["VTL_COMPILATION_CACHE"] = str(cache) if cache else ""
   for name in [k for k in env if k.startswith(("SLURM_", "JAX_COORDINATOR"))]:
     del env[name]
   env.pop("XLA_FLAGS", None)
@@ -79,7 +82,25 @@ def unsharded(main_job):
   return workdir, result
 
 
-def assert_same_members(workdir, reference, rtol=2e-2):
+# The largest RMS distance from the unsharded state, as a fraction of the
+# RMS distance the last epoch moved the unsharded state.
+MOVEMENT_FRACTION = 0.2
+
+
+def _rms(a, b) -> float:
+  """RMS difference over every leaf of two pytrees of (E, ...) arrays."""
+  flat = lambda t: np.concatenate([np.asarray(x, np.float64).ravel()  # noqa: E731
+                                   for x in jax.tree_util.tree_leaves(t)])
+  return float(np.sqrt(np.mean((flat(a) - flat(b))**2)))
+
+
+def _restore(workdir, abstract, step):
+  with ocp.CheckpointManager((workdir / "checkpoints").absolute()) as manager:
+    assert manager.latest_step() == 2
+    return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+
+
+def assert_same_members(workdir, reference, rtol=1e-2):
   ref_dir, result = reference
   got, want = _records(workdir), _records(ref_dir)
   # 2 evaluations x 2 members, once each: no padding member, no second writer.
@@ -104,13 +125,23 @@ def assert_same_members(workdir, reference, rtol=2e-2):
   abstract = distributed.with_member_sharding(
       jax.eval_shape(result.run.ensemble.init, result.run.members),
       distributed.ensemble_mesh())
-  with ocp.CheckpointManager((workdir / "checkpoints").absolute()) as manager:
-    assert manager.latest_step() == 2
-    state = manager.restore(2, args=ocp.args.StandardRestore(abstract))
-  for a, b in zip(jax.tree_util.tree_leaves(state.best_params),
-                  jax.tree_util.tree_leaves(result.run.state.best_params)):
-    assert a.shape[0] == 2
-    np.testing.assert_allclose(a, b, atol=2e-2)
+  state, short = (_restore(workdir, abstract, step) for step in (2, 1))
+  ref, ref_short = result.run.state, _restore(ref_dir, abstract, 1)
+  assert jax.tree_util.tree_leaves(state.params)[0].shape[0] == 2
+  for part, moved_part in (("params", "params"), ("best_params", "params"),
+                           ("batch_stats", "batch_stats"),
+                           ("best_batch_stats", "batch_stats")):
+    moved = _rms(getattr(ref, moved_part), getattr(ref_short, moved_part))
+    tolerance = MOVEMENT_FRACTION * moved
+    gap = _rms(getattr(state, part), getattr(ref, part))
+    assert gap <= tolerance, (
+        f"{part}: RMS {gap:.2e} from the unsharded run's, more than "
+        f"{MOVEMENT_FRACTION} x the {moved:.2e} its last epoch moved them")
+    if part in ("params", "batch_stats"):  # both members moved in epoch 2
+      short_gap = _rms(getattr(short, part), getattr(ref, part))
+      assert short_gap > tolerance, (part, short_gap, tolerance)
+  np.testing.assert_array_equal(state.epoch, ref.epoch)
+  np.testing.assert_array_equal(state.best_epoch, ref.best_epoch)
 
 
 def test_four_devices_give_each_member_its_unsharded_numbers(
