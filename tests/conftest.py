@@ -11,6 +11,7 @@ from vtl import configuration
 from vtl import data as data_lib
 from vtl import main
 from vtl import runtime
+from vtl import train
 
 # The library's XLA flags, before any test touches a device (as every entry
 # point applies them).
@@ -54,6 +55,15 @@ def small_data_dir(tmp_path_factory):
 def small_build(small_data_dir):
   return data_lib.build({"name": "synthetic_vt/small",
                          "data_dir": str(small_data_dir)})
+
+
+@pytest.fixture(scope="session")
+def smoke_data(small_data_dir):
+  """synthetic_vt/small as the smoke config loads it (64 px crops), in
+  memory; shared, never modified (tests change copies)."""
+  config = configuration.config_module(CONFIGS / "smoke.py").get_config()
+  config.data.data_dir = str(small_data_dir)
+  return train.load_data(config)
 
 
 @pytest.fixture(scope="session")

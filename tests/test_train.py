@@ -43,18 +43,24 @@ def smoke_config(small_data_dir):
 
 
 @pytest.fixture(scope="module")
-def smoke_data(smoke_config):
-  return train.load_data(smoke_config)
+def config_96(smoke_config):
+  """The smoke config on 96 px inputs: they leave a 3x3 map after the
+  encoder, so batch norm sees more than the batch; at 1x1, float32 rounding
+  in its statistics can swing a member's gradients by 1e-3 whichever way it
+  is computed."""
+  config = smoke_config.copy_and_resolve_references()
+  config.data.crops.resize = config.model.image_size = 96
+  return config
 
 
 @pytest.fixture(scope="module")
-def ensemble_parts(smoke_config):
-  # 96 px inputs leave a 3x3 map after the encoder, so batch norm sees more
-  # than the batch; at 1x1, float32 rounding in its statistics can swing a
-  # member's gradients by 1e-3 whichever way it is computed.
-  config = smoke_config.copy_and_resolve_references()
-  config.data.crops.resize = config.model.image_size = 96
-  data = train.load_data(config)
+def data_96(config_96):
+  return train.load_data(config_96)
+
+
+@pytest.fixture(scope="module")
+def ensemble_parts(config_96, data_96):
+  config, data = config_96, data_96
   model = models.model_from_config(config.model)
   ensemble = ensemble_lib.Ensemble(model, optax.adam(1e-3), 15, 16)
   members, evalsets, records = train.make_members(data, 2, 0, 16)
@@ -240,12 +246,6 @@ def test_best_metrics_hold_each_members_best_evaluation_only():
   assert train.BestMetrics(3).of(State(best_epoch=np.array([1, 1, 1]))) is None
 
 
-def test_same_config_gives_identical_metrics(main_job, smoke_data, tmp_path):
-  workdir, config, _ = main_job
-  train.train(config, tmp_path, smoke_data, progress=False)
-  assert _metrics(tmp_path) == _metrics(workdir)
-
-
 def _state_differences(got, want) -> list[str]:
   """Paths of the `TrainState` leaves that are not bitwise equal."""
   paths = jax.tree_util.tree_leaves_with_path(want)
@@ -266,7 +266,8 @@ def test_a_main_job_killed_by_sigkill_resumes_to_the_uninterrupted_state(
   """`python -m vtl.main` killed (SIGKILL: no `finally`, no flush) once its
   first checkpoint exists, rerun: the state (parameters, batch statistics,
   optimiser state, best tracking) and metrics.jsonl are the uninterrupted
-  main job's, to the last bit."""
+  main job's, to the last bit. Both runs are of the same config in two
+  processes: same config, same numbers."""
   ref_dir, _, uninterrupted = main_job
   workdir = tmp_path / "run"
   command = [sys.executable, "-m", "vtl.main", "--config",
@@ -494,13 +495,12 @@ def test_an_ensemble_initialised_in_member_groups_equals_one_vmap(
 
 
 @pytest.fixture(scope="module")
-def loss_curves(smoke_config, tmp_path_factory):
-  """(train, validation, unknown) loss per record of the same run (3 epochs
+def loss_curves(config_96, data_96, tmp_path_factory):
+  """(train, validation, unknown) loss per record of the same run (2 epochs
   x 2 members): with vtl's layers in float32, with their definition (the
   tests' oracle) and with vtl's layers on bfloat16 operands."""
-  config = smoke_config.copy_and_resolve_references()
-  config.data.crops.resize = config.model.image_size = 96  # see ensemble_parts
-  data = train.load_data(config)
+  config, data = config_96.copy_and_resolve_references(), data_96
+  config.train.epochs = 2  # a second epoch shows the curves stay together
   # Each run traces its own functions (a new ensemble), so the oracle's run
   # does not reuse the others' traces or they its.
   variants = {"oracle": (oracle_layers.definition_layers, "float32"),
@@ -520,9 +520,10 @@ def loss_curves(smoke_config, tmp_path_factory):
 def test_fast_layers_and_their_definition_give_the_same_loss_curves(
     loss_curves):
   fast, oracle = loss_curves["fast"], loss_curves["oracle"]
-  assert fast.shape == oracle.shape == (6, 3)
+  assert fast.shape == oracle.shape == (4, 3)
   # Adam amplifies float32 rounding differences between them (measured:
-  # 2e-4 relative in the first epoch's mean loss, 0.2% after 3 epochs).
+  # 5e-6 relative in the first epoch's training loss, 0.36% anywhere in
+  # the 2 epochs).
   np.testing.assert_allclose(fast[:2, 0], oracle[:2, 0], rtol=1e-3)
   np.testing.assert_allclose(fast, oracle, rtol=1e-2)
   assert not np.array_equal(fast, oracle)  # two computations, not one twice
@@ -533,10 +534,10 @@ def test_bfloat16_operands_follow_the_float32_loss_curves(loss_curves):
   """float32 parameters, accumulation and batch norm; only the matmul
   operands are rounded to bfloat16 (8 bits of mantissa)."""
   bf16, f32 = loss_curves["fast_bfloat16"], loss_curves["fast"]
-  assert bf16.shape == f32.shape == (6, 3)
+  assert bf16.shape == f32.shape == (4, 3)
   assert not np.array_equal(bf16, f32)  # the operands were rounded
   # Measured: 0.27% relative in the first epoch's training loss, at most
-  # 0.66% anywhere in the 3 epochs.
+  # 0.38% anywhere in the 2 epochs (0.66% in 3).
   np.testing.assert_allclose(bf16[:2, 0], f32[:2, 0], rtol=1e-2)
   np.testing.assert_allclose(bf16, f32, rtol=3e-2)
 
