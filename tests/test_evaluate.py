@@ -1,11 +1,13 @@
 """Evaluation of a run's latent space: references, metrics, baselines, files."""
 
 import dataclasses
+import functools
 import json
 import pathlib
 import shutil
 
 import cv2
+import jax
 import numpy as np
 import pytest
 
@@ -25,11 +27,6 @@ PLOTS = ("fig7_roughness.png", "fig7_hardness.png", "fig7_friction.png",
          "fig7_roughness_x_hardness.png", "latent_pairs.png",
          "tactile_reconstruction.png", "training_curves.png",
          "headline_metrics.png")
-
-
-@pytest.fixture(scope="module")
-def smoke_data(main_job):
-  return train.load_data(main_job[1])
 
 
 def test_the_main_job_records_its_phase_timings(main_job):
@@ -66,9 +63,52 @@ def test_the_summary_matches_its_schema_and_the_run(main_job):
     assert len(entry["alpha"]) == 2 and set(entry["sign"]) <= {-1, 1}
   # 3 headline properties x 3 scores x 3 baselines.
   assert len(summary["comparisons"]) == 27
-  best = json.loads((workdir / "best_losses.json").read_text())
-  assert (summary["reconstruction"]["unknown"]["mse_z"]["per_member"] ==
-          pytest.approx(best["unknown"]["mse_z"]["per_member"]))
+
+
+def _unknown_mse_z(model, params, batch_stats, data, split, scale):
+  """Mean squared z error over every crop of a split's unknown materials'
+  trials, in eval mode: the network applied directly, one member."""
+  trials = np.flatnonzero(~split.known[data.material])
+  crops = data.edges[trials].reshape(-1, *data.edges.shape[2:])
+  images = crops.astype(np.float32)[..., None] / 127.5 - 1
+  apply = jax.jit(functools.partial(model.apply, train=False))
+  reconstruction, _ = apply({"params": params, "batch_stats": batch_stats},
+                            images)
+  target = np.repeat((data.tactile[trials] - np.asarray(scale.center))
+                     / np.asarray(scale.half_range), data.edges.shape[1],
+                     axis=0)
+  return float(np.mean((np.asarray(reconstruction, np.float64)
+                        - target)[..., 2]**2))
+
+
+def test_the_summarys_reconstruction_losses_are_the_networks_errors(
+    main_job, smoke_data):
+  """Recomputed from the best parameters and the recordings, outside the
+  ensemble's evaluation code."""
+  workdir, _, result = main_job
+  summary = json.loads((workdir / "summary.json").read_text())
+  reported = summary["reconstruction"]["unknown"]["mse_z"]["per_member"]
+  state, model = result.run.state, result.run.ensemble.model
+  member = lambda tree, i: jax.tree_util.tree_map(  # noqa: E731
+      lambda x: np.asarray(x)[i], tree)
+  names = [s.name for s in smoke_data.splits]
+  initial = result.run.ensemble.init(result.run.members)
+  assert len(reported) == len(result.run.member_records) == 2
+  for i, record in enumerate(result.run.member_records):
+    split = smoke_data.splits[names.index(record.split)]
+    want = _unknown_mse_z(model, member(state.best_params, i),
+                          member(state.best_batch_stats, i), smoke_data,
+                          split, split.scale)
+    assert reported[i] == pytest.approx(want, rel=1e-4), i
+    # Negative control: the untrained network's error fails the same
+    # comparison (measured: 0.3% above the trained one's; smoke training
+    # moves the z error little).
+    untrained = _unknown_mse_z(model, member(initial.params, i),
+                               member(initial.batch_stats, i), smoke_data,
+                               split, split.scale)
+    assert reported[i] != pytest.approx(untrained, rel=1e-4), i
+  stat = summary["reconstruction"]["unknown"]["mse_z"]
+  assert stat["mean"] == pytest.approx(np.mean(reported))
 
 
 def test_the_schema_catches_what_is_wrong(main_job):
@@ -104,14 +144,18 @@ def test_every_plot_is_written_and_is_an_image(main_job):
 def test_the_report_leads_with_the_headline_table(main_job):
   text = (main_job[0] / "report.md").read_text()
   summary = json.loads((main_job[0] / "summary.json").read_text())
-  headline = report.headline_table(summary)
-  assert text.index("## Headline") < text.index(headline.splitlines()[0])
-  hardness = summary["models"]["proposed"]["properties"]["unknown"][
-      "ground_truth"]["hardness"]
+  headline = text[text.index("## Headline"):]
+  # The first table after the heading, read from the text itself.
   row = next(line for line in headline.splitlines()
              if line.startswith("| proposed"))
-  rho = hardness["probe_rho"]
-  assert (f"{rho['mean']:.2f} ± {rho['std']:.2f} "
+  assert text.index("## Headline") < text.index(row)
+  hardness = summary["models"]["proposed"]["properties"]["unknown"][
+      "ground_truth"]["hardness"]
+  per_member = hardness["probe_rho"]["per_member"]
+  assert len(per_member) == 2
+  # Mean and std over the members, from the members' own values.
+  mean, std = np.mean(per_member), np.std(per_member, ddof=1)
+  assert (f"{mean:.2f} ± {std:.2f} "
           f"(p {hardness['chance']['probe_rho']['p_value']:.3f})") in row
   assert "Goals" not in text and "chance" in text.lower()
   for title in report.MODEL_TITLES.values():
