@@ -150,8 +150,12 @@ def test_the_cross_validation_holds_out_known_materials_only(small_data_dir):
   for j, split in enumerate(data.splits):
     mine = folds.splits[j * 3:(j + 1) * 3]
     held = np.stack([f.unknown for f in mine])
-    # Every known material is held out of exactly one fold, nothing else is.
-    np.testing.assert_array_equal(held.sum(axis=0), split.known.astype(int))
+    # Every known material is held out of at most one fold (all of them when
+    # the folds divide the known materials), nothing else is.
+    assert held.sum(axis=0).max() <= 1 and not held[:, ~split.known].any()
+    if split.known.sum() % 3 == 0:
+      np.testing.assert_array_equal(held.sum(axis=0),
+                                    split.known.astype(int))
     for fold in mine:
       assert not (fold.known & fold.unknown).any()
       np.testing.assert_array_equal(fold.known | fold.unknown, split.known)
@@ -162,6 +166,16 @@ def test_the_cross_validation_holds_out_known_materials_only(small_data_dir):
     assert np.isnan(np.asarray(members.targets[i])[unseen]).all()
   with pytest.raises(ValueError, match="supervised_folds=4"):
     baselines.cross_validation_data(data, 4, seed=0)
+
+
+def test_folds_of_known_materials_train_on_equally_many():
+  known = np.zeros(30, bool)
+  known[:16] = True  # 16 known in 3 folds: 5 each, one trains in all
+  folds = baselines.known_folds(known, 3, seed=0)
+  assert folds.sum(axis=1).tolist() == [5, 5, 5]
+  assert not (folds.sum(axis=0) > 1).any() and not folds[:, 16:].any()
+  trains = [(known & ~f).sum() for f in folds]
+  assert trains == [11, 11, 11]
 
 
 def test_the_supervised_training_uses_only_the_known_labels(small_data_dir,

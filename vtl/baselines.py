@@ -177,16 +177,23 @@ def classification(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
 
 def known_folds(known: np.ndarray, folds: int, seed: int) -> np.ndarray:
   """(folds, M) bool: the known materials (M,) bool dealt at random (seeded)
-  into `folds` disjoint folds of near-equal size."""
+  into `folds` disjoint folds of equal size, len(known) // folds each.
+
+  The remainder (len % folds materials) is held out of no fold and trains
+  in every one, so every fold trains on as many materials as the others:
+  the folds train as members of one ensemble, which must
+  (`vtl.train.check_equal_training_sets`).
+  """
   ids = np.flatnonzero(known)
   if not 2 <= folds <= len(ids):
     raise ValueError(f"evaluation.supervised_folds={folds}: a cross-validation "
                      f"over {len(ids)} known materials needs 2 to {len(ids)} "
                      "folds")
   order = np.random.default_rng(seed).permutation(ids)
+  size = len(ids) // folds
   out = np.zeros((folds, len(known)), bool)
-  for k, part in enumerate(np.array_split(order, folds)):
-    out[k, part] = True
+  for k in range(folds):
+    out[k, order[k * size:(k + 1) * size]] = True
   return out
 
 
