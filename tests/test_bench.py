@@ -193,7 +193,7 @@ def test_main_writes_its_records_to_the_dated_file(tmp_path, monkeypatch,
     return _fake_record(argv[1], int(argv[3]))
 
   monkeypatch.setattr(bench, "_run_worker", fake_worker)
-  monkeypatch.setattr(bench, "git_state", lambda: {
+  monkeypatch.setattr(provenance, "git_state", lambda: {
       "commit": "f" * 40, "uncommitted_changes": True})
   monkeypatch.chdir(tmp_path)
   bench.main(["--impl", "vtl,vtl_bf16", "--members", "1,2"])

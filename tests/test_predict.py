@@ -10,6 +10,7 @@ import pytest
 
 from vtl import data as data_lib
 from vtl import predict
+from vtl import properties as properties_lib
 from vtl import preprocess
 from vtl import rundir
 from vtl import train
@@ -137,13 +138,16 @@ def test_the_estimate_is_each_members_probe_on_its_latent(predictor):
   z = predictor.latents[:, 3]
   properties, nearest = predictor.estimate(z)
   probes = predictor.references["ground_truth"].probes
-  expected = np.stack([probes[e].predict(z[e][None])[0] for e in range(2)])
+  fitted = np.stack([probes[e].predict(z[e][None])[0] for e in range(2)])
   roughness = predictor.references["ground_truth"].property_names.index(
       "roughness")
-  assert properties["roughness"].per_member == pytest.approx(
-      tuple(expected[:, roughness]))
+  # The probe predicts log1p(roughness / scale); back in peaks per cm:
+  transform = properties_lib.transform_for("ground_truth", "roughness")
+  assert transform.kind == "log1p"
+  expected = transform.scale * np.expm1(np.maximum(fitted[:, roughness], 0))
+  assert properties["roughness"].per_member == pytest.approx(tuple(expected))
   assert properties["roughness"].std == pytest.approx(
-      np.std(expected[:, roughness], ddof=1))
+      np.std(expected, ddof=1))
   # Material 4 (index 3), known to both members, is its own nearest.
   assert predictor.known[:, 3].all()
   assert nearest[0].material_id == 4 and nearest[0].members == 2

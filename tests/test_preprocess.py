@@ -284,6 +284,8 @@ def _purity_cases():
       "encode_edges": (P.encode_edges, (crops,), {}),
       "decode_edges": (P.decode_edges, (P.encode_edges(crops),), {}),
       "min_image_side": (P.min_image_side, (64, 30.0), {}),
+      "edge_energy": (P.edge_energy, (crops,), {}),
+      "texture_features": (P.texture_features, (crops,), {}),
   }
 
 

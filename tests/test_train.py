@@ -559,7 +559,9 @@ def _member_from_first_principles(data, config, s, k) -> ensemble_lib.Member:
       init_key=init_key[None], data_key=data_key[None],
       train=one((trials[:, None] * crops + np.arange(crops)).ravel()
                 .astype(np.int32)),
-      scale=jax.tree_util.tree_map(one, split.scale), classes=one(classes))
+      scale=jax.tree_util.tree_map(one, split.scale), classes=one(classes),
+      # Regression targets: read by the supervised ceiling's task only.
+      targets=one(np.zeros((len(data.material_ids), 3), np.float32)))
 
 
 def test_a_member_of_four_trains_bitwise_as_an_ensemble_of_one(smoke_config,

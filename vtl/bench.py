@@ -176,7 +176,8 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
                                   for _ in range(members)]), jnp.int32),
       scale=preprocess.TactileScale(jnp.zeros((members, 3)),
                                     jnp.ones((members, 3))),
-      classes=jnp.zeros((members, 8), jnp.int32))
+      classes=jnp.zeros((members, 8), jnp.int32),
+      targets=jnp.zeros((members, 8, 1), jnp.float32))
   runner = ensemble.Ensemble(model, optax.adam(LEARNING_RATE), BATCH_SIZE,
                              eval_chunk=BATCH_SIZE, member_group=MEMBER_GROUP)
   state = runner.init(member)
