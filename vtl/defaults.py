@@ -189,6 +189,22 @@ def run_config() -> ml_collections.ConfigDict:
   return config
 
 
+def _baseline_model(config: ml_collections.ConfigDict, name: str
+                    ) -> tuple[ml_collections.ConfigDict,
+                               ml_collections.ConfigDict]:
+  """A copy of `config` (through JSON, as a run's config.json holds it:
+  tuples become lists) whose model is `name` with the same input size,
+  encoder, taxel layout and compute dtype as its model; and that model."""
+  config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
+  proposed = config.model
+  config.model = model_config(name)
+  config.model.update(image_size=proposed.image_size,
+                      encoder_channels=proposed.encoder_channels,
+                      taxel_layout=proposed.taxel_layout,
+                      compute_dtype=proposed.compute_dtype)
+  return config, proposed
+
+
 def classification_config(config: ml_collections.ConfigDict
                           ) -> ml_collections.ConfigDict:
   """The paper's classification network trained on `config`'s data and members.
@@ -197,15 +213,8 @@ def classification_config(config: ml_collections.ConfigDict
   seed-for-seed and split-for-split; batch `evaluation.classification_batch_size`
   (the paper's 96). It evaluates its own latent space without baselines.
   """
-  # Through JSON, as a run's config.json holds it (tuples become lists).
-  config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
-  proposed = config.model
-  config.model = model_config("classification")
-  config.model.update(image_size=proposed.image_size,
-                      encoder_channels=proposed.encoder_channels,
-                      tactile_channels=proposed.encoder_channels,
-                      taxel_layout=proposed.taxel_layout,
-                      compute_dtype=proposed.compute_dtype,
+  config, proposed = _baseline_model(config, "classification")
+  config.model.update(tactile_channels=proposed.encoder_channels,
                       num_classes=config.data.split.num_known)
   parent = config.evaluation
   config.train.batch_size = parent.classification_batch_size
@@ -233,15 +242,10 @@ def supervised_config(config: ml_collections.ConfigDict,
   cross-validation tries, `evaluation.supervised_epochs` or the run's,
   whichever is more). Evaluated every epoch; no baselines of its own.
   """
-  config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
-  proposed, parent = config.model, config.evaluation
-  config.model = model_config("regression")
-  config.model.update(image_size=proposed.image_size,
-                      encoder_channels=proposed.encoder_channels,
-                      latent_dim=proposed.latent_dim,
-                      latent_activation=proposed.latent_activation,
-                      taxel_layout=proposed.taxel_layout,
-                      compute_dtype=proposed.compute_dtype)
+  config, proposed = _baseline_model(config, "regression")
+  parent = config.evaluation
+  config.model.update(latent_dim=proposed.latent_dim,
+                      latent_activation=proposed.latent_activation)
   if learning_rate is not None:
     config.train.learning_rate = learning_rate
   config.train.weight_decay = weight_decay
