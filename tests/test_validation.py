@@ -51,6 +51,13 @@ def test_every_shipped_config_is_in_range():
     ("evaluation.probe_alphas", (1.0, -1.0), r"evaluation.probe_alphas=.*"
      r"must be a non-empty list of numbers > 0"),
     ("model.encoder_channels", (4, 0, 4, 4), r"model.encoder_channels=.*must"),
+    ("evaluation.supervised_folds", 1, r"evaluation.supervised_folds=1: must "
+     r"be an integer >= 2"),
+    ("evaluation.supervised_learning_rates", (), r"supervised_learning_rates="
+     r".*must be a non-empty list of numbers > 0"),
+    ("evaluation.supervised_weight_decays", (0.0, -0.1),
+     r"supervised_weight_decays=.*must be a non-empty list of finite numbers "
+     r">= 0"),
 ])
 def test_a_field_out_of_range_is_named_with_its_value_and_range(
     smoke_config, field, value, message):

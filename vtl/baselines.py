@@ -245,31 +245,6 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
   return out
 
 
-def check_supervised_settings(evaluation) -> None:
-  """Refuses a cross-validation grid of the supervised baseline that cannot
-  run (`defaults.evaluation_config` documents the fields).
-
-  Raises:
-    ValueError: naming the field, what it holds and what it needs.
-  """
-  for name, low, strict in (("supervised_learning_rates", 0.0, True),
-                            ("supervised_weight_decays", 0.0, False)):
-    values = tuple(evaluation[name])
-    if not values or not all(np.isfinite(v) and (v > low if strict else
-                                                 v >= low) for v in values):
-      raise ValueError(f"evaluation.{name}={values!r}: give at least one "
-                       f"candidate, each finite and {'>' if strict else '>='} "
-                       f"{low:g}")
-  if evaluation.supervised_folds < 2:
-    raise ValueError(f"evaluation.supervised_folds="
-                     f"{evaluation.supervised_folds}: a cross-validation needs "
-                     "at least 2 folds of the known materials")
-  if evaluation.supervised_epochs < 0:
-    raise ValueError(f"evaluation.supervised_epochs="
-                     f"{evaluation.supervised_epochs}: give the most epochs "
-                     "to try, or 0 for the run's train.epochs")
-
-
 def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
   """The supervised ceiling: the proposed model's image encoder with a head

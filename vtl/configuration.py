@@ -192,6 +192,8 @@ FIELD_RANGES = (
     ("evaluation.permutations", "int", 1, None),
     ("evaluation.permutation_seed", "int", 0, None),
     ("evaluation.retrieval_k", "int", 1, None),
+    ("evaluation.supervised_folds", "int", 2, None),
+    ("evaluation.supervised_epochs", "int", 0, None),
 )
 
 
@@ -236,11 +238,17 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
     value = flat[field]
     if _out_of_range(value, kind, low, high):
       bad.append(f"{field}={value!r}: must be {_range_text(kind, low, high)}")
-  alphas = flat.get("evaluation.probe_alphas", ())
-  if not alphas or any(_out_of_range(a, "positive", None, None)
-                       for a in alphas):
-    bad.append(f"evaluation.probe_alphas={alphas!r}: must be a non-empty list "
-               "of numbers > 0")
+  # Lists of candidates: the probe's penalties, the supervised ceiling's grid.
+  # A run written before the ceiling existed has no grid: nothing to check.
+  for field, kind, what, missing in (
+      ("evaluation.probe_alphas", "positive", "numbers > 0", ()),
+      ("evaluation.supervised_learning_rates", "positive", "numbers > 0",
+       (1.0,)),
+      ("evaluation.supervised_weight_decays", "float", "finite numbers >= 0",
+       (0.0,))):
+    values = flat.get(field, missing)
+    if not values or any(_out_of_range(v, kind, 0.0, None) for v in values):
+      bad.append(f"{field}={values!r}: must be a non-empty list of {what}")
   for field in ("model.encoder_channels", "model.decoder_channels",
                 "model.tactile_channels", "model.taxel_layout"):
     values = flat.get(field, (1,))

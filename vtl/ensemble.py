@@ -73,8 +73,9 @@ class Member:
     classes: (M,) int32 class of each material for the classifier, -1 for
       the unknown materials.
     targets: (M, T) float32 each material's regression targets (the
-      supervised ceiling's standardised properties), NaN where the member
-      may not see them (its unknown materials).
+      supervised ceiling's standardised properties): its known materials'
+      train, its held-out ones' only score the "unknown" part, NaN for
+      materials in neither (`train.regression_targets`).
     hyperparameters: None, or the optimiser's hyperparameters of this member
       (() float32 each, e.g. learning_rate, weight_decay), replacing the
       ones an `optax.inject_hyperparams` optimiser starts with.

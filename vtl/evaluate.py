@@ -83,18 +83,17 @@ MIN_PART_MATERIALS = 4
 
 
 def check_settings(evaluation: ml_collections.ConfigDict) -> None:
-  """Refuses evaluation settings the evaluation cannot run.
+  """Refuses evaluation settings the evaluation cannot run (the numbers'
+  ranges, the supervised ceiling's grid among them, are
+  `configuration.validate`'s).
 
   Raises:
-    ValueError: naming an unknown baseline, or the supervised baseline's
-      setting that cannot be.
+    ValueError: naming an unknown baseline.
   """
   unknown = set(evaluation.baselines) - set(baselines_lib.BASELINES)
   if unknown:
     raise ValueError(f"evaluation.baselines: unknown {sorted(unknown)}; choose "
                      f"from {list(baselines_lib.BASELINES)}")
-  if "supervised" in evaluation.baselines:
-    baselines_lib.check_supervised_settings(evaluation)
 
 
 # ----------------------------------------------------------------------------
