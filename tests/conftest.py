@@ -1,5 +1,12 @@
 """Session-wide test setup: a compilation cache, datasets built once, and
-one finished, evaluated smoke run shared by the tests that read runs."""
+one finished, evaluated smoke run shared by the tests that read runs.
+
+The suite runs in two pytest-xdist workers (``-n 2`` in pyproject.toml;
+``-n 0`` runs it in this process alone). Every test that reads one of the
+session's expensive runs is sent to one worker (``--dist loadgroup``, groups
+in `SHARED_RUNS`), so each run is made once; the workers share one
+compilation cache.
+"""
 
 import os
 import pathlib
@@ -19,6 +26,28 @@ runtime.apply_xla_flags()
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
+# Fixture -> the xdist group of every test that uses it: the tests of one run
+# share a worker, so its fixture is made once a session, not once a worker.
+CACHE_MAX_BYTES = 8 << 30
+
+SHARED_RUNS = {"main_job": "main_job", "world_job": "world_job",
+               "default_build": "world_job"}
+
+
+def pytest_collection_modifyitems(items):
+  for item in items:
+    group = next((SHARED_RUNS[f] for f in SHARED_RUNS
+                  if f in item.fixturenames), None)
+    if group is not None:
+      item.add_marker(pytest.mark.xdist_group(group))
+
+
+def _session_root(tmp_path_factory) -> pathlib.Path:
+  """The session's temporary folder, the same for every xdist worker (each
+  worker's own is a folder in it)."""
+  base = tmp_path_factory.getbasetemp()
+  return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
 
 @pytest.fixture(scope="session", autouse=True)
 def compilation_cache(tmp_path_factory):
@@ -34,13 +63,19 @@ def compilation_cache(tmp_path_factory):
   jax.config.update("jax_compilation_cache_dir", path)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-  previous = os.environ.get("VTL_COMPILATION_CACHE")
-  os.environ["VTL_COMPILATION_CACHE"] = path
+  # A size limit makes JAX read and write entries under a file lock, so
+  # processes writing the cache at once never read half an entry.
+  jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+  environment = {"VTL_COMPILATION_CACHE": path,
+                 "JAX_COMPILATION_CACHE_MAX_SIZE": str(CACHE_MAX_BYTES)}
+  previous = {name: os.environ.get(name) for name in environment}
+  os.environ.update(environment)
   yield path
-  if previous is None:
-    del os.environ["VTL_COMPILATION_CACHE"]
-  else:
-    os.environ["VTL_COMPILATION_CACHE"] = previous
+  for name, value in previous.items():
+    if value is None:
+      del os.environ[name]
+    else:
+      os.environ[name] = value
 
 
 @pytest.fixture(scope="session")
