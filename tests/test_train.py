@@ -3,6 +3,7 @@
 import contextlib
 import functools
 import json
+import math
 import os
 import pathlib
 import shutil
@@ -24,6 +25,7 @@ import vtl
 from vtl import configuration
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
+from vtl import errors
 from vtl import evaluate
 from vtl import models
 from vtl import rundir
@@ -122,6 +124,71 @@ def test_spectral_mse_ignores_where_an_oscillation_sits_but_not_its_size():
                                                    rel=1e-3)
   other = np.sin(2 * np.pi * 11 * t / 90)[None, :, None]
   assert spectral(wave, other) > 0.4
+
+
+def _cosine(smoke_config, warmup_steps):
+  config = smoke_config.copy_and_resolve_references()
+  config.train.update(lr_schedule="cosine", warmup_steps=warmup_steps,
+                      epochs=4)
+  return config
+
+
+def test_a_cosine_schedule_scales_adams_steps_as_its_formula_says(
+    smoke_config, smoke_data):
+  config = _cosine(smoke_config, warmup_steps=2)
+  runner, members, _, _ = train.build_ensemble(config, smoke_data)
+  steps = train.steps_per_epoch(members, config.train.batch_size)
+  total = config.train.epochs * steps
+  # Every training crop of a split once an epoch, in batches of 8.
+  assert steps == (len(smoke_data.indices(smoke_data.splits[0], "train"))
+                   * smoke_data.edges.shape[1] // 8) == 3
+  # Written out independently of optax: warm-up from 0, then half a cosine
+  # down to 0 at the run's last step.
+  def scale(t):
+    if t < 2:
+      return t / 2
+    return 0.5 * (1 + math.cos(math.pi * (t - 2) / (total - 2)))
+  # A gradient of 1 at every step: Adam's bias-corrected step is then the
+  # learning rate itself (to within its epsilon), so each update is
+  # -learning_rate x the schedule.
+  params = {"w": jnp.ones(3)}
+  opt_state = runner.tx.init(params)
+  updates = []
+  for _ in range(total + 1):
+    update, opt_state = runner.tx.update({"w": jnp.ones(3)}, opt_state, params)
+    updates.append(float(update["w"][0]))
+  want = [-config.train.learning_rate * scale(t) for t in range(total)]
+  np.testing.assert_allclose(updates[:total], want, rtol=1e-5, atol=1e-9)
+  assert max(updates) <= 0 and updates[0] == 0 and updates[total] == 0
+  # Negative control: the paper's constant rate is not that.
+  constant, _ = train.build_ensemble(smoke_config, smoke_data)[:2]
+  state = constant.tx.init(params)
+  update, _ = constant.tx.update({"w": jnp.ones(3)}, state, params)
+  assert float(update["w"][0]) == pytest.approx(-config.train.learning_rate,
+                                                rel=1e-5)
+
+
+def test_a_constant_rate_keeps_the_papers_optimiser_state():
+  """Runs written before schedules existed restore: with the constant rate
+  the optimiser is Adam as it was, its state the same tree."""
+  config = configuration.load_config(str(CONFIGS / "default.py"))
+  params = {"w": jnp.ones(3)}
+  ours = ensemble_lib.optimizer(config, steps_per_epoch=10).init(params)
+  papers = optax.adam(config.train.learning_rate).init(params)
+  assert (jax.tree_util.tree_structure(ours)
+          == jax.tree_util.tree_structure(papers))
+  config.train.lr_schedule = "cosine"
+  scheduled = ensemble_lib.optimizer(config, steps_per_epoch=10).init(params)
+  assert (jax.tree_util.tree_structure(scheduled)
+          != jax.tree_util.tree_structure(papers))
+
+
+def test_a_warm_up_as_long_as_the_run_is_refused(smoke_config, smoke_data):
+  config = _cosine(smoke_config, warmup_steps=10_000)
+  with pytest.raises(errors.ConfigError, match=r"train.warmup_steps=10000 is "
+                     r"not shorter than the run's \d+ optimiser steps \(4 "
+                     r"epochs of \d+\); lower train.warmup_steps"):
+    train.build_ensemble(config, smoke_data)
 
 
 def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):

@@ -40,6 +40,10 @@ def test_every_shipped_config_is_in_range():
     ("train.keep_checkpoints", 0, r"train.keep_checkpoints=0: must be an "
      r"integer >= 1"),
     ("train.member_group", -1, r"train.member_group=-1: must be an integer >= 0"),
+    ("train.lr_schedule", "cosin", r"train.lr_schedule='cosin': must be one "
+     r"of 'constant', 'cosine'"),
+    ("train.warmup_steps", -5, r"train.warmup_steps=-5: must be an integer "
+     r">= 0"),
     ("seeds", 0, r"seeds=0: must be an integer >= 1"),
     ("data.crops.num_crops", 0, r"data.crops.num_crops=0: must be an integer >= 1"),
     ("data.crops.size", 4, r"data.crops.size=4: must be an integer >= 8"),

@@ -180,6 +180,7 @@ FIELD_RANGES = (
     ("train.epochs", "int", 1, None),
     ("train.batch_size", "int", 1, None),
     ("train.learning_rate", "positive", None, 10.0),
+    ("train.warmup_steps", "int", 0, None),
     ("train.latent_decorrelation", "float", 0.0, None),
     ("train.spectral_loss", "float", 0.0, None),
     ("train.eval_every", "int", 1, None),
@@ -194,6 +195,11 @@ FIELD_RANGES = (
     ("evaluation.retrieval_k", "int", 1, None),
     ("evaluation.supervised_folds", "int", 2, None),
     ("evaluation.supervised_epochs", "int", 0, None),
+)
+
+# Fields that take one of a few names.
+FIELD_CHOICES = (
+    ("train.lr_schedule", ("constant", "cosine")),
 )
 
 
@@ -249,6 +255,10 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
     values = flat.get(field, missing)
     if not values or any(_out_of_range(v, kind, 0.0, None) for v in values):
       bad.append(f"{field}={values!r}: must be a non-empty list of {what}")
+  for field, choices in FIELD_CHOICES:
+    if field in flat and flat[field] not in choices:
+      bad.append(f"{field}={flat[field]!r}: must be one of "
+                 + ", ".join(map(repr, choices)))
   for field in ("model.encoder_channels", "model.decoder_channels",
                 "model.tactile_channels", "model.taxel_layout"):
     values = flat.get(field, (1,))

@@ -120,7 +120,7 @@ def learning_curve(workdir: str | pathlib.Path,
   data = train_lib.load_data(config) if data is None else data
   train_lib.check_config(config, data)
   ensemble, members, _, records = train_lib.build_ensemble(config, data)
-  steps_per_epoch = int(members.train.shape[1]) // config.train.batch_size
+  steps_per_epoch = train_lib.steps_per_epoch(members, config.train.batch_size)
   epochs, losses = _validation_curves(run_dir.read_metrics(), len(records))
   mean_loss = losses.mean(axis=0)
   splits = [baselines_lib.split_index(data, m.split) for m in records]

@@ -99,6 +99,12 @@ def train_config() -> ml_collections.ConfigDict:
       epochs=100,
       batch_size=15,
       learning_rate=1e-3,
+      # The learning rate over the run (`vtl.ensemble.learning_rate_scale`):
+      # "constant" (the paper's) or "cosine", a linear warm-up from 0 over
+      # warmup_steps optimiser steps, then a cosine decay to 0 at the run's
+      # last step (train.epochs x the steps of an epoch).
+      lr_schedule="constant",
+      warmup_steps=0,
       # Weight of a penalty on correlated latent units (`ensemble.decorrelation`);
       # 0 in the paper.
       latent_decorrelation=0.0,

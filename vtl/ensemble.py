@@ -31,6 +31,7 @@ import numpy as np
 import optax
 
 from vtl import distributed
+from vtl import errors
 from vtl import models
 from vtl import preprocess
 
@@ -539,23 +540,58 @@ def keep_best(state: TrainState, validation_loss: jax.Array) -> TrainState:
       best_epoch=jnp.where(better, state.epoch, state.best_epoch))
 
 
-def optimizer(config) -> optax.GradientTransformation:
+def learning_rate_scale(train, steps_per_epoch: int | None
+                        ) -> optax.Schedule | None:
+  """What the learning rate is multiplied by at each optimiser step, for the
+  train section `train`: None for ``lr_schedule`` "constant"; for "cosine",
+  0 rising linearly to 1 over ``warmup_steps``, then a cosine decay to 0 at
+  the run's last step, ``epochs`` x `steps_per_epoch`.
+
+  `steps_per_epoch` None: the schedule only gives an optimiser state its
+  structure (a run restored to evaluate or predict from it), its values
+  unused.
+  """
+  if train.get("lr_schedule", "constant") == "constant":
+    return None
+  warmup = int(train.warmup_steps)
+  total = (warmup + 1 if steps_per_epoch is None
+           else int(train.epochs) * int(steps_per_epoch))
+  if total <= warmup:
+    raise errors.ConfigError(
+        f"train.warmup_steps={warmup} is not shorter than the run's "
+        f"{total} optimiser steps ({train.epochs} epochs of "
+        f"{steps_per_epoch}); lower train.warmup_steps or train more epochs")
+  return optax.warmup_cosine_decay_schedule(
+      init_value=0.0, peak_value=1.0, warmup_steps=warmup, decay_steps=total,
+      end_value=0.0)
+
+
+def optimizer(config, steps_per_epoch: int | None = None
+              ) -> optax.GradientTransformation:
   """The run config's optimiser: Adam at ``train.learning_rate`` (the
   paper's); for the supervised ceiling (model "regression") AdamW with
   ``train.weight_decay``, its hyperparameters in the optimiser state so each
-  member can have its own (`Member.hyperparameters`)."""
+  member can have its own (`Member.hyperparameters`). A schedule
+  (`learning_rate_scale`) scales each update after it, which is the same as
+  scaling each member's own learning rate."""
   if config.model.name == "regression":
-    return optax.inject_hyperparams(optax.adamw)(
+    base = optax.inject_hyperparams(optax.adamw)(
         learning_rate=config.train.learning_rate,
         weight_decay=config.train.weight_decay)
-  return optax.adam(config.train.learning_rate)
+  else:
+    base = optax.adam(config.train.learning_rate)
+  scale = learning_rate_scale(config.train, steps_per_epoch)
+  return base if scale is None else optax.chain(
+      base, optax.scale_by_schedule(scale))
 
 
-def from_config(config) -> Ensemble:
+def from_config(config, steps_per_epoch: int | None = None) -> Ensemble:
   """The run config's model and optimiser (its ``model`` and ``train``
   sections), jitted over members split across every device of every process
-  (`distributed.ensemble_mesh`)."""
-  return Ensemble(models.model_from_config(config.model), optimizer(config),
+  (`distributed.ensemble_mesh`); `steps_per_epoch` as `learning_rate_scale`
+  takes it (needed to train on a schedule)."""
+  return Ensemble(models.model_from_config(config.model),
+                  optimizer(config, steps_per_epoch),
                   config.train.batch_size, config.train.eval_chunk,
                   config.train.member_group, distributed.ensemble_mesh(),
                   config.train.latent_decorrelation,

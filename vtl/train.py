@@ -402,15 +402,22 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   return TrainResult(run, records, timings, best_metrics.of(state))
 
 
+def steps_per_epoch(members: Member, batch_size: int) -> int:
+  """Optimiser steps in an epoch of every member (`ensemble.epoch_batches`:
+  the last incomplete batch is dropped)."""
+  return int(members.train.shape[-1]) // batch_size
+
+
 def build_ensemble(config: ml_collections.ConfigDict,
                    data: data_lib.VisuoTactileData
                    ) -> tuple[Ensemble, Member, dict[str, EvalSet],
                               list[MemberRecord]]:
   """The config's jitted ensemble and its members on `data` (no state yet)."""
-  ensemble = ensemble_lib.from_config(config)
-  mesh = ensemble.mesh
   members, evalsets, member_records = make_members(
       data, config.seeds, config.seed, config.train.eval_chunk)
+  ensemble = ensemble_lib.from_config(
+      config, steps_per_epoch(members, config.train.batch_size))
+  mesh = ensemble.mesh
   if "candidates" in config.train:
     members, evalsets, member_records = with_candidates(
         members, evalsets, member_records, config.train.candidates)
