@@ -11,8 +11,9 @@ from the other 240 (the known sets of one split index nest across points);
 2 seeds x 4 splits = 8 members. Table I's network on edge crops resized to
 `size` px (same field of view), Adam 1e-3, batch 15, the paper's MSE, for
 about `steps` optimiser steps a member whatever `known` is (epochs =
-steps / steps per epoch). Scored against the untrained encoder, PCA, the
-texture features and, where the registry has it, the supervised ceiling.
+steps / steps per epoch), evaluated about 16 times. Scored against the
+untrained encoder, PCA, the texture features and, where the registry has
+it, the supervised ceiling.
 Arguments: known, steps, size, seeds, splits.
 """
 
@@ -27,6 +28,7 @@ WORLD = "synthetic_vt/world300"
 TRIALS, HELD_OUT = 4, 60
 CATALOGUE_UNKNOWN = tuple(range(16, 26))
 BASELINES = ("pca", "texture", "untrained", "supervised")
+EVALUATIONS = 16
 
 
 def epochs_for(known: int, steps: int, batch_size: int = 15,
@@ -35,6 +37,13 @@ def epochs_for(known: int, steps: int, batch_size: int = 15,
   materials of TRIALS trials (1 validates, 1 tests)."""
   per_epoch = known * (TRIALS - 2) * crops // batch_size
   return max(1, math.ceil(steps / per_epoch))
+
+
+def eval_every_for(epochs: int) -> int:
+  """Epochs between evaluations, for about EVALUATIONS of them a run at every
+  point: each scores every held-out crop, which a run of 15 known
+  materials' 16-step epochs would otherwise spend most of its time on."""
+  return max(1, epochs // EVALUATIONS)
 
 
 def get_config(arg=None):
@@ -48,6 +57,7 @@ def get_config(arg=None):
   config.data.crops.resize = arg.size
   config.model.image_size = arg.size
   config.train.checkpoint_every = 5
+  config.train.eval_every = eval_every_for(config.train.epochs)
   config.evaluation.baselines = tuple(
       b for b in BASELINES if b in defaults.BASELINES)
   return config

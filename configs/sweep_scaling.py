@@ -35,7 +35,9 @@ def get_config(arg=None):
     epochs = tuple(scaling.epochs_for(k, arg.steps) for k in known)
   return configuration.sweep_config(
       base, {"data": {"split": {"num_known": known}},
-             "train": {"epochs": epochs}},
+             "train": {"epochs": epochs,
+                       "eval_every": tuple(map(scaling.eval_every_for,
+                                               epochs))}},
       kind="zip", study_x="data.split.num_known", study_figure="scaling.png",
       headline=tuple(f"models/proposed/properties/unknown/ground_truth/{p}/"
                      "probe_rho" for p in ("roughness", "hardness",

@@ -189,6 +189,8 @@ def test_the_scaling_study_trains_every_point_about_the_same_steps(tmp_path):
     # 4 trials a material: 2 train; 8 crops; batch 15.
     per_epoch = run.data.split.num_known * 2 * 8 // run.train.batch_size
     steps.append(run.train.epochs * per_epoch)
+    # As many evaluations of every held-out crop at every point.
+    assert run.train.epochs // run.train.eval_every == 16
   assert min(steps) >= 4096 and max(steps) < 4096 * 1.1
 
 
