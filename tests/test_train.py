@@ -183,12 +183,16 @@ def test_a_constant_rate_keeps_the_papers_optimiser_state():
           != jax.tree_util.tree_structure(papers))
 
 
-def test_a_warm_up_as_long_as_the_run_is_refused(smoke_config, smoke_data):
+def test_a_warm_up_as_long_as_the_run_is_refused_before_writing(
+    smoke_config, smoke_data, tmp_path):
   config = _cosine(smoke_config, warmup_steps=10_000)
   with pytest.raises(errors.ConfigError, match=r"train.warmup_steps=10000 is "
-                     r"not shorter than the run's \d+ optimiser steps \(4 "
-                     r"epochs of \d+\); lower train.warmup_steps"):
-    train.build_ensemble(config, smoke_data)
+                     r"not shorter than the run's 12 optimiser steps \(4 "
+                     r"epochs of 3\); lower train.warmup_steps"):
+    train.train(config, tmp_path / "run", smoke_data, progress=False)
+  # Nothing written: the same workdir takes the corrected config.
+  assert not (tmp_path / "run").exists() or not any(
+      (tmp_path / "run").iterdir())
 
 
 def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):

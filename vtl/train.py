@@ -323,11 +323,13 @@ def train(config: ml_collections.ConfigDict, workdir: str | pathlib.Path,
   run_dir = rundir.RunDir(workdir)
   run_dir.check_config(config, allow_config_change)
   distributed.barrier("vtl: config checked")  # before process 0 rewrites it
+  # Before anything is written: building it checks the schedule against the
+  # data's steps per epoch.
+  ensemble, members, evalsets, member_records = build_ensemble(config, data)
+  mesh = ensemble.mesh
   writes = distributed.is_main_process()
   if writes:
     run_dir.start(config)
-  ensemble, members, evalsets, member_records = build_ensemble(config, data)
-  mesh = ensemble.mesh
   if writes:
     run_dir.write_members(member_records)
   dataset = distributed.put_replicated(device_dataset(data), mesh)
