@@ -181,6 +181,11 @@ def test_a_constant_rate_keeps_the_papers_optimiser_state():
   scheduled = ensemble_lib.optimizer(config, steps_per_epoch=10).init(params)
   assert (jax.tree_util.tree_structure(scheduled)
           != jax.tree_util.tree_structure(papers))
+  # Restoring a scheduled run to evaluate or predict needs no steps: the
+  # same state tree.
+  restored = ensemble_lib.optimizer(config).init(params)
+  assert (jax.tree_util.tree_structure(restored)
+          == jax.tree_util.tree_structure(scheduled))
 
 
 def test_a_warm_up_as_long_as_the_run_is_refused_before_writing(
