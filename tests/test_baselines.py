@@ -230,3 +230,16 @@ def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
                   if m.split == fold["split"].rpartition("/")[0])
     assert set(fold["held_out"]) <= set(member.known)
     assert set(fold["known"]) | set(fold["held_out"]) == set(member.known)
+
+
+def test_the_ceiling_trains_at_a_constant_rate_whatever_the_runs_schedule():
+  """Its cross-validation chooses the epoch to stop at; a schedule over the
+  refit's own (fewer) epochs would not be the one it chose under."""
+  config = smoke.get_config()
+  config.train.update(lr_schedule="cosine", warmup_steps=2)
+  for epochs in (None, 1):
+    ceiling = defaults.supervised_config(config, 1e-3, 0.0, epochs)
+    assert (ceiling.train.lr_schedule, ceiling.train.warmup_steps) == (
+        "constant", 0)
+  # The proposed model's own config keeps its schedule.
+  assert config.train.lr_schedule == "cosine"

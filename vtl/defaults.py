@@ -246,7 +246,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   model's. Optimiser AdamW at `learning_rate` (None: `config`'s) and
   decoupled `weight_decay`, for `epochs` (None: the largest the
   cross-validation tries, `evaluation.supervised_epochs` or the run's,
-  whichever is more). Evaluated every epoch; no baselines of its own.
+  whichever is more), at a constant rate: the cross-validation chooses the
+  epoch to stop at, which a schedule over the refit's own epochs would
+  move. Evaluated every epoch; no baselines of its own.
   """
   config, proposed = _baseline_model(config, "regression")
   parent = config.evaluation
@@ -258,7 +260,7 @@ def supervised_config(config: ml_collections.ConfigDict,
   config.train.epochs = (max(parent.supervised_epochs, config.train.epochs)
                          if epochs is None else epochs)
   config.train.update(latent_decorrelation=0.0, spectral_loss=0.0,
-                      eval_every=1)
+                      eval_every=1, lr_schedule="constant", warmup_steps=0)
   config.evaluation = evaluation_config()
   config.evaluation.baselines = ()
   return config

@@ -742,7 +742,7 @@ class RunDir:
   def write_cross_validation(self, table: Mapping) -> None:
     """A baseline's hyperparameter cross-validation: every candidate's fold
     scores and the chosen setting."""
-    (self.path / CROSS_VALIDATION_FILE).write_text(_dumps(table))
+    write_atomic(self.path / CROSS_VALIDATION_FILE, _dumps(table))
 
   def read_cross_validation(self) -> dict | None:
     return self._read_if_there(CROSS_VALIDATION_FILE)
