@@ -26,10 +26,11 @@ runtime.apply_xla_flags()
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
-# Fixture -> the xdist group of every test that uses it: the tests of one run
-# share a worker, so its fixture is made once a session, not once a worker.
+# The compilation cache's size limit (`compilation_cache`).
 CACHE_MAX_BYTES = 8 << 30
 
+# Fixture -> the xdist group of every test that uses it: the tests of one run
+# share a worker, so its fixture is made once a session, not once a worker.
 SHARED_RUNS = {"main_job": "main_job", "world_job": "world_job",
                "default_build": "world_job"}
 
@@ -57,9 +58,12 @@ def compilation_cache(tmp_path_factory):
   ``VTL_COMPILATION_CACHE`` (`runtime.enable_compilation_cache`) that of
   every ``python -m vtl...`` the tests start (main jobs, sweeps, the
   notebook's kernel), so they share compiled programs with each other and
-  with this process. Fresh each session: nothing carries over between runs.
+  with this process, and of the session's other xdist worker. Fresh each
+  session: nothing carries over between runs.
   """
-  path = str(tmp_path_factory.mktemp("jax_cache"))
+  path = _session_root(tmp_path_factory) / "jax_cache"
+  path.mkdir(exist_ok=True)
+  path = str(path)
   jax.config.update("jax_compilation_cache_dir", path)
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
   jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
