@@ -163,6 +163,17 @@ def test_the_report_leads_with_the_headline_table(main_job):
   for title in report.MODEL_TITLES.values():
     assert f"| {title} |" in text
   assert "## Does the proposed model beat the baselines?" in text
+  # Random splits of 6 materials, 3 known: each member its own 3 unknown.
+  assert "scored each on its own unknown materials (3 per member)" in text
+
+
+def test_the_report_says_when_every_member_scores_one_held_out_set(main_job):
+  summary = json.loads((main_job[0] / "summary.json").read_text())
+  members = summary["run"]["members"]
+  assert members[0]["unknown"] != members[1]["unknown"]
+  members[1]["unknown"] = members[0]["unknown"]
+  assert "scored all on the same 3 unknown materials" in report.markdown(
+      summary)
 
 
 def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,

@@ -387,14 +387,17 @@ def markdown(summary: Mapping) -> str:
   members = run["members"]
   splits = sorted({m["split"] for m in members})
   ref = headline["reference"]
-  unknown = len(summary["references"][ref]["material_ids"]) - len(
-      members[0]["known"])
+  held_out = {tuple(m["unknown"]) for m in members}
+  if len(held_out) == 1:
+    scored = f"all on the same {len(members[0]['unknown'])} unknown materials"
+  else:
+    scored = (f"each on its own unknown materials "
+              f"({len(members[0]['unknown'])} per member)")
   out = [f"# Evaluation of `{run['workdir']}`", "",
          f"{run['model']} trained on {run['dataset']} for {run['epochs_done']} "
          f"of {run['epochs']} epochs; {len(members)} members "
          f"({len(members) // max(len(splits), 1)} seed(s) x {len(splits)} "
-         f"split(s)), each scored on its own unknown materials "
-         f"({unknown} per member). Every number is the mean ± std over the "
+         f"split(s)), scored {scored}. Every number is the mean ± std over the "
          "members (summary.json adds 95% intervals and per-member values).",
          "", f"## Headline: unknown materials, against the {ref.replace('_', ' ')}",
          "",
