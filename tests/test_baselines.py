@@ -223,6 +223,12 @@ def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
   assert (refit.train.learning_rate, refit.train.weight_decay,
           refit.train.epochs) == (chosen["learning_rate"],
                                   chosen["weight_decay"], chosen["epochs"])
+  # The cross-validation scored every epoch; the refit only its last.
+  def evaluated(run_dir):
+    return [r["epoch"] for r in run_dir.read_metrics() if r["member"] == 0]
+  assert evaluated(rundir.RunDir(workdir).baseline("supervised_cv")) == list(
+      range(1, means.shape[1] + 1))
+  assert evaluated(supervised_dir) == [chosen["epochs"]]
   # Its folds hold out the members' known materials, never the unknown ones.
   members = rundir.RunDir(workdir).read_members()
   for fold in table["folds"]:

@@ -11,6 +11,7 @@ One comment per field says what reads it.
 from __future__ import annotations
 
 import json
+import math
 
 import ml_collections
 from ml_collections import config_dict
@@ -35,6 +36,25 @@ DEFAULT_BASELINES = tuple(b for b in BASELINES if b != "supervised")
 # decades).
 SUPERVISED_TARGETS = ("roughness", "hardness", "friction")
 SUPERVISED_LOG_TARGETS = ("hardness",)
+
+
+def epochs_for_steps(steps: int, num_known: int, train_trials: int,
+                     batch_size: int = 15, crops: int = NUM_CROPS) -> int:
+  """Epochs that give a member about `steps` optimiser steps (never fewer)
+  when it trains on `num_known` materials of `train_trials` trials with
+  `crops` crops each: an epoch drops its last incomplete batch, as
+  `vtl.ensemble.epoch_batches` does."""
+  per_epoch = num_known * train_trials * crops // batch_size
+  if per_epoch < 1:
+    raise ValueError(f"{num_known} materials x {train_trials} trials x "
+                     f"{crops} crops fill no batch of {batch_size}")
+  return max(1, math.ceil(steps / per_epoch))
+
+
+def eval_every_for(epochs: int, evaluations: int) -> int:
+  """Epochs between evaluations for about `evaluations` of them in a run of
+  `epochs` (at least one an epoch)."""
+  return max(1, epochs // evaluations)
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -248,7 +268,8 @@ def supervised_config(config: ml_collections.ConfigDict,
   cross-validation tries, `evaluation.supervised_epochs` or the run's,
   whichever is more), at a constant rate: the cross-validation chooses the
   epoch to stop at, which a schedule over the refit's own epochs would
-  move. Evaluated every epoch; no baselines of its own.
+  move. Evaluated every epoch when `epochs` is None (the cross-validation),
+  else after the last (the refit); no baselines of its own.
   """
   config, proposed = _baseline_model(config, "regression")
   parent = config.evaluation
@@ -259,8 +280,11 @@ def supervised_config(config: ml_collections.ConfigDict,
   config.train.weight_decay = weight_decay
   config.train.epochs = (max(parent.supervised_epochs, config.train.epochs)
                          if epochs is None else epochs)
+  # The cross-validation scores every epoch; the refit's parameters after
+  # its last epoch are the ceiling's, so it is evaluated only then.
   config.train.update(latent_decorrelation=0.0, spectral_loss=0.0,
-                      eval_every=1, lr_schedule="constant", warmup_steps=0)
+                      eval_every=1 if epochs is None else config.train.epochs,
+                      lr_schedule="constant", warmup_steps=0)
   config.evaluation = evaluation_config()
   config.evaluation.baselines = ()
   return config
