@@ -17,8 +17,6 @@ it, the supervised ceiling.
 Arguments: known, steps, size, seeds, splits.
 """
 
-import math
-
 from vtl import configuration
 from vtl import defaults
 
@@ -27,23 +25,24 @@ default = configuration.sibling(__file__, "default")
 WORLD = "synthetic_vt/world300"
 TRIALS, HELD_OUT = 4, 60
 CATALOGUE_UNKNOWN = tuple(range(16, 26))
+SPLIT_SEED = 0  # the held-out set of docs/scaling/
 BASELINES = ("pca", "texture", "untrained", "supervised")
 EVALUATIONS = 16
+SUPERVISED_GRID = ("supervised_learning_rates", "supervised_weight_decays",
+                   "supervised_folds")
 
 
-def epochs_for(known: int, steps: int, batch_size: int = 15,
-               crops: int = defaults.NUM_CROPS) -> int:
+def epochs_for(known: int, steps: int) -> int:
   """Epochs that give about `steps` optimiser steps to a member with `known`
   materials of TRIALS trials (1 validates, 1 tests)."""
-  per_epoch = known * (TRIALS - 2) * crops // batch_size
-  return max(1, math.ceil(steps / per_epoch))
+  return defaults.epochs_for_steps(steps, known, TRIALS - 2)
 
 
 def eval_every_for(epochs: int) -> int:
   """Epochs between evaluations, for about EVALUATIONS of them a run at every
   point: each scores every held-out crop, which a run of 15 known
   materials' 16-step epochs would otherwise spend most of its time on."""
-  return max(1, epochs // EVALUATIONS)
+  return defaults.eval_every_for(epochs, EVALUATIONS)
 
 
 def get_config(arg=None):
@@ -53,11 +52,15 @@ def get_config(arg=None):
                               f"epochs={epochs_for(arg.known, arg.steps)}")
   config.data.name = WORLD
   config.data.split.update(num_known=arg.known, num_unknown=HELD_OUT,
-                           unknown_ids=CATALOGUE_UNKNOWN)
+                           unknown_ids=CATALOGUE_UNKNOWN, seed=SPLIT_SEED)
   config.data.crops.resize = arg.size
   config.model.image_size = arg.size
   config.train.checkpoint_every = 5
   config.train.eval_every = eval_every_for(config.train.epochs)
   config.evaluation.baselines = tuple(
       b for b in BASELINES if b in defaults.BASELINES)
+  # The ceiling's whole grid and folds (the default run's are cut to fit
+  # its 10 minutes).
+  grid = defaults.evaluation_config()
+  config.evaluation.update({k: grid[k] for k in SUPERVISED_GRID})
   return config

@@ -13,7 +13,7 @@ Arguments: seeds, epochs, model (visuo_tactile or classification), evaluate
 from vtl import configuration
 from vtl import defaults
 
-default = configuration.sibling(__file__, "default")
+paper = configuration.sibling(__file__, "paper")
 
 
 def get_config(arg=None):
@@ -22,9 +22,9 @@ def get_config(arg=None):
   if arg.model not in defaults.MODELS:
     raise ValueError(f"model must be one of {sorted(defaults.MODELS)}, got "
                      f"{arg.model!r}")
-  config = default.get_config(f"seeds={arg.seeds},splits=2,epochs={arg.epochs}")
-  config.data.name = "synthetic_vt/small"
-  config.data.split.num_known = 3
+  config = paper.get_config(f"dataset=synthetic_vt/small,seeds={arg.seeds},"
+                            f"epochs={arg.epochs}")
+  config.data.split.update(kind="random", count=2, num_known=3)
   config.data.crops.update(num_crops=4, resize=64)
   if arg.model == "classification":
     config.model = defaults.model_config("classification")

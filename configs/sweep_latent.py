@@ -3,9 +3,10 @@
     python launch/sweep.py --config configs/sweep_latent.py --workdir runs/sweep_latent
     python launch/sweep.py --config configs/sweep_latent.py:smoke --workdir /tmp/sweep
 
-Each point is configs/default.py (2 seeds x 2 random splits, 4 epochs) with
-model.latent_dim in (2, 4, 8); the summary plots the best validation and
-unknown-material losses per size, +- their std over the 4 members. Expect
+Each point is configs/default.py (8 members on world100, 50 held-out
+materials) with model.latent_dim in (2, 4, 8); the summary plots the best
+validation and unknown-material losses per size, +- their std over the 8
+members. Expect
 the losses of 4 and 8 units to lie within each other's spread, 2 higher.
 Arguments: smoke (each point is configs/smoke.py, sizes 2 and 4), epochs
 (0: the base config's).

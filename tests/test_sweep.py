@@ -186,6 +186,8 @@ def test_the_scaling_study_trains_every_point_about_the_same_steps(tmp_path):
     assert run.seeds * run.data.split.count == 8
     assert run.data.split.num_unknown == 60
     assert set(range(16, 26)) <= set(run.data.split.unknown_ids)
+    # The held-out set docs/scaling/ scored, whatever the default run's.
+    assert run.data.split.seed == 0
     # 4 trials a material: 2 train; 8 crops; batch 15.
     per_epoch = run.data.split.num_known * 2 * 8 // run.train.batch_size
     steps.append(run.train.epochs * per_epoch)

@@ -30,6 +30,7 @@ from vtl import evaluate
 from vtl import models
 from vtl import rundir
 from vtl import train
+from vtl.data import splits
 
 CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "configs"
 paper = configuration.config_module(CONFIGS / "paper.py")
@@ -468,13 +469,34 @@ def test_config_arguments_and_unknown_overrides():
                                      "seeds=8")
   assert config.data.name == "pfn_vt" and config.seeds == 8
   assert config.model.image_size == 200 and config.train.batch_size == 15
-  assert default.get_config().data.split.count == 2
+  assert default.get_config("splits=3").data.split.count == 3
   with pytest.raises(ValueError, match="unknown config argument 'seed'"):
     paper.get_config("seed=3")
   with pytest.raises(ValueError, match="seeds=.*must be a int"):
     paper.get_config("seeds=many")
   assert configuration.differences({"a": {"b": 1}}, {"a": {"b": 2}}) == [
       "a.b: 1 -> 2"]
+
+
+def test_the_default_run_holds_out_both_deceptive_materials_in_every_member():
+  config = default.get_config()
+  split = config.data.split
+  assert config.data.name == "synthetic_vt/world100"
+  assert config.seeds * split.count == 8
+  members = splits.material_splits(range(1, 101), split.kind, split.count,
+                                   split.num_known, split.seed,
+                                   split.num_unknown, split.unknown_ids)
+  held_out = {m.unknown for m in members}
+  assert len(held_out) == 1 and len(members[0].unknown) == 50
+  # Bubble wrap and the printed tatami, and the paper's unknown 16-25.
+  assert {5, 16} | set(range(16, 26)) <= set(members[0].unknown)
+  assert all(len(m.known) == 35 and not set(m.known) & set(m.unknown)
+             for m in members)
+  # About 768 steps a member: 35 materials x 3 training trials x 8 crops
+  # in batches of 15 make 56 steps an epoch.
+  per_epoch = split.num_known * 3 * config.data.crops.num_crops // 15
+  assert 768 <= config.train.epochs * per_epoch < 768 + per_epoch
+  assert "supervised" in config.evaluation.baselines
 
 
 def test_a_run_directory_of_another_format_is_refused(smoke_config, smoke_data,
