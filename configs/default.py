@@ -12,7 +12,7 @@ edge crops resized to 64 px (the same field of view), trained as in the
 paper (Adam 1e-3, batch 15, MSE) for about 768 steps; its validation MSE
 levels off after about 200 (docs/results.md). Then the latent space against
 the untrained encoder, PCA, texture features and the supervised ceiling,
-each score beside its chance level (report.md). About 9 minutes on a 2-core
+each score beside its chance level (report.md). About 8 minutes on a 2-core
 laptop, the data build included. Arguments: seeds, splits, known, steps,
 size, epochs (0: from steps).
 """

@@ -488,8 +488,9 @@ def test_the_default_run_holds_out_both_deceptive_materials_in_every_member():
                                    split.num_unknown, split.unknown_ids)
   held_out = {m.unknown for m in members}
   assert len(held_out) == 1 and len(members[0].unknown) == 50
-  # Bubble wrap and the printed tatami, and the paper's unknown 16-25.
-  assert {5, 16} | set(range(16, 26)) <= set(members[0].unknown)
+  # Bubble wrap (5) and the paper's unknown 16-25, the printed tatami (16)
+  # among them.
+  assert {5} | set(range(16, 26)) <= set(members[0].unknown)
   assert all(len(m.known) == 35 and not set(m.known) & set(m.unknown)
              for m in members)
   # About 768 steps a member: 35 materials x 3 training trials x 8 crops
