@@ -81,6 +81,17 @@ def test_models_command_prints_the_table_and_total(capsys):
   assert "Total trainable parameters: 133,615" in out
 
 
+def test_the_envelope_decoder_outputs_six_channels():
+  net = models.VisuoTactileNet(image_size=64, encoder_channels=(4, 4, 4, 4),
+                               decoder_channels=(4, 4, 4),
+                               tactile_target="envelope")
+  assert net.output_channels == 6
+  rows = {r.name: r.output_shape for r in models.summarize(net)}
+  assert rows["decoder/deconv4"] == (4, 4, 90, 6)
+  tactile, z = apply(net, init(net), jnp.zeros((2, 64, 64, 1)))
+  assert tactile.shape == (2, 90, 16, 6) and z.shape == (2, 4)
+
+
 @pytest.mark.parametrize("batch", [1, 15])
 def test_forward_pass_shapes_and_finite(paper_net, paper_variables, batch):
   images = jax.random.uniform(jax.random.key(batch), (batch, 200, 200, 1),
@@ -224,6 +235,8 @@ def test_layers_are_not_a_model_field(name):
     (dict(encoder_channels=(32, 32)), "encoder_channels needs 4"),
     (dict(decoder_channels=(32, 32, 32, 3)), "decoder_channels needs 3"),
     (dict(latent_dim=0), "latent_dim must be at least 1"),
+    (dict(tactile_target="envelop"), r"unknown tactile_target 'envelop'; "
+     r"choose one of \['sequence', 'envelope'\]"),
 ])
 def test_bad_model_fields_raise(kwargs, message):
   with pytest.raises(ValueError, match=message):

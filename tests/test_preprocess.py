@@ -97,6 +97,69 @@ def test_new_recordings_use_the_training_scale():
   np.testing.assert_allclose(np.asarray(on_jax), normalized, rtol=1e-6)
 
 
+def _wave(phase=0.0, level=3.0, amplitude=1.0, steps=90, period=9):
+  """(steps, 16, 3) counts: x flat 0, y a constant `level`, z `level` plus
+  an oscillation of `amplitude` and `period` steps at `phase`."""
+  t = np.arange(steps)
+  out = np.zeros((steps, 16, 3), np.float32)
+  out[..., 1] = level
+  out[..., 2] = (level + amplitude * np.sin(2 * np.pi * t / period + phase)
+                 )[:, None]
+  return out
+
+
+UNIT_SCALE = P.TactileScale(np.zeros(3, np.float32), np.ones(3, np.float32))
+
+
+def test_the_envelope_keeps_level_and_spread_but_not_sign_or_phase():
+  wave = _wave()
+  envelope = P.tactile_envelope(wave, UNIT_SCALE)
+  assert envelope.shape == (90, 16, 6)
+  assert P.TARGET_CHANNELS["envelope"][2::3] == ("z level", "z spread")
+  inner = slice(P.ENVELOPE_WINDOW, -P.ENVELOPE_WINDOW)
+  # Over a window of whole periods: the level, and the sine's std a / sqrt 2.
+  np.testing.assert_allclose(envelope[inner, :, 1], 3.0, atol=1e-5)
+  np.testing.assert_allclose(envelope[inner, :, 2], 3.0, atol=1e-5)
+  np.testing.assert_allclose(envelope[inner, :, 5], 1 / np.sqrt(2), atol=1e-4)
+  np.testing.assert_allclose(envelope[..., [0, 3, 4]], 0.0, atol=1e-5)
+  # A trial pressed the other way (the plate tilted the other way), or with
+  # its relief at another phase, has the same envelope ...
+  np.testing.assert_allclose(P.tactile_envelope(-wave, UNIT_SCALE), envelope,
+                             atol=1e-5)
+  np.testing.assert_allclose(P.tactile_envelope(_wave(phase=2.0),
+                                                UNIT_SCALE)[inner],
+                             envelope[inner], atol=1e-4)
+  # ... while a stronger or rougher one does not, though its sequence's MSE
+  # from the first could be smaller than that of a phase-shifted copy.
+  harder = P.tactile_envelope(_wave(level=5.0), UNIT_SCALE)
+  rougher = P.tactile_envelope(_wave(amplitude=2.0), UNIT_SCALE)
+  np.testing.assert_allclose(harder[inner, :, 2], 5.0, atol=1e-5)
+  np.testing.assert_allclose(rougher[inner, :, 5], 2 / np.sqrt(2), atol=1e-4)
+
+
+def test_tactile_targets_scale_as_the_training_scale_says():
+  wave = _wave()
+  scale = P.TactileScale(np.full(3, 1.0, np.float32),
+                         np.array([2.0, 4.0, 8.0], np.float32))
+  np.testing.assert_array_equal(P.tactile_target(wave, scale),
+                                P.normalize_tactile(wave, scale))
+  envelope = P.tactile_target(wave, scale, "envelope")
+  # Not centred: 0 stays the pressed-still baseline, in half ranges.
+  np.testing.assert_allclose(envelope,
+                             P.tactile_envelope(wave / scale.half_range,
+                                                UNIT_SCALE), atol=1e-6)
+  np.testing.assert_allclose(P.target_to_counts(envelope, scale, "envelope"),
+                             P.tactile_envelope(wave, UNIT_SCALE), atol=1e-5)
+  np.testing.assert_allclose(
+      P.target_to_counts(P.tactile_target(wave, scale), scale), wave,
+      atol=1e-5)
+  # The same arithmetic under jit, as the training step computes it.
+  jitted = jax.jit(lambda x: P.tactile_target(x, scale, "envelope"))
+  batch = np.stack([wave, -2 * wave])
+  np.testing.assert_allclose(np.asarray(jitted(jnp.asarray(batch)))[0],
+                             envelope, atol=1e-5)
+
+
 # --- images ------------------------------------------------------------------
 
 
@@ -217,6 +280,17 @@ GOOD_RAW = raw_recording()
     (lambda: P.normalize_tactile(np.zeros((90, 16, 2)),
                                  P.TactileScale(np.zeros(3), np.ones(3))),
      "must end in the 3 axes"),
+    (lambda: P.tactile_target(np.zeros((90, 16, 3)), UNIT_SCALE, "envelop"),
+     r"unknown tactile target 'envelop'; choose one of \['sequence', "
+     r"'envelope'\]"),
+    (lambda: P.tactile_envelope(np.zeros((90, 16, 3)), UNIT_SCALE, window=91),
+     r"envelope window must be in \[1, 90\] steps, got 91"),
+    (lambda: P.tactile_envelope(np.zeros((16, 3)), UNIT_SCALE),
+     r"must be \(..., time, taxels, 3\), got shape \(16, 3\)"),
+    (lambda: P.tactile_envelope(np.full((90, 16, 3), np.nan), UNIT_SCALE),
+     "NaN or infinite"),
+    (lambda: P.target_to_counts(np.zeros((90, 16, 3)), UNIT_SCALE, "envelope"),
+     "envelope values must end in its 6 channels"),
     (lambda: P.edge_image(np.zeros((480, 640, 4), np.uint8)), "drop the alpha"),
     (lambda: P.edge_image(np.zeros((480,), np.uint8)), r"\(H, W, 3\) RGB"),
     (lambda: P.edge_image(np.full((48, 64, 3), 2.0)), r"float image must lie in \[0, 1\]"),
@@ -270,6 +344,11 @@ def _purity_cases():
       "fit_tactile_scale": (P.fit_tactile_scale, (prepared[None],), {}),
       "normalize_tactile": (P.normalize_tactile, (prepared, scale), {}),
       "denormalize_tactile": (P.denormalize_tactile, (prepared, scale), {}),
+      "tactile_envelope": (P.tactile_envelope, (prepared, scale), {}),
+      "tactile_target": (P.tactile_target, (prepared, scale, "envelope"), {}),
+      "target_to_counts": (P.target_to_counts,
+                           (P.tactile_envelope(prepared, scale), scale,
+                            "envelope"), {}),
       "brightness": (P.brightness, (image,), {}),
       "edge_image": (P.edge_image, (image,), {}),
       "centre_crop_params": (P.centre_crop_params, (edges.shape,), {}),

@@ -28,6 +28,7 @@ from vtl import ensemble as ensemble_lib
 from vtl import errors
 from vtl import evaluate
 from vtl import models
+from vtl import preprocess
 from vtl import rundir
 from vtl import train
 from vtl.data import splits
@@ -233,6 +234,32 @@ def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):
   np.testing.assert_allclose(loss, plain["loss"].mean() + terms, rtol=1e-5)
   for name in task.loss_names:
     np.testing.assert_array_equal(weighted[name], plain[name])
+
+
+def test_the_envelope_task_scores_each_axis_over_its_level_and_spread(
+    ensemble_parts):
+  ensemble, members, _, _, dataset, data = ensemble_parts
+  member = _member(members, 0)
+  task = ensemble_lib.Reconstruction(target="envelope")
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  (_, ), targets = task.batch(dataset, member, ids)
+  trials = np.asarray(ids) // data.edges.shape[1]
+  np.testing.assert_allclose(
+      targets, preprocess.tactile_envelope(data.tactile[trials], member.scale),
+      rtol=1e-5, atol=1e-6)
+  reconstruction = jnp.zeros_like(targets)
+  losses = task.losses((reconstruction, None), targets, member, ids, dataset)
+  squared = np.asarray(targets)**2
+  for axis, name in enumerate(("mse_x", "mse_y", "mse_z")):
+    np.testing.assert_allclose(
+        losses[name], squared[..., [axis, axis + 3]].mean(axis=(1, 2, 3)),
+        rtol=1e-5)
+  np.testing.assert_allclose(losses["loss"], squared.mean(axis=(1, 2, 3)),
+                             rtol=1e-5)
+  # A model decoding the envelope trains on it (task_for reads the model).
+  model = ensemble.model.clone(tactile_target="envelope")
+  assert ensemble_lib.task_for(model).target == "envelope"
+  assert ensemble_lib.task_for(ensemble.model).target == "sequence"
 
 
 def test_members_differ_in_weights_and_data_order(ensemble_parts):
@@ -539,6 +566,8 @@ def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
     ("model.image_size", 17, r"model.image_size=17 but the data.s edge crops"),
     ("train.batch_size", 10**6, r"train.batch_size=1000000 exceeds the"),
     ("train.spectral_loss", -0.3, r"train.spectral_loss=-0.3: .* >= 0"),
+    ("model.tactile_target", "envelop",
+     r"model.tactile_target='envelop': must be one of 'sequence', 'envelope'"),
     ("train.latent_decorrelation", float("nan"),
      r"train.latent_decorrelation=nan: .*finite"),
 ])

@@ -19,6 +19,7 @@ from typing import Any
 
 import ml_collections
 
+from vtl import defaults
 from vtl import errors
 
 
@@ -200,6 +201,7 @@ FIELD_RANGES = (
 # Fields that take one of a few names.
 FIELD_CHOICES = (
     ("train.lr_schedule", ("constant", "cosine")),
+    ("model.tactile_target", defaults.TACTILE_TARGETS),
 )
 
 

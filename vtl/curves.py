@@ -75,18 +75,19 @@ def plateau(epochs: Sequence[int], losses: Sequence[float],
           "converged": bool(epochs[-1] >= 2 * epochs[best])}
 
 
-def material_mean_floor(data: data_lib.VisuoTactileData, split: int) -> float:
+def material_mean_floor(data: data_lib.VisuoTactileData, split: int,
+                        target: str = "sequence") -> float:
   """The validation MSE of predicting each known material's validation
-  trials by the mean of its training trials (normalised with the split's
-  tactile scale, as the training loss sees them)."""
+  trials by the mean of its training trials (the decoder's `target`, scaled
+  with the split's tactile scale, as the training loss sees them)."""
   scale = data.splits[split].scale
   train = data.indices(split, "train")
   validation = data.indices(split, "validation")
   if not len(validation):
     raise ValueError("the data has no validation trials (data.validation_trials"
                      " = 0): there is no validation MSE to compare with")
-  normalised = lambda rows: preprocess.normalize_tactile(  # noqa: E731
-      data.tactile[rows], scale)
+  normalised = lambda rows: np.asarray(preprocess.tactile_target(  # noqa: E731
+      data.tactile[rows], scale, target))
   means = {m: normalised(train[data.material[train] == m]).mean(axis=0)
            for m in np.unique(data.material[train])}
   target = normalised(validation)
@@ -124,7 +125,8 @@ def learning_curve(workdir: str | pathlib.Path,
   epochs, losses = _validation_curves(run_dir.read_metrics(), len(records))
   mean_loss = losses.mean(axis=0)
   splits = [baselines_lib.split_index(data, m.split) for m in records]
-  floors = [material_mean_floor(data, s) for s in splits]
+  floors = [material_mean_floor(data, s, ensemble.task.target)
+            for s in splits]
   refs = evaluate.references(data)
   headline_ref = "ground_truth" if "ground_truth" in refs else "proxies"
   refs = {headline_ref: refs[headline_ref]}

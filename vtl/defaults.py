@@ -21,6 +21,16 @@ CALIBRATION_STEPS = 50  # 0.5 s at 100 Hz, pressed but not yet stroking
 SEQUENCE_LENGTH = 90  # the 900 stroking steps averaged in windows of 10
 CROP_SIZE = 200  # pixels of a square crop
 NUM_CROPS = 8  # rotated crops per image
+AXIS_NAMES = ("x", "y", "z")  # the uSkin's shear x, y and pressure z
+# What the proposed model's decoder reconstructs (`preprocess.tactile_target`):
+# the paper's normalised sequence, or its envelope, the magnitudes of each
+# axis' moving level and spread; each target's channels.
+TACTILE_TARGETS = ("sequence", "envelope")
+TARGET_CHANNELS = {
+    "sequence": AXIS_NAMES,
+    "envelope": (tuple(f"{a} level" for a in AXIS_NAMES)
+                 + tuple(f"{a} spread" for a in AXIS_NAMES)),
+}
 
 MODELS = ("visuo_tactile", "classification", "regression")
 # What the latent-space evaluation can score beside the proposed model
@@ -99,7 +109,7 @@ def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
                 taxel_layout=(4, 4), latent_dim=4, compute_dtype="float32")
   if name == "visuo_tactile":  # Table I
     fields = dict(common, latent_activation="relu",
-                  decoder_channels=(32, 32, 32))
+                  decoder_channels=(32, 32, 32), tactile_target="sequence")
   elif name == "regression":  # Table I's encoder, a property head
     fields = dict(common, latent_activation="relu",
                   num_targets=len(SUPERVISED_TARGETS))

@@ -159,7 +159,9 @@ def spectral_mse(prediction: jax.Array, target: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class Reconstruction:
-  """The paper's task: edge image -> normalised tactile sequence, MSE.
+  """The paper's task: edge image -> normalised tactile sequence, MSE; or,
+  with `target` "envelope", -> that sequence's envelope
+  (`preprocess.tactile_target`).
 
   Two optional training-loss terms (evaluation losses stay the MSE), each
   weight times a batch's value:
@@ -173,6 +175,7 @@ class Reconstruction:
   loss_names: tuple[str, ...] = ("loss", "mse_x", "mse_y", "mse_z")
   decorrelation: float = 0.0
   spectral: float = 0.0
+  target: str = "sequence"
 
   def penalty(self, outputs, targets) -> jax.Array:
     """The batch-level terms the training loss adds to the mean MSE."""
@@ -187,14 +190,17 @@ class Reconstruction:
   def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
     trial, crop = ids // dataset.crops, ids % dataset.crops
     images = preprocess.decode_edges(dataset.edges[trial, crop])[..., None]
-    targets = preprocess.normalize_tactile(dataset.tactile[trial], member.scale)
+    targets = preprocess.tactile_target(dataset.tactile[trial], member.scale,
+                                        self.target)
     return (images,), targets
 
   def losses(self, outputs, targets, member: Member, ids, dataset):
     del member, ids, dataset
     reconstruction, _ = outputs
-    squared = (reconstruction - targets)**2  # (B, L, taxels, 3)
-    per_axis = squared.mean(axis=(1, 2))
+    squared = (reconstruction - targets)**2  # (B, L, taxels, channels)
+    # Each axis' MSE over its channels (the envelope's level and spread).
+    per_axis = squared.reshape(*squared.shape[:3], -1,
+                               preprocess.NUM_AXES).mean(axis=(1, 2, 3))
     return {"loss": per_axis.mean(axis=-1), "mse_x": per_axis[:, 0],
             "mse_y": per_axis[:, 1], "mse_z": per_axis[:, 2]}
 
@@ -257,7 +263,8 @@ def task_for(model: nn.Module, decorrelation: float = 0.0,
     return Classification()
   if isinstance(model, models.RegressionNet):
     return Regression()
-  return Reconstruction(decorrelation=decorrelation, spectral=spectral)
+  return Reconstruction(decorrelation=decorrelation, spectral=spectral,
+                        target=model.tactile_target)
 
 
 # ----------------------------------------------------------------------------

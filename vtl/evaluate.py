@@ -414,9 +414,10 @@ def held_out_parts(data: data_lib.VisuoTactileData,
 
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
                      ) -> tuple[list[np.ndarray], list[str]]:
-  """True and reconstructed sequences (normalised, (L, taxels, 3)) of member
-  0's first test trial of a known material and first trial of an unknown
-  one, crop 0, with a label each."""
+  """True and reconstructed targets ((L, taxels, channels), scaled as the
+  decoder reconstructs them: `preprocess.tactile_target`) of member 0's first
+  test trial of a known material and first trial of an unknown one, crop 0,
+  with a label each."""
   member = run.member_records[0]
   split = baselines_lib.split_index(data, member.split)
   test = data.indices(split, "test")
@@ -432,8 +433,8 @@ def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
     material = int(data.material[trial])
     title = (f"{kind} {data.material_ids[material]} "
              f"{data.material_names[material]}")
-    sequences += [preprocess.normalize_tactile(data.tactile[trial],
-                                               member.scale),
+    sequences += [np.asarray(preprocess.tactile_target(
+        data.tactile[trial], member.scale, run.ensemble.task.target)),
                   predicted[k]]
     labels += [f"{title}, true", f"{title}, reconstructed"]
   return sequences, labels

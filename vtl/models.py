@@ -238,11 +238,15 @@ class VisuoTactileNet(nn.Module):
     latent_dim: number of latent units z (paper: 4).
     latent_activation: activation of z, one of `ACTIVATIONS` (paper: relu).
     decoder_channels: output channels of the first three decoder layers; the
-      last one outputs the 3 axes.
+      last one outputs the target's channels.
     taxel_layout: (rows, cols) of the taxel grid the decoder's reshape assumes,
       (4, 4) as on the uSkin, or (1, 16) as one row.
     compute_dtype: dtype of the convolutions' matmul operands, ``"float32"``
       or ``"bfloat16"`` (accumulation, parameters and batch norm stay float32).
+    tactile_target: what the decoder reconstructs, one of
+      `defaults.TACTILE_TARGETS` (`preprocess.tactile_target`): the paper's
+      normalised "sequence" (the 3 axes) or its "envelope" (each axis' level
+      and spread, 6 channels).
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
@@ -251,6 +255,7 @@ class VisuoTactileNet(nn.Module):
   decoder_channels: Sequence[int] = (32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
   compute_dtype: str = "float32"
+  tactile_target: str = "sequence"
 
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
@@ -258,11 +263,19 @@ class VisuoTactileNet(nn.Module):
                   self.compute_dtype)
     _check_channels("decoder_channels", self.decoder_channels,
                     len(TACTILE_DECODER) - 1)
+    if self.tactile_target not in defaults.TACTILE_TARGETS:
+      raise ValueError(f"unknown tactile_target {self.tactile_target!r}; "
+                       f"choose one of {list(defaults.TACTILE_TARGETS)}")
     super().__post_init__()
 
   @property
   def num_taxels(self) -> int:
     return math.prod(self.taxel_layout)
+
+  @property
+  def output_channels(self) -> int:
+    """Channels of each taxel's decoded step: 3 axes, or 6 envelope ones."""
+    return len(defaults.TARGET_CHANNELS[self.tactile_target])
 
   @property
   def sequence_length(self) -> int:
@@ -279,7 +292,8 @@ class VisuoTactileNet(nn.Module):
         self.compute_dtype)
     self.expand = DenseBlock(self.num_taxels * DECODER_SEED_STEPS, "relu")
     self.decoder = ConvBlocks(TACTILE_DECODER,
-                              (*self.decoder_channels, NUM_AXES),
+                              (*self.decoder_channels,
+                               self.output_channels),
                               transpose=True, batch_norm_last=False,
                               prefix="deconv", dtype=self.compute_dtype)
 
@@ -289,7 +303,8 @@ class VisuoTactileNet(nn.Module):
                          train)
 
   def decode(self, z: jax.Array, train: bool = False) -> jax.Array:
-    """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, 3) in (-1, 1)."""
+    """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, channels): the
+    normalised sequence (3 axes, in about (-1, 1)) or its envelope."""
     if z.ndim != 2 or z.shape[1] != self.latent_dim:
       raise ValueError(f"z must be (batch, {self.latent_dim}), got shape "
                        f"{tuple(z.shape)}")

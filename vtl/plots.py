@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vtl import defaults  # noqa: E402
 from vtl import metrics  # noqa: E402
 
 def _save(fig, path: str | pathlib.Path | None, dpi: int):
@@ -57,37 +58,51 @@ def contact_sheet(images: Sequence[np.ndarray], labels: Sequence[str],
   return _save(fig, path, dpi=100)
 
 
+def _channel_titles(channels: int) -> tuple[str, ...]:
+  """Panel titles of a decoded target's channels (`defaults.TARGET_CHANNELS`)."""
+  if channels == len(AXIS_TITLES):
+    return AXIS_TITLES
+  for names in defaults.TARGET_CHANNELS.values():
+    if len(names) == channels:
+      return names
+  return tuple(f"channel {c}" for c in range(channels))
+
+
 def plot_tactile(sequences: Sequence[np.ndarray],
                  path: str | pathlib.Path | None,
                  labels: Sequence[str] = ("",), title: str = "",
                  ylim: tuple[float, float] | None = (-1, 1),
                  ylabel: str = "normalised value"):
-  """Tactile sequences as the paper's figure: x, y, z panels, one curve per taxel.
+  """Tactile sequences as the paper's figure: x, y, z panels, one curve per taxel
+  (a panel per channel of a target with more, e.g. the envelope's 6).
 
   Args:
-    sequences: one or more (T, taxels, 3) arrays, e.g. true and reconstructed;
-      each gets a column of panels.
+    sequences: one or more (T, taxels, channels) arrays, e.g. true and
+      reconstructed; each gets a column of panels.
     path: PNG file to write.
     labels: a column title per sequence.
     title: figure title.
     ylim: y range of every panel (normalised data spans [-1, 1]), or None
-      for one range per axis shared by all columns.
+      for one range per channel shared by all columns.
     ylabel: the y axis' label.
   """
-  fig, axes = plt.subplots(3, len(sequences), figsize=(4.5 * len(sequences), 7),
+  channels = np.shape(sequences[0])[-1]
+  titles = _channel_titles(channels)
+  fig, axes = plt.subplots(channels, len(sequences),
+                           figsize=(4.5 * len(sequences), 2.3 * channels),
                            squeeze=False, sharex=True, sharey="row")
   for col, (sequence, label) in enumerate(zip(sequences, labels)):
     sequence = np.asarray(sequence)
-    for axis in range(3):
+    for axis in range(channels):
       ax = axes[axis, col]
       ax.plot(sequence[:, :, axis], linewidth=0.9, alpha=0.85)
-      ax.set_title(f"{label}: {AXIS_TITLES[axis]}" if label
-                   else AXIS_TITLES[axis], fontsize=10)
+      ax.set_title(f"{label}: {titles[axis]}" if label else titles[axis],
+                   fontsize=10)
       if ylim is not None:
         ax.set_ylim(*ylim)
       ax.grid(alpha=0.3)
     axes[-1, col].set_xlabel("time step")
-  for axis in range(3):
+  for axis in range(channels):
     axes[axis, 0].set_ylabel(ylabel)
   if title:
     fig.suptitle(title)
@@ -295,10 +310,11 @@ def prediction(image: np.ndarray, edges: np.ndarray, estimate,
                 ncol=3, frameon=False)
   if estimate.tactile is not None:
     mean = np.asarray(estimate.tactile).mean(axis=0)
-    for axis in range(3):
+    titles = _channel_titles(mean.shape[-1])
+    for axis in range(3):  # the 3 axes, or the envelope's levels
       ax = fig.add_subplot(grid[1, axis])
       ax.plot(mean[:, :, axis], linewidth=0.9, alpha=0.85)
-      ax.set_title(f"predicted {AXIS_TITLES[axis]}", fontsize=9)
+      ax.set_title(f"predicted {titles[axis]}", fontsize=9)
       ax.set_xlabel("time step")
       ax.set_ylabel("sensor counts (mean over members)", fontsize=8)
       ax.grid(alpha=0.3)

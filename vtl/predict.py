@@ -152,8 +152,9 @@ class Estimate:
     properties: {name: PropertyEstimate} in the reference's units.
     reference: which reference the properties estimate.
     nearest: the nearest known materials, nearest first.
-    tactile: (E, L, taxels, 3) each member's decoded tactile sequence in
-      sensor counts, or None.
+    tactile: (E, L, taxels, channels) each member's decoded tactile target in
+      sensor counts (the sequence's 3 axes, or its envelope's 6 channels:
+      `tactile_channels`), or None.
     warnings: what was done to the image, and why an estimate is not to be
       trusted, in words (the flags below among them).
     time_s: the frame's time in a video or since a camera opened.
@@ -163,6 +164,7 @@ class Estimate:
     edge_energy: the image's crops' mean `preprocess.edge_energy`.
     no_texture: it is below `NO_TEXTURE` times the least textured known
       material's.
+    tactile_channels: the names of `tactile`'s channels.
   """
   source: str
   latents: np.ndarray
@@ -176,6 +178,7 @@ class Estimate:
   far_from_known: bool = False
   edge_energy: float | None = None
   no_texture: bool = False
+  tactile_channels: tuple[str, ...] = preprocess.AXIS_NAMES
 
   @property
   def out_of_range(self) -> tuple[str, ...]:
@@ -206,7 +209,8 @@ class Estimate:
     if self.time_s is not None:
       out["time_s"] = self.time_s
     if self.tactile is not None:
-      out["tactile"] = {"unit": "counts", "axes": ["x", "y", "z"],
+      out["tactile"] = {"unit": "counts",
+                        "channels": list(self.tactile_channels),
                         "mean": self.tactile.mean(axis=0).tolist(),
                         "std": _std(self.tactile).tolist()}
     return out
@@ -414,10 +418,15 @@ class Predictor:
     """(E, n, U) every member's latents of edge crops (n, S, S)."""
     return self.ensemble.encode(self.params, self.batch_stats, crops)
 
+  @property
+  def tactile_target(self) -> str:
+    """What the decoder reconstructs (`preprocess.tactile_target`)."""
+    return self.ensemble.task.target
+
   def decode(self, latents: np.ndarray) -> np.ndarray:
-    """Tactile sequences in sensor counts, (E, n, L, taxels, 3), each member
-    decoding its own latents (E, n, U) (or the same (n, U) / (U,) for all)
-    and de-normalising with its own tactile scale."""
+    """Tactile targets in sensor counts, (E, n, L, taxels, channels): each
+    member decodes its own latents (E, n, U) (or the same (n, U) / (U,) for
+    all) and de-normalises with its own tactile scale."""
     z = np.asarray(latents, np.float32)
     if z.ndim == 1:
       z = z[None]
@@ -428,7 +437,8 @@ class Predictor:
                        f"U={self.latent_dim}), (n, U) or (U,), got shape "
                        f"{np.shape(latents)}")
     normalised = self.ensemble.decode(self.params, self.batch_stats, z)
-    return np.stack([preprocess.denormalize_tactile(n, m.scale)
+    return np.stack([preprocess.target_to_counts(n, m.scale,
+                                                 self.tactile_target)
                      for n, m in zip(normalised, self.members)])
 
   @property
@@ -572,7 +582,8 @@ class Predictor:
           None if sequences is None else sequences[:, i], prepared[i][1],
           times[i], tuple(float(v) for v in novelty),
           bool(np.median(novelty) > FAR_FROM_KNOWN), energy,
-          not self.texture(energy))
+          not self.texture(energy),
+          preprocess.TARGET_CHANNELS[self.tactile_target])
       out.append(dataclasses.replace(
           estimate, warnings=estimate.warnings + flag_warnings(estimate)))
     return out

@@ -14,6 +14,11 @@ Tactile targets (paper Sec. IV-B), per recording::
       normalize_tactile     with a TactileScale fitted by fit_tactile_scale on
                             the *training* sequences -> [-1, 1] on training data
 
+The paper's decoder reconstructs that normalised sequence. `tactile_target`
+gives it, or instead its "envelope": the level and the spread of each
+taxel's axis over a moving window, blind to the sign and phase that a random
+plate tilt and relief give each trial (`TACTILE_TARGETS`).
+
 The paper normalises before downsampling; both steps are affine along time, so
 the order does not change the result, and fitting the scale on the resampled
 sequences makes the training data span exactly [-1, 1].
@@ -37,6 +42,7 @@ import cv2
 import numpy as np
 import scipy.fft
 
+from vtl import defaults
 from vtl.defaults import CALIBRATION_STEPS  # noqa: F401 -- the paper's numbers
 from vtl.defaults import CROP_SIZE  # noqa: F401
 from vtl.defaults import NUM_CROPS  # noqa: F401
@@ -45,7 +51,12 @@ from vtl.defaults import SEQUENCE_LENGTH  # noqa: F401
 RAW_COUNT_MAX = 65535  # uSkin counts are 16-bit
 NUM_TAXELS = 16
 NUM_AXES = 3
-AXIS_NAMES = ("x", "y", "z")
+AXIS_NAMES = defaults.AXIS_NAMES
+# What the decoder reconstructs (`tactile_target`) and each one's channels.
+TACTILE_TARGETS = defaults.TACTILE_TARGETS
+TARGET_CHANNELS = defaults.TARGET_CHANNELS
+# The envelope's moving window, in steps of the 90 (0.9 s of the 9 s stroke).
+ENVELOPE_WINDOW = 9
 EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny")
 # Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
 # brightness per pixel for the gradients, per pixel squared for the Laplacian,
@@ -263,6 +274,83 @@ def denormalize_tactile(sequence, scale: TactileScale):
     raise ValueError(f"tactile sequence must end in the {NUM_AXES} axes, got "
                      f"shape {np.shape(sequence)}")
   return sequence * scale.half_range + scale.center
+
+
+def _check_target(target: str) -> None:
+  if target not in TACTILE_TARGETS:
+    raise ValueError(f"unknown tactile target {target!r}; choose one of "
+                     f"{list(TACTILE_TARGETS)}")
+
+
+def _moving_windows(x, window: int):
+  """The `window` shifted copies of (..., L, taxels, 3) over axis -3 (time)
+  whose mean is its centred moving mean, the ends padded with their edge
+  values so each keeps L steps."""
+  xp = x.__array_namespace__()
+  before, after = window // 2, window - 1 - window // 2
+  first, last = x[..., :1, :, :], x[..., -1:, :, :]
+  padded = xp.concatenate([xp.repeat(first, before, axis=-3), x,
+                           xp.repeat(last, after, axis=-3)], axis=-3)
+  length = x.shape[-3]
+  return [padded[..., k:k + length, :, :] for k in range(window)]
+
+
+def tactile_envelope(sequence, scale: TactileScale,
+                     window: int = ENVELOPE_WINDOW):
+  """Calibrated counts (..., L, taxels, 3) -> their envelope (..., L,
+  taxels, 6): per taxel and axis, the magnitude of the moving mean (its
+  level) and the moving standard deviation (its spread) over `window` steps,
+  in units of `scale.half_range` (counts are not centred: 0 is the sensor's
+  pressed-still baseline).
+
+  A sign flip of a trial's counts leaves it unchanged, and so (away from the
+  ends, for a window of whole periods) does a shift of an oscillation's
+  phase: it keeps how strongly a material presses back and how large its
+  relief's oscillation is, which a random plate tilt and relief phase make
+  noise in the sequence itself. Plain arithmetic, so it runs on jax arrays
+  under jit.
+  """
+  _check_scale(scale)
+  if np.shape(sequence)[-1:] != (NUM_AXES,) or np.ndim(sequence) < 3:
+    raise ValueError(f"tactile sequence must be (..., time, taxels, "
+                     f"{NUM_AXES}), got shape {np.shape(sequence)}")
+  if not 1 <= window <= np.shape(sequence)[-3]:
+    raise ValueError(f"envelope window must be in [1, {np.shape(sequence)[-3]}]"
+                     f" steps, got {window}")
+  if isinstance(sequence, np.ndarray):
+    _check_finite(sequence, "tactile sequence")
+    sequence = sequence.astype(np.float32)
+  x = sequence / scale.half_range
+  xp = x.__array_namespace__()
+  shifted = _moving_windows(x, window)
+  level = sum(shifted) / window
+  # The spread from deviations, not E[x^2] - E[x]^2: a constant's is 0.
+  variance = sum((s - level)**2 for s in shifted) / window
+  return xp.concatenate([xp.abs(level), xp.sqrt(variance)], axis=-1)
+
+
+def tactile_target(sequence, scale: TactileScale, target: str = "sequence"):
+  """What the decoder reconstructs from calibrated counts (..., L, taxels,
+  3): the paper's `normalize_tactile` ("sequence", 3 channels) or the
+  `tactile_envelope` ("envelope", 6; `TARGET_CHANNELS` names them)."""
+  _check_target(target)
+  if target == "envelope":
+    return tactile_envelope(sequence, scale)
+  return normalize_tactile(sequence, scale)
+
+
+def target_to_counts(values, scale: TactileScale, target: str = "sequence"):
+  """Inverse scaling of `tactile_target`: decoded values (..., channels) ->
+  calibrated counts (a "sequence"), or envelope channels in counts."""
+  _check_target(target)
+  if target == "sequence":
+    return denormalize_tactile(values, scale)
+  _check_scale(scale)
+  channels = len(TARGET_CHANNELS[target])
+  if np.shape(values)[-1:] != (channels,):
+    raise ValueError(f"{target} values must end in its {channels} channels, "
+                     f"got shape {np.shape(values)}")
+  return values * np.tile(scale.half_range, channels // NUM_AXES)
 
 
 # ----------------------------------------------------------------------------
