@@ -262,6 +262,38 @@ def test_the_envelope_task_scores_each_axis_over_its_level_and_spread(
   assert ensemble_lib.task_for(ensemble.model).target == "sequence"
 
 
+def test_material_trials_lists_each_materials_training_trials():
+  material = np.array([0, 0, 1, 1, 1, 0, 2])
+  train_role = np.array([1, 0, 1, 1, 0, 1, 0], bool)
+  np.testing.assert_array_equal(
+      ensemble_lib.material_trials(material, train_role),
+      [[0, 5], [2, 3], [-1, -1]])
+
+
+def test_material_averaged_targets_train_on_the_materials_mean(
+    ensemble_parts):
+  ensemble, members, _, _, dataset, data = ensemble_parts
+  member = _member(members, 0)
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  trials = np.asarray(ids) // data.edges.shape[1]
+  for target in ("sequence", "envelope"):
+    task = ensemble_lib.Reconstruction(target=target, average="material")
+    (_, ), averaged = task.batch(dataset, member, ids, train=True)
+    (_, ), own = task.batch(dataset, member, ids)
+    every = np.asarray(preprocess.tactile_target(data.tactile, member.scale,
+                                                 target))
+    for row, trial in enumerate(trials):
+      same = np.flatnonzero((data.material == data.material[trial])
+                            & (data.role == splits.TRAIN))
+      assert len(same) > 1
+      np.testing.assert_allclose(averaged[row], every[same].mean(axis=0),
+                                 rtol=1e-4, atol=1e-5)
+      # Evaluation scores each trial's own recording.
+      np.testing.assert_allclose(own[row], every[trial], rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match="unknown target average 'trials'"):
+    ensemble_lib.task_for(ensemble.model, average="trials")
+
+
 def test_members_differ_in_weights_and_data_order(ensemble_parts):
   ensemble, members, _, records, _, _ = ensemble_parts
   assert [(i.seed, i.split) for i in records] == [
@@ -568,6 +600,8 @@ def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
     ("train.spectral_loss", -0.3, r"train.spectral_loss=-0.3: .* >= 0"),
     ("model.tactile_target", "envelop",
      r"model.tactile_target='envelop': must be one of 'sequence', 'envelope'"),
+    ("train.target_average", "materials",
+     r"train.target_average='materials': must be one of 'trial', 'material'"),
     ("train.latent_decorrelation", float("nan"),
      r"train.latent_decorrelation=nan: .*finite"),
 ])

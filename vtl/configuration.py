@@ -122,6 +122,42 @@ def load_config(spec: str) -> ml_collections.ConfigDict:
   return config_module(path).get_config(arg or None)
 
 
+def apply_overrides(config: ml_collections.ConfigDict,
+                    overrides: Sequence[str]) -> ml_collections.ConfigDict:
+  """Sets each ``"dotted.field=value"`` of `overrides` on `config` (in place;
+  returned), the value read as a Python literal where it is one (``3``,
+  ``1e-3``, ``('pca',)``), else as a string: what ``--config.FIELD=VALUE``
+  does for ``python -m vtl.main``, for commands that take a config spec.
+
+  Raises:
+    vtl.errors.ConfigError: an override without ``=``, a field the config
+      does not have, or a value of the wrong type.
+  """
+  import ast  # noqa: PLC0415
+  for override in overrides:
+    field, sep, text = override.partition("=")
+    if not sep or not field:
+      raise errors.ConfigError(f"override {override!r} is not FIELD=VALUE, "
+                               "e.g. data.split.seed=1")
+    try:
+      value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+      value = text
+    *parents, name = field.split(".")
+    node = config
+    try:
+      for parent in parents:
+        node = node[parent]
+      if name not in node:
+        raise KeyError(name)
+      node[name] = value
+    except (KeyError, TypeError, AttributeError) as error:
+      raise errors.ConfigError(
+          f"cannot set {field}={text}: {error!s}; the config's fields are "
+          f"{sorted(flatten(to_dict(config)))}") from None
+  return config
+
+
 def sweep_config(base: str, axes: Mapping[str, Any], kind: str = "product",
                  headline: Sequence[str] = ("validation/loss", "unknown/loss"),
                  study_x: str = "", study_figure: str = "study.png"
@@ -202,6 +238,7 @@ FIELD_RANGES = (
 FIELD_CHOICES = (
     ("train.lr_schedule", ("constant", "cosine")),
     ("model.tactile_target", defaults.TACTILE_TARGETS),
+    ("train.target_average", defaults.TARGET_AVERAGES),
 )
 
 

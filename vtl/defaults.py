@@ -31,6 +31,9 @@ TARGET_CHANNELS = {
     "envelope": (tuple(f"{a} level" for a in AXIS_NAMES)
                  + tuple(f"{a} spread" for a in AXIS_NAMES)),
 }
+# What the reconstruction's training targets average over: each trial's own
+# recording (the paper's), or the mean of its material's training trials.
+TARGET_AVERAGES = ("trial", "material")
 
 MODELS = ("visuo_tactile", "classification", "regression")
 # What the latent-space evaluation can score beside the proposed model
@@ -141,6 +144,12 @@ def train_config() -> ml_collections.ConfigDict:
       # Weight of the reconstruction's amplitude-spectrum error
       # (`ensemble.spectral_mse`); 0 in the paper.
       spectral_loss=0.0,
+      # The reconstruction's training target (`ensemble.Reconstruction`):
+      # "trial", each sample's own recording (the paper's), or "material",
+      # the mean of its material's training trials' targets (the decoder's
+      # model.tactile_target), so a trial's noise (its plate tilt, relief
+      # phase) is nothing to fit. Evaluation losses score each trial's own.
+      target_average="trial",
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.

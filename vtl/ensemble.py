@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from vtl import defaults
 from vtl import distributed
 from vtl import errors
 from vtl import models
@@ -38,6 +39,9 @@ from vtl import preprocess
 # The sample sets a reconstruction is evaluated on: the known materials'
 # validation and test trials, and every trial of the unknown materials.
 EVALUATED_PARTS = ("validation", "test", "unknown")
+# What a reconstruction's training targets average over
+# (`defaults.train_config`'s target_average).
+TARGET_AVERAGES = defaults.TARGET_AVERAGES
 
 
 # ----------------------------------------------------------------------------
@@ -52,14 +56,30 @@ class Dataset:
     edges: (N, crops, S, S) uint8 edge crops.
     tactile: (N, L, taxels, 3) float32 calibrated, resampled counts.
     material: (N,) int32 material index of each trial.
+    material_trials: (M, K) int32 each material's training-role trials,
+      padded with -1 (`material_trials`); what a target averaged over a
+      material's recordings averages (None: no such target).
   """
   edges: jax.Array
   tactile: jax.Array
   material: jax.Array
+  material_trials: jax.Array | None = None
 
   @property
   def crops(self) -> int:
     return self.edges.shape[1]
+
+
+def material_trials(material: np.ndarray, train: np.ndarray) -> np.ndarray:
+  """(M, K) int32: row m the trials (indices into `material` (N,)) of
+  material m for which `train` (N,) bool holds, in order, padded with -1 to
+  the longest row's K."""
+  count = int(material.max()) + 1 if len(material) else 0
+  rows = [np.flatnonzero(train & (material == m)) for m in range(count)]
+  out = np.full((count, max([len(r) for r in rows] + [1])), -1, np.int32)
+  for m, row in enumerate(rows):
+    out[m, :len(row)] = row
+  return out
 
 
 @flax.struct.dataclass
@@ -176,6 +196,7 @@ class Reconstruction:
   decorrelation: float = 0.0
   spectral: float = 0.0
   target: str = "sequence"
+  average: str = "trial"
 
   def penalty(self, outputs, targets) -> jax.Array:
     """The batch-level terms the training loss adds to the mean MSE."""
@@ -187,12 +208,30 @@ class Reconstruction:
       total += self.spectral * spectral_mse(reconstruction, targets)
     return total
 
-  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array,
+            train: bool = False):
     trial, crop = ids // dataset.crops, ids % dataset.crops
     images = preprocess.decode_edges(dataset.edges[trial, crop])[..., None]
+    if train and self.average == "material":
+      return (images,), self.material_targets(dataset, member, trial)
     targets = preprocess.tactile_target(dataset.tactile[trial], member.scale,
                                         self.target)
     return (images,), targets
+
+  def material_targets(self, dataset: Dataset, member: Member,
+                       trial: jax.Array) -> jax.Array:
+    """The target of each of `trial`'s materials: the mean of its
+    training-role trials' targets (a trial's recording less its own noise:
+    its plate tilt, relief phase and sensor noise)."""
+    if dataset.material_trials is None:
+      raise ValueError("a target averaged over each material's trials needs "
+                       "the dataset's material_trials (train.device_dataset)")
+    rows = dataset.material_trials[dataset.material[trial]]  # (B, K)
+    valid = (rows >= 0).astype(jnp.float32)
+    targets = preprocess.tactile_target(
+        dataset.tactile[jnp.maximum(rows, 0)], member.scale, self.target)
+    weights = (valid / valid.sum(axis=1, keepdims=True))[:, :, None, None, None]
+    return (targets * weights).sum(axis=1)
 
   def losses(self, outputs, targets, member: Member, ids, dataset):
     del member, ids, dataset
@@ -211,7 +250,9 @@ class Classification:
   parts: tuple[str, ...] = ("validation", "test")
   loss_names: tuple[str, ...] = ("loss", "accuracy")
 
-  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array,
+            train: bool = False):
+    del train
     (images,), tactile = Reconstruction().batch(dataset, member, ids)
     labels = member.classes[dataset.material[ids // dataset.crops]]
     return (images, tactile), labels
@@ -241,7 +282,9 @@ class Regression:
   parts: tuple[str, ...] = EVALUATED_PARTS
   loss_names: tuple[str, ...] = ("loss",)
 
-  def batch(self, dataset: Dataset, member: Member, ids: jax.Array):
+  def batch(self, dataset: Dataset, member: Member, ids: jax.Array,
+            train: bool = False):
+    del train
     (images,), _ = Reconstruction().batch(dataset, member, ids)
     return (images,), member.targets[dataset.material[ids // dataset.crops]]
 
@@ -256,15 +299,19 @@ class Regression:
 
 
 def task_for(model: nn.Module, decorrelation: float = 0.0,
-             spectral: float = 0.0):
+             spectral: float = 0.0, average: str = "trial"):
   """The task `model` trains on; `decorrelation`, `spectral`: the
-  `Reconstruction` loss terms' weights (the other tasks have none)."""
+  `Reconstruction` loss terms' weights, `average`: what its training targets
+  average over (the other tasks have none of these)."""
   if isinstance(model, models.ClassificationNet):
     return Classification()
   if isinstance(model, models.RegressionNet):
     return Regression()
+  if average not in TARGET_AVERAGES:
+    raise ValueError(f"unknown target average {average!r}; choose one of "
+                     f"{list(TARGET_AVERAGES)}")
   return Reconstruction(decorrelation=decorrelation, spectral=spectral,
-                        target=model.tactile_target)
+                        target=model.tactile_target, average=average)
 
 
 # ----------------------------------------------------------------------------
@@ -289,7 +336,7 @@ def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
                member: Member, *, model: nn.Module, task,
                tx: optax.GradientTransformation) -> tuple[TrainState, jax.Array]:
   """One optimiser step of one member on the samples `ids` (B,)."""
-  inputs, targets = task.batch(dataset, member, ids)
+  inputs, targets = task.batch(dataset, member, ids, train=True)
 
   def loss_fn(params):
     outputs, updates = model.apply(
@@ -432,9 +479,10 @@ class Ensemble:
   def __init__(self, model: nn.Module, tx: optax.GradientTransformation,
                batch_size: int, eval_chunk: int, member_group: int = 0,
                mesh: jax.sharding.Mesh | None = None,
-               decorrelation: float = 0.0, spectral: float = 0.0):
+               decorrelation: float = 0.0, spectral: float = 0.0,
+               average: str = "trial"):
     self.model, self.tx = model, tx
-    self.task = task_for(model, decorrelation, spectral)
+    self.task = task_for(model, decorrelation, spectral, average)
     self.eval_chunk, self.mesh = eval_chunk, mesh
     kwargs = dict(model=model, task=self.task)
 
@@ -602,4 +650,5 @@ def from_config(config, steps_per_epoch: int | None = None) -> Ensemble:
                   config.train.batch_size, config.train.eval_chunk,
                   config.train.member_group, distributed.ensemble_mesh(),
                   config.train.latent_decorrelation,
-                  config.train.spectral_loss)
+                  config.train.spectral_loss,
+                  config.train.get("target_average", "trial"))

@@ -397,9 +397,15 @@ def held_out_parts(data: data_lib.VisuoTactileData,
   split's fixed held-out set) and, in a synthetic_vt world with random
   materials beyond the catalogue, "unknown_catalogue" and "unknown_random",
   each where every member holds out at least `MIN_PART_MATERIALS`."""
-  unknown = np.stack([
-      data.splits[baselines_lib.split_index(data, m.split)].unknown
-      for m in member_records])
+  return split_held_out_parts(data, [baselines_lib.split_index(data, m.split)
+                                     for m in member_records])
+
+
+def split_held_out_parts(data: data_lib.VisuoTactileData,
+                         splits: Sequence[int]) -> dict[str, np.ndarray]:
+  """`held_out_parts` of members on the splits `splits` (indices into
+  ``data.splits``), one row each."""
+  unknown = np.stack([data.splits[j].unknown for j in splits])
   parts = {"unknown": unknown}
   catalogue = np.isin(data.material_ids,
                       [m.id for m in materials_lib.CATALOGUE])

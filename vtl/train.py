@@ -31,6 +31,7 @@ from vtl import distributed
 from vtl import ensemble as ensemble_lib
 from vtl import preprocess
 from vtl import rundir
+from vtl.data import splits as splits_lib
 from vtl.ensemble import Dataset
 from vtl.ensemble import Ensemble
 from vtl.ensemble import EvalSet
@@ -167,8 +168,12 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
 
 
 def device_dataset(data: data_lib.VisuoTactileData) -> Dataset:
+  """The arrays every member reads, on device; `material_trials` lists each
+  material's training-role trials (what a material-averaged target means)."""
   return Dataset(edges=jnp.asarray(data.edges), tactile=jnp.asarray(data.tactile),
-                 material=jnp.asarray(data.material))
+                 material=jnp.asarray(data.material),
+                 material_trials=jnp.asarray(ensemble_lib.material_trials(
+                     data.material, data.role == splits_lib.TRAIN)))
 
 
 def check_config(config: ml_collections.ConfigDict,

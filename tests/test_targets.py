@@ -1,0 +1,88 @@
+"""What a decoder target's material means tell: `vtl.targets`."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vtl import configuration
+from vtl import errors
+from vtl import preprocess
+from vtl import targets
+from vtl.data import splits
+
+from conftest import CONFIGS
+
+
+def _pressing(data, signs):
+  """`data` whose every trial presses its z axis at its material's log
+  hardness (shifted to be positive) times its trial's sign, nothing else."""
+  hardness = np.log(data.properties[:, data.property_names.index("hardness")])
+  level = hardness - hardness.min() + 1.0
+  tactile = np.zeros_like(data.tactile)
+  tactile[..., 2] = (level[data.material] * signs)[:, None, None]
+  return dataclasses.replace(data, tactile=tactile)
+
+
+def test_material_mean_targets_average_the_training_trials(smoke_data):
+  for target in preprocess.TACTILE_TARGETS:
+    means = targets.material_mean_targets(smoke_data, 0, target)
+    every = np.asarray(preprocess.tactile_target(
+        smoke_data.tactile, smoke_data.splits[0].scale, target))
+    for m in range(len(smoke_data.material_ids)):
+      rows = (smoke_data.material == m) & (smoke_data.role == splits.TRAIN)
+      assert rows.sum() == 2
+      np.testing.assert_allclose(means[m], every[rows].mean(axis=0).ravel(),
+                                 rtol=1e-5, atol=1e-6)
+
+
+def test_target_latents_are_fitted_on_the_known_materials_only(smoke_data):
+  known = smoke_data.splits[0].known
+  latents = targets.target_latents(smoke_data, 0, "envelope", 4)
+  # 3 known materials span 3 axes at most.
+  assert known.sum() == 3
+  assert latents.shape == (len(smoke_data.material_ids), 3)
+  # Another recording for every held-out material moves their latents only.
+  tactile = smoke_data.tactile.copy()
+  tactile[~known[smoke_data.material]] *= 3.0
+  moved = targets.target_latents(
+      dataclasses.replace(smoke_data, tactile=tactile), 0, "envelope", 4)
+  np.testing.assert_allclose(moved[known], latents[known], atol=1e-9)
+  assert np.abs(moved[~known] - latents[~known]).max() > 1e-3
+
+
+def test_a_random_press_direction_hides_hardness_from_the_sequence_only(
+    smoke_data):
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  # Each material's two training trials press the plate opposite ways.
+  signs = np.where(smoke_data.trial % 2 == 0, 1.0, -1.0)
+  scores = targets.target_scores(_pressing(smoke_data, signs), config)
+  assert scores["components"] == 4 and len(scores["splits"]) == 2
+  unknown = {t: scores["targets"][t]["unknown"]["hardness"]["mean"]
+             for t in preprocess.TACTILE_TARGETS}
+  # The envelope keeps how hard each material presses back: it orders the
+  # held-out materials exactly; the sequence's material means are all 0.
+  assert unknown["envelope"] == pytest.approx(1.0)
+  assert unknown["sequence"] == 0.0
+  # Pressed one way every time, the sequence tells as much.
+  same = targets.target_scores(_pressing(smoke_data, np.ones(len(signs))),
+                               config)
+  assert same["targets"]["sequence"]["unknown"]["hardness"]["mean"] == (
+      pytest.approx(1.0))
+
+
+def test_overrides_set_fields_and_say_what_is_wrong():
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  configuration.apply_overrides(config, ["data.split.seed=3",
+                                         "model.tactile_target=envelope",
+                                         "evaluation.baselines=('pca',)"])
+  assert config.data.split.seed == 3
+  assert config.model.tactile_target == "envelope"
+  assert tuple(config.evaluation.baselines) == ("pca",)
+  with pytest.raises(errors.ConfigError, match="'data.split.seed' is not "
+                     "FIELD=VALUE"):
+    configuration.apply_overrides(config, ["data.split.seed"])
+  with pytest.raises(errors.ConfigError, match="cannot set data.split.sed=1"):
+    configuration.apply_overrides(config, ["data.split.sed=1"])
+  with pytest.raises(errors.ConfigError, match="cannot set data.split.seed=x"):
+    configuration.apply_overrides(config, ["data.split.seed=x"])
