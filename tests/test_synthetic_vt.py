@@ -190,6 +190,21 @@ def test_world_configs_state_their_size():
       == (100, 5)
   assert (configs["world300"].num_materials, configs["world300"].num_trials) \
       == (300, 4)
+  assert (configs["world100_t10"].num_materials,
+          configs["world100_t10"].num_trials) == (100, 10)
+  assert configs["world100_t10"].seed == configs["world100"].seed
+
+
+def test_more_trials_of_a_material_extend_its_fewer():
+  # world100_t10's first 5 trials of a material are world100's: a trial is
+  # seeded by (seed, material, trial), not by how many there are.
+  material = materials.materials(100, 0)[60]
+  few, truth = simulation.simulate_material(material, 1, seed=0)
+  more, truth_more = simulation.simulate_material(material, 2, seed=0)
+  assert truth == truth_more
+  np.testing.assert_array_equal(few[0].image, more[0].image)
+  np.testing.assert_array_equal(few[0].tactile, more[0].tactile)
+  assert not np.array_equal(more[0].tactile, more[1].tactile)
 
 
 def test_ground_truth_roughness_counts_relief_peaks():

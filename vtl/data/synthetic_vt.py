@@ -13,7 +13,8 @@ Configs: ``default`` (25 materials x 10 trials, as PFN-VT), ``small``
 (6 materials x 4 trials, for tests), and the larger worlds ``world100`` and
 ``world300``: the catalogue then seeded random materials
 (`materials.random_material`, drawn to resemble the catalogue), with fewer
-trials each so that they build in minutes and load in a few GB. The same
+trials each so that they build in minutes and load in a few GB;
+``world100_t10`` is world100's materials with PFN-VT's 10 trials each. The same
 version and config always builds the same bytes.
 """
 
@@ -76,6 +77,9 @@ class SyntheticVt(tfds.core.GeneratorBasedBuilder):
       SyntheticVtConfig(name="world300", num_materials=300, num_trials=4,
                         description="The catalogue and 275 random materials, "
                         "4 trials each (2 train, 1 validate, 1 test)."),
+      SyntheticVtConfig(name="world100_t10", num_materials=100, num_trials=10,
+                        description="world100's materials with PFN-VT's 10 "
+                        "trials each (8 train, 1 validate, 1 test)."),
   ]
 
   def _materials(self) -> tuple[materials_lib.Material, ...]:
