@@ -2,19 +2,19 @@
 
     python -m vtl.main --config configs/default.py --workdir runs/default
 
-synthetic_vt/world100 (the 25 catalogue materials and 75 random ones drawn to
-resemble them, 5 trials each: 3 train, 1 validates, 1 tests). One fixed
-held-out set of 50 materials: the paper's unknown 16-25, bubble wrap (5, so
-both deceptive materials are held out) and 39 random ones; each member knows
-35 materials drawn from the other 50 (split seed 2: no choice of this config
-was made on it). 2 seeds x 4 splits = 8 members of Table I's network on
-edge crops resized to 64 px (the same field of view), trained as in the
-paper (Adam 1e-3, batch 15, MSE) for about 768 steps; its validation MSE
-levels off after about 200 (docs/results.md). Then the latent space against
-the untrained encoder, PCA, texture features and the supervised ceiling,
-each score beside its chance level (report.md). About 8 minutes on a 2-core
-laptop, the data build included. Arguments: seeds, splits, known, steps,
-size, epochs (0: from steps).
+synthetic_vt/world100_t10 (the 25 catalogue materials and 75 random ones
+drawn to resemble them, PFN-VT's 10 trials each: 8 train, 1 validates, 1
+tests). One fixed held-out set of 50 materials: the paper's unknown 16-25,
+bubble wrap (5, so both deceptive materials are held out) and 39 random
+ones; each member knows 35 materials drawn from the other 50 (split seed 2:
+no choice of this config was made on it). 2 seeds x 4 splits = 8 members
+of Table I's network on edge crops resized to 64 px (the same field of
+view), trained as in the paper (Adam 1e-3, batch 15, MSE) for about 768
+steps (6 epochs, 894). Then the latent space against the untrained
+encoder, PCA, texture features and the supervised ceiling, each score
+beside its chance level (report.md). About 9 minutes on a 2-core laptop,
+the 1.5-minute data build included (docs/results.md). Arguments: seeds,
+splits, known, steps, size, epochs (0: from steps).
 """
 
 from vtl import configuration
@@ -22,8 +22,8 @@ from vtl import defaults
 
 paper = configuration.sibling(__file__, "paper")
 
-WORLD = "synthetic_vt/world100"
-TRAIN_TRIALS = 3  # of world100's 5 trials a material
+WORLD = "synthetic_vt/world100_t10"
+TRAIN_TRIALS = 8  # of its 10 trials a material
 HELD_OUT = 50
 # The paper's unknown materials and bubble wrap, the catalogue's other
 # deceptive material, are held out in every member.

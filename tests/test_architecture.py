@@ -25,7 +25,7 @@ LAYERS = (
     ("vtl.train", "vtl.sweep"),
     ("vtl.baselines", "vtl.predict", "vtl.bench"),
     ("vtl.evaluate",),
-    ("vtl.main", "vtl.curves"),
+    ("vtl.main", "vtl.curves", "vtl.targets"),
 )
 
 

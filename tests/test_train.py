@@ -540,7 +540,7 @@ def test_config_arguments_and_unknown_overrides():
 def test_the_default_run_holds_out_both_deceptive_materials_in_every_member():
   config = default.get_config()
   split = config.data.split
-  assert config.data.name == "synthetic_vt/world100"
+  assert config.data.name == "synthetic_vt/world100_t10"
   assert config.seeds * split.count == 8
   members = splits.material_splits(range(1, 101), split.kind, split.count,
                                    split.num_known, split.seed,
@@ -552,9 +552,10 @@ def test_the_default_run_holds_out_both_deceptive_materials_in_every_member():
   assert {5} | set(range(16, 26)) <= set(members[0].unknown)
   assert all(len(m.known) == 35 and not set(m.known) & set(m.unknown)
              for m in members)
-  # About 768 steps a member: 35 materials x 3 training trials x 8 crops
-  # in batches of 15 make 56 steps an epoch.
-  per_epoch = split.num_known * 3 * config.data.crops.num_crops // 15
+  # About 768 steps a member: 35 materials x 8 training trials x 8 crops
+  # in batches of 15 make 149 steps an epoch.
+  per_epoch = split.num_known * 8 * config.data.crops.num_crops // 15
+  assert per_epoch == 149
   assert 768 <= config.train.epochs * per_epoch < 768 + per_epoch
   assert "supervised" in config.evaluation.baselines
 

@@ -35,7 +35,6 @@ from vtl import errors
 from vtl import evaluate
 from vtl import preprocess
 from vtl import provenance
-from vtl import train as train_lib
 from vtl.data import splits as splits_lib
 
 
@@ -142,7 +141,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     config = configuration.apply_overrides(
         configuration.load_config(args.config), args.set)
     configuration.validate(config)
-    data = train_lib.load_data(config)
+    data = data_lib.load(config.data, num_taxels=int(np.prod(
+        config.model.taxel_layout)))
     scores = target_scores(data, config)
     scores.update(config=configuration.to_dict(config),
                   **provenance.git_state())
