@@ -3,7 +3,7 @@
     python launch/sweep.py --config configs/sweep_latent.py --workdir runs/sweep_latent
     python launch/sweep.py --config configs/sweep_latent.py:smoke --workdir /tmp/sweep
 
-Each point is configs/default.py (8 members on world100, 50 held-out
+Each point is configs/default.py (8 members on world100_t10, 50 held-out
 materials) with model.latent_dim in (2, 4, 8); the summary plots the best
 validation and unknown-material losses per size, +- their std over the 8
 members. Expect
