@@ -457,6 +457,24 @@ def test_resume_with_a_changed_config_is_refused(main_job, smoke_data):
     train.train(changed, workdir, smoke_data, progress=False)
 
 
+def test_fields_added_since_a_run_was_written_count_at_their_default(
+    smoke_config, tmp_path):
+  run_dir = rundir.RunDir(tmp_path)
+  run_dir.start(smoke_config)
+  # The run as an older vtl wrote it, before these two fields existed.
+  written = json.loads((tmp_path / "config.json").read_text())
+  del written["model"]["tactile_target"], written["train"]["target_average"]
+  (tmp_path / "config.json").write_text(json.dumps(written))
+  run_dir.check_config(smoke_config)  # the same run: goes on
+  changed = smoke_config.copy_and_resolve_references()
+  changed.model.tactile_target = "envelope"
+  with pytest.raises(rundir.ConfigMismatchError,
+                     match=r"model.tactile_target: '<absent>' -> 'envelope'"):
+    run_dir.check_config(changed)
+  assert configuration.added_at_default(written, smoke_config) == [
+      "model.tactile_target", "train.target_average"]
+
+
 def test_nan_stops_the_run_naming_the_member_and_epoch(smoke_config, smoke_data,
                                                        tmp_path):
   import dataclasses

@@ -86,13 +86,30 @@ def flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
   return flat
 
 
-def differences(old: Mapping, new: Mapping) -> list[str]:
-  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``."""
+def differences(old: Mapping, new: Mapping,
+                ignore: Sequence[str] = ()) -> list[str]:
+  """Dotted fields whose values differ, e.g. ``["train.epochs: 5 -> 8"]``,
+  but those in `ignore`."""
   a, b = flatten(to_dict(old)), flatten(to_dict(new))
   missing = object()
   return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}"
           for k in sorted(set(a) | set(b))
-          if a.get(k, missing) != b.get(k, missing)]
+          if a.get(k, missing) != b.get(k, missing) and k not in ignore]
+
+
+def added_at_default(old: Mapping, new: Mapping) -> list[str]:
+  """Dotted fields of `new` that `old` lacks and whose value in `new` is
+  their default (`defaults.run_config`, the model section of `new`'s
+  model): a field added to vtl since `old` was written, which changes
+  nothing about a run of `old`."""
+  a, b = flatten(to_dict(old)), flatten(to_dict(new))
+  reference = defaults.run_config()
+  if b.get("model.name") in defaults.MODELS:
+    reference.model = defaults.model_config(b["model.name"])
+  reference = flatten(to_dict(reference))
+  missing = object()
+  return sorted(k for k in set(b) - set(a)
+                if reference.get(k, missing) == b[k])
 
 
 def config_module(path: str | os.PathLike) -> types.ModuleType:

@@ -532,14 +532,18 @@ class RunDir:
       RunFormatError: the directory holds a run of another format.
       ConfigMismatchError: it holds a run of another config (unless
         `allow_config_change`); where it runs (``distributed.*``) does not
-        count.
+        count, nor a field its config.json lacks that `config` sets to its
+        default (`configuration.added_at_default`).
     """
     self.check_format()
     path = self.path / CONFIG_FILE
     if not path.is_file():
       return
+    old = json.loads(path.read_text())
+    # Fields vtl gained since the run was written count as unchanged at
+    # their default: the run trained as they say.
     changed = [c for c in configuration.differences(
-        json.loads(path.read_text()), config)
+        old, config, ignore=configuration.added_at_default(old, config))
                if not c.startswith("distributed.")]
     if changed and not allow_config_change:
       raise ConfigMismatchError(
