@@ -106,12 +106,16 @@ def test_prediction_and_the_pure_core_stay_off_training():
   assert "vtl.train" not in imported_modules(PACKAGE / "predict.py")
   assert not {m for m in imported_modules(PACKAGE / "ensemble.py")
               if unit(m) == "vtl.data"}
-  # main chains training and evaluation; curves, beside it, only reads a
-  # run's checkpoints through train's loaders and scores them as evaluate does.
+  # main chains training and evaluation; curves and targets, beside it,
+  # only read data (and curves a run's checkpoints) through train's loaders
+  # and score them as evaluate does.
+  readers = ("curves", "targets")
   for path in PACKAGE.rglob("*.py"):
     chains = {"vtl.train", "vtl.evaluate"} <= imported_modules(path)
-    assert not chains or module_name(path) in ("vtl.main", "vtl.curves"), path
-  assert "train_lib.train(" not in (PACKAGE / "curves.py").read_text()
+    assert not chains or module_name(path) in (
+        "vtl.main", *(f"vtl.{r}" for r in readers)), path
+  for reader in readers:
+    assert "train_lib.train(" not in (PACKAGE / f"{reader}.py").read_text()
 
 
 LIGHT = """

@@ -79,20 +79,17 @@ def material_mean_floor(data: data_lib.VisuoTactileData, split: int,
                         target: str = "sequence") -> float:
   """The validation MSE of predicting each known material's validation
   trials by the mean of its training trials (the decoder's `target`, scaled
-  with the split's tactile scale, as the training loss sees them)."""
-  scale = data.splits[split].scale
-  train = data.indices(split, "train")
+  with the split's tactile scale, as the training loss sees them;
+  `evaluate.material_mean_targets`)."""
   validation = data.indices(split, "validation")
   if not len(validation):
     raise ValueError("the data has no validation trials (data.validation_trials"
                      " = 0): there is no validation MSE to compare with")
-  normalised = lambda rows: np.asarray(preprocess.tactile_target(  # noqa: E731
-      data.tactile[rows], scale, target))
-  means = {m: normalised(train[data.material[train] == m]).mean(axis=0)
-           for m in np.unique(data.material[train])}
-  target = normalised(validation)
-  predicted = np.stack([means[m] for m in data.material[validation]])
-  return float(np.mean((predicted - target)**2))
+  means = evaluate.material_mean_targets(data, split, target)
+  values = np.asarray(preprocess.tactile_target(
+      data.tactile[validation], data.splits[split].scale, target))
+  predicted = means[data.material[validation]]
+  return float(np.mean((predicted - values.reshape(len(validation), -1))**2))
 
 
 def _validation_curves(records: Sequence[Mapping], members: int

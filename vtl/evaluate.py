@@ -65,6 +65,7 @@ from vtl import rundir
 from vtl import runtime
 from vtl import train as train_lib
 from vtl.data import materials as materials_lib
+from vtl.data import splits as splits_lib
 from vtl.rundir import FinishedRun
 
 log = logging.getLogger("vtl")
@@ -416,6 +417,22 @@ def split_held_out_parts(data: data_lib.VisuoTactileData,
       if rows.sum(axis=1).min() >= MIN_PART_MATERIALS:
         parts[part] = rows
   return parts
+
+
+def material_mean_targets(data: data_lib.VisuoTactileData, split: int,
+                          target: str) -> np.ndarray:
+  """(M, L * taxels * channels) each material's `target` averaged over its
+  training-role trials, scaled with split `split`'s tactile scale."""
+  scale = data.splits[split].scale
+  train = data.role == splits_lib.TRAIN
+  values = np.asarray(preprocess.tactile_target(data.tactile, scale, target))
+  missing = [int(data.material_ids[m]) for m in range(len(data.material_ids))
+             if not np.any(train & (data.material == m))]
+  if missing:
+    raise ValueError(f"materials {missing} have no training-role trials; "
+                     "lower data.validation_trials or data.test_trials")
+  return np.stack([values[train & (data.material == m)].mean(axis=0).ravel()
+                   for m in range(len(data.material_ids))])
 
 
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun

@@ -33,25 +33,8 @@ from vtl import data as data_lib
 from vtl import defaults
 from vtl import errors
 from vtl import evaluate
-from vtl import preprocess
 from vtl import provenance
-from vtl.data import splits as splits_lib
-
-
-def material_mean_targets(data: data_lib.VisuoTactileData, split: int,
-                          target: str) -> np.ndarray:
-  """(M, L * taxels * channels) each material's `target` averaged over its
-  training-role trials, scaled with split `split`'s tactile scale."""
-  scale = data.splits[split].scale
-  train = data.role == splits_lib.TRAIN
-  values = np.asarray(preprocess.tactile_target(data.tactile, scale, target))
-  missing = [int(data.material_ids[m]) for m in range(len(data.material_ids))
-             if not np.any(train & (data.material == m))]
-  if missing:
-    raise ValueError(f"materials {missing} have no training-role trials; "
-                     "lower data.validation_trials or data.test_trials")
-  return np.stack([values[train & (data.material == m)].mean(axis=0).ravel()
-                   for m in range(len(data.material_ids))])
+from vtl import train as train_lib
 
 
 def target_latents(data: data_lib.VisuoTactileData, split: int, target: str,
@@ -59,7 +42,7 @@ def target_latents(data: data_lib.VisuoTactileData, split: int, target: str,
   """(M, k) the material mean targets' projections on their first k =
   min(`components`, known materials) principal axes, fitted on split
   `split`'s known materials only."""
-  means = material_mean_targets(data, split, target)
+  means = evaluate.material_mean_targets(data, split, target)
   known = data.splits[split].known
   mean, axes = baselines_lib.fit_pca(means[known], components)
   return (means - mean) @ axes.T
@@ -141,8 +124,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     config = configuration.apply_overrides(
         configuration.load_config(args.config), args.set)
     configuration.validate(config)
-    data = data_lib.load(config.data, num_taxels=int(np.prod(
-        config.model.taxel_layout)))
+    data = train_lib.load_data(config)
     scores = target_scores(data, config)
     scores.update(config=configuration.to_dict(config),
                   **provenance.git_state())
