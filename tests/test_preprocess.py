@@ -188,7 +188,8 @@ def test_edges_ignore_global_lighting_strength():
                              atol=0.03)
 
 
-@pytest.mark.parametrize("operator", P.EDGE_OPERATORS)
+@pytest.mark.parametrize("operator", [o for o in P.EDGE_OPERATORS
+                                      if o != "grey"])
 def test_every_edge_operator_maps_to_minus_one_to_one(operator):
   edges = P.edge_image(texture(4, blur=1.5), operator=operator)
   assert edges.shape == (480, 640) and edges.dtype == np.float32
@@ -196,6 +197,43 @@ def test_every_edge_operator_maps_to_minus_one_to_one(operator):
   assert edges.min() < -0.999 and edges.max() > 0  # flat regions, real edges
   flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator=operator)
   np.testing.assert_array_equal(flat, -1)
+
+
+def test_the_grey_operator_keeps_relative_brightness_without_edges():
+  rgb = texture(4, blur=1.5)
+  grey = P.edge_image(rgb, operator="grey", blur_sigma=0.0)
+  assert grey.shape == (480, 640) and grey.dtype == np.float32
+  assert grey.min() >= -1 and grey.max() <= 1
+  # The mean brightness maps to 0 (twice it to +1), so the map's mean is
+  # near 0, and its order is the brightness's, not the edges'.
+  value = P.brightness(rgb)
+  assert abs(float(grey.mean())) < 0.05
+  bright = value > np.quantile(value, 0.9)
+  dark = value < np.quantile(value, 0.1)
+  assert grey[bright].mean() > grey[dark].mean() + 0.2
+  sobel = P.edge_image(rgb, blur_sigma=0.0)
+  assert abs(np.corrcoef(grey.ravel(), sobel.ravel())[0, 1]) < 0.5
+  # Lighting-normalised as the edges are; a flat image is 0, a black one -1.
+  dimmer = np.round(rgb * 0.6).astype(np.uint8)
+  np.testing.assert_allclose(P.edge_image(dimmer, operator="grey"),
+                             P.edge_image(rgb, operator="grey"), atol=0.03)
+  flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator="grey")
+  np.testing.assert_allclose(flat, 0.0, atol=1e-6)
+  black = P.edge_image(np.zeros((50, 60, 3), np.uint8), operator="grey")
+  np.testing.assert_array_equal(black, -1)
+
+
+def test_edge_energy_of_grey_maps_measures_their_texture_not_brightness():
+  flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator="grey")
+  black = P.edge_image(np.zeros((50, 60, 3), np.uint8), operator="grey")
+  textured = P.edge_image(texture(4, blur=1.5), operator="grey")
+  energy = P.edge_energy(np.stack([flat, black]), operator="grey")
+  np.testing.assert_allclose(energy, 0.0, atol=1e-6)
+  assert float(P.edge_energy(textured, operator="grey")) > 0.05
+  # Read as edges, the flat grey map would count as texture.
+  assert float(P.edge_energy(flat)) == pytest.approx(0.5, abs=1e-6)
+  with pytest.raises(ValueError, match="unknown edge operator 'gray'"):
+    P.edge_energy(flat, operator="gray")
 
 
 def test_grey_and_float_images_match_rgb():

@@ -94,8 +94,9 @@ def data_config() -> ml_collections.ConfigDict:
       # with the same field of view).
       crops=dict(num_crops=NUM_CROPS, size=CROP_SIZE, max_rotation=180.0,
                  resize=0, seed=0),
-      # Edge extraction (`preprocess.edge_image`); scale None: the operator's
-      # default.
+      # Edge extraction (`preprocess.edge_image`): sobel, scharr, laplacian,
+      # canny, or grey (no edges: the relative brightness); scale None: the
+      # operator's default.
       edges=dict(operator="sobel", blur_sigma=1.0,
                  scale=config_dict.placeholder(float),
                  canny_thresholds=(40.0, 120.0)),

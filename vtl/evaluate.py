@@ -381,11 +381,13 @@ def known_materials(data: data_lib.VisuoTactileData,
   return np.stack([np.isin(data.material_ids, m.known) for m in member_records])
 
 
-def material_edge_energy(data: data_lib.VisuoTactileData) -> np.ndarray:
+def material_edge_energy(data: data_lib.VisuoTactileData,
+                         operator: str) -> np.ndarray:
   """(M,) each material's mean `preprocess.edge_energy` over its trials'
-  stored crops: how much texture the network's inputs of it hold."""
+  stored crops, made by edge `operator`: how much texture the network's
+  inputs of it hold."""
   per_trial = np.array([preprocess.edge_energy(
-      preprocess.decode_edges(edges)).mean() for edges in data.edges])
+      preprocess.decode_edges(edges), operator).mean() for edges in data.edges])
   return np.array([per_trial[data.material == m].mean()
                    for m in range(len(data.material_ids))])
 
@@ -545,7 +547,8 @@ def evaluate_run(workdir: str | pathlib.Path,
         latents=latents[model_key].material, known=known, references=refs,
         probes=[{name: m[name]["probe"] for name in refs}
                 for m in per_member[model_key]], headline=headline_ref,
-        edge_energy=material_edge_energy(data)))
+        edge_energy=material_edge_energy(
+            data, run.config.data.edges.operator)))
   if evaluation.plots:
     run_dir.plots_dir.mkdir(exist_ok=True)
     report.write_plots(run_dir.plots_dir, summary, latents, known, refs, data,

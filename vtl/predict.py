@@ -576,7 +576,8 @@ class Predictor:
       z = per_image[:, i].astype(np.float64)
       properties, nearest = self.estimate(z, name, neighbours)
       novelty = self.novelty(z)
-      energy = float(preprocess.edge_energy(prepared[i][0]).mean())
+      energy = float(preprocess.edge_energy(
+          prepared[i][0], self.config.data.edges.operator).mean())
       estimate = Estimate(
           source, z, properties, name, nearest,
           None if sequences is None else sequences[:, i], prepared[i][1],

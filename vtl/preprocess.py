@@ -57,11 +57,15 @@ TACTILE_TARGETS = defaults.TACTILE_TARGETS
 TARGET_CHANNELS = defaults.TARGET_CHANNELS
 # The envelope's moving window, in steps of the 90 (0.9 s of the 9 s stroke).
 ENVELOPE_WINDOW = 9
-EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny")
+# The paper's edge extraction and its alternatives; "grey" is none, the
+# ablation that says what the edges hide: the lighting-normalised brightness.
+EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny", "grey")
 # Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
 # brightness per pixel for the gradients, per pixel squared for the Laplacian,
-# whose magnitudes run lower on the same texture.
-DEFAULT_EDGE_SCALE = {"sobel": 0.25, "scharr": 0.25, "laplacian": 0.15}
+# whose magnitudes run lower on the same texture; for "grey", the relative
+# brightness itself (twice the image's mean -> +1, its mean -> 0).
+DEFAULT_EDGE_SCALE = {"sobel": 0.25, "scharr": 0.25, "laplacian": 0.15,
+                      "grey": 2.0}
 
 # Below this mean brightness (of 1.0) an image counts as dark, and edges are
 # measured against this floor instead of its mean, so noise is not blown up.
@@ -412,7 +416,10 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   degree of roughness, survives; its magnitude is rotation invariant, which the
   rotated crops need. ``canny`` returns binary edges that drop that strength,
   ``laplacian`` (absolute second derivative) amplifies noise, and ``scharr``
-  is a more rotation-accurate gradient at slightly higher noise.
+  is a more rotation-accurate gradient at slightly higher noise. ``grey``
+  extracts no edges: the blurred relative brightness, scaled as the edges
+  are (black -1, the image's mean 0 at the default scale), the ablation
+  that shows what edge extraction removes (a material's gloss, its prints).
 
   Args:
     image: RGB or grey image, see `brightness`.
@@ -420,8 +427,9 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     blur_sigma: Gaussian blur before differentiation, in pixels (0 for none).
     scale: for sobel, scharr and laplacian, the edge magnitude mapped to +1
       (larger magnitudes saturate), in relative brightness per pixel: 0.25
-      means a step of a quarter of the mean brightness across one pixel.
-      None takes the operator's `DEFAULT_EDGE_SCALE`.
+      means a step of a quarter of the mean brightness across one pixel; for
+      grey, the relative brightness mapped to +1. None takes the operator's
+      `DEFAULT_EDGE_SCALE`.
     canny_thresholds: (low, high) hysteresis thresholds of OpenCV's Canny on
       the 8-bit image whose mean brightness is 128.
 
@@ -451,7 +459,9 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     edges = cv2.Canny(eight_bit, low, high, L2gradient=True)
     return np.where(edges > 0, 1.0, -1.0).astype(np.float32)
 
-  if operator == "laplacian":
+  if operator == "grey":
+    magnitude = relative
+  elif operator == "laplacian":
     magnitude = np.abs(cv2.Laplacian(relative, cv2.CV_32F, ksize=1))
   elif operator == "scharr":  # kernel weights sum to 32 per unit gradient
     magnitude = np.hypot(cv2.Scharr(relative, cv2.CV_32F, 1, 0),
@@ -462,22 +472,33 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   return (2.0 * np.clip(magnitude / scale, 0.0, 1.0) - 1.0).astype(np.float32)
 
 
-def edge_energy(edges) -> np.ndarray:
+def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   """How much texture edge maps hold: the mean edge magnitude of each, as a
   fraction of the saturating magnitude (0 for a flat or black image, 1 when
   every pixel saturates).
 
+  For ``operator="grey"`` (`edge_image` extracted no edges) the same
+  measure of the brightness itself: its mean absolute deviation from each
+  map's mean, in the same units (0 for a flat or black image).
+
   Args:
     edges: (..., H, W) edge maps or crops in [-1, 1] (`edge_image`,
       `edge_crops`, `decode_edges`).
+    operator: the `EDGE_OPERATORS` entry that made them.
 
   Returns:
     (...) float64 in [0, 1].
   """
+  if operator not in EDGE_OPERATORS:
+    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
+                     f"{list(EDGE_OPERATORS)}")
   x = _numeric_array(edges, "edges")
   if x.ndim < 2:
     raise ValueError(f"edges must be (..., H, W), got shape {x.shape}")
-  return ((x.astype(np.float64) + 1.0) / 2.0).mean(axis=(-2, -1))
+  x = x.astype(np.float64)
+  if operator == "grey":
+    return np.abs(x - x.mean(axis=(-2, -1), keepdims=True)).mean(axis=(-2, -1))
+  return ((x + 1.0) / 2.0).mean(axis=(-2, -1))
 
 
 def _crop_reach(crop_size: int, max_rotation: float) -> float:
