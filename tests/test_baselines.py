@@ -178,6 +178,55 @@ def test_folds_of_known_materials_train_on_equally_many():
   assert trains == [11, 11, 11]
 
 
+def _fold_data(rng, materials=12, folds=2):
+  """A fake cross-validation of one split: materials 0-9 known (two folds
+  of 5), 10-11 held out; ground truth for the supervised targets."""
+  from vtl.data import loading  # noqa: PLC0415
+  known = np.arange(materials) < 10
+  held = baselines.known_folds(known, folds, seed=0)
+  split = loading.Split("s", known, None, ~known)
+  n = materials
+  data = loading.VisuoTactileData(
+      edges=np.zeros((n, 1, 64, 64), np.uint8),
+      tactile=np.zeros((n, 90, 16, 3), np.float32),
+      noise=np.ones((n, 16, 3), np.float32),
+      material=np.arange(n), trial=np.zeros(n, np.int32),
+      role=np.zeros(n, np.int8), material_ids=np.arange(1, n + 1),
+      material_names=tuple(str(i) for i in range(n)),
+      properties=rng.uniform(0.1, 5.0, (n, 3)).astype(np.float32),
+      property_names=defaults.SUPERVISED_TARGETS, splits=(split,), info={})
+  cv = baselines.cross_validation_data(data, folds, seed=0)
+  for k, fold in enumerate(cv.splits):
+    np.testing.assert_array_equal(fold.unknown, held[k])
+  return data, cv
+
+
+def test_fold_rank_scores_read_each_members_own_fold_in_order():
+  rng = np.random.default_rng(3)
+  data, cv = _fold_data(rng)
+  folds, seeds, candidates, epochs = 2, 1, 2, 3
+  truth = data.properties.astype(np.float64)
+  # Member (fold k, candidate c): candidate 0 estimates the truth after
+  # epoch 2 only, candidate 1 its reverse; noise otherwise.
+  estimates = rng.normal(size=(epochs, folds * candidates, 12, 3))
+  for k in range(folds):
+    estimates[1, k * candidates + 0] = truth
+    estimates[1, k * candidates + 1] = -truth
+  scores = baselines.fold_rank_scores(cv, folds, seeds, candidates, estimates)
+  assert scores.shape == (candidates, epochs, 1, folds)
+  np.testing.assert_allclose(scores[0, 1], 1.0)
+  np.testing.assert_allclose(scores[1, 1], -1.0)
+  assert np.abs(scores[:, [0, 2]]).max() < 1.0
+  # Only each fold's held-out known materials are read: the held-out
+  # materials' values and estimates change nothing.
+  hidden = dataclasses.replace(cv, properties=np.where(
+      data.splits[0].known[:, None], data.properties, np.nan))
+  estimates[:, :, 10:] = np.nan
+  np.testing.assert_array_equal(
+      baselines.fold_rank_scores(hidden, folds, seeds, candidates, estimates),
+      scores)
+
+
 def test_the_supervised_training_uses_only_the_known_labels(small_data_dir,
                                                            tmp_path):
   config, data = _small_data(small_data_dir)
@@ -210,6 +259,10 @@ def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
   assert (chosen["learning_rate"], chosen["weight_decay"], chosen["epochs"]) \
       == (table["candidates"][c]["learning_rate"],
           table["candidates"][c]["weight_decay"], epoch + 1)
+  # Chosen by the held-out materials' own score, the R^2 kept beside it.
+  assert table["criterion"] == config.evaluation.supervised_criterion == "rho"
+  assert all(len(c["r2_mean"]) == means.shape[1] for c in table["candidates"])
+  assert np.all(np.abs(means) <= 1.0)
   assert len(table["candidates"]) == (
       len(config.evaluation.supervised_learning_rates)
       * len(config.evaluation.supervised_weight_decays))

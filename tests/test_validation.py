@@ -57,6 +57,8 @@ def test_every_shipped_config_is_in_range():
     ("model.encoder_channels", (4, 0, 4, 4), r"model.encoder_channels=.*must"),
     ("evaluation.supervised_folds", 1, r"evaluation.supervised_folds=1: must "
      r"be an integer >= 2"),
+    ("evaluation.supervised_criterion", "spearman",
+     r"evaluation.supervised_criterion='spearman': must be one of 'rho', 'r2'"),
     ("evaluation.supervised_learning_rates", (), r"supervised_learning_rates="
      r".*must be a non-empty list of numbers > 0"),
     ("evaluation.supervised_weight_decays", (0.0, -0.1),

@@ -30,6 +30,7 @@ import numpy as np
 
 from vtl import data as data_lib
 from vtl import defaults
+from vtl import metrics
 from vtl import preprocess
 from vtl import rundir
 from vtl import train as train_lib
@@ -212,6 +213,18 @@ def cross_validation_data(data: data_lib.VisuoTactileData, folds: int,
   return dataclasses.replace(data, splits=tuple(splits))
 
 
+# What the supervised ceiling's cross-validation chooses its setting and
+# epoch by (`evaluation.supervised_criterion`, `defaults.SUPERVISED_CRITERIA`),
+# and what the score is.
+SUPERVISED_CRITERIA = {
+    "r2": "out-of-fold R^2 of the standardised targets against the fold's "
+          "training materials' mean, per epoch, mean over members and folds",
+    "rho": "out-of-fold Spearman rho of the material-mean estimates against "
+           "the ground truth, mean over targets, per epoch, mean over "
+           "members and folds",
+}
+
+
 def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
                 candidates: int, metrics: Sequence[dict]) -> np.ndarray:
   """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run.
@@ -245,6 +258,68 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
   return out
 
 
+def fold_rank_scores(cv_data: data_lib.VisuoTactileData, folds: int,
+                     seeds: int, candidates: int,
+                     estimates: np.ndarray) -> np.ndarray:
+  """(C, epochs, E, folds) out-of-fold Spearman rho of a cross-validation
+  run, the score the ceiling is judged by on the held-out materials.
+
+  `estimates` is (epochs, members, M, T): each cross-validation member's
+  material-mean estimates of `defaults.SUPERVISED_TARGETS` after each
+  epoch (members numbered as in `fold_scores`). A member's score at an
+  epoch is the mean over targets of the rank correlation between its
+  estimates and the ground truth on its fold's held-out materials (a
+  standardised or logged target ranks as the raw one does).
+  """
+  estimates = np.asarray(estimates, np.float64)
+  epochs = estimates.shape[0]
+  columns = [list(cv_data.property_names).index(n)
+             for n in defaults.SUPERVISED_TARGETS]
+  truth = np.asarray(cv_data.properties, np.float64)[:, columns]
+  members = len(cv_data.splits) // folds * seeds
+  out = np.empty((candidates, epochs, members, folds))
+  for j_k, split in enumerate(cv_data.splits):
+    j, k = divmod(j_k, folds)
+    rows = np.flatnonzero(split.unknown)
+    for s in range(seeds):
+      for c in range(candidates):
+        member = (j_k * seeds + s) * candidates + c
+        for e in range(epochs):
+          out[c, e, j * seeds + s, k] = np.mean([
+              metrics.spearman(estimates[e, member, rows, t], truth[rows, t])
+              for t in range(truth.shape[1])])
+  return out
+
+
+def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
+                               data: data_lib.VisuoTactileData) -> np.ndarray:
+  """(epochs, members, M, T) every cross-validation member's material-mean
+  estimates after each epoch, from the checkpoints the run kept of every
+  epoch; materials no fold holds out are NaN (not computed)."""
+  held_out = np.any([s.unknown for s in data.splits], axis=0)
+  trials = np.flatnonzero(held_out[data.material])
+  crops = data.edges.shape[1]
+  ids = (trials[:, None] * crops + np.arange(crops)).ravel()
+  steps = cv_dir.checkpoint_steps()
+  if steps != list(range(1, run.config.train.epochs + 1)):
+    raise RuntimeError(
+        f"the supervised ceiling's cross-validation in {cv_dir.path} kept "
+        f"the checkpoints of epochs {steps}, not of every epoch 1-"
+        f"{run.config.train.epochs}; delete it to run it again")
+  out = np.full((len(steps), len(run.member_records),
+                 len(data.material_ids), len(defaults.SUPERVISED_TARGETS)),
+                np.nan)
+  for e, step in enumerate(steps):
+    state = cv_dir.restore_step(run.ensemble, run.members, step)
+    per_crop = run.ensemble.infer(state.params, state.batch_stats,
+                                  run.dataset, run.members, ids, "prediction")
+    per_trial = per_crop.reshape(len(run.member_records), len(trials), crops,
+                                 -1).mean(axis=2)
+    for m in np.flatnonzero(held_out):
+      out[e, :, m] = per_trial[:, data.material[trials] == m].mean(axis=1)
+  return out
+
+
 def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
   """The supervised ceiling: the proposed model's image encoder with a head
@@ -254,7 +329,9 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   Its learning rate, weight decay and epochs are chosen by cross-validation
   over folds of each member's known materials (every candidate on every
   fold one member of a single ensemble, in ``baselines/supervised_cv``;
-  the setting with the best mean fold score of `fold_scores`), then it is
+  the setting with the best mean fold score, `fold_rank_scores` (criterion
+  "rho": the held-out materials' own score) or `fold_scores` ("r2"), in
+  `evaluation.supervised_criterion`), then it is
   refitted on all known materials for the chosen epochs in
   ``baselines/supervised``, whose ``cross_validation.json`` holds the
   table; its parameters after those epochs are the ceiling's (the
@@ -265,17 +342,25 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   grid = {"learning_rates": tuple(evaluation.supervised_learning_rates),
           "weight_decays": tuple(evaluation.supervised_weight_decays)}
   settings = train_lib.candidate_settings(grid)
+  criterion = evaluation.supervised_criterion  # one of SUPERVISED_CRITERIA
   cv_config = defaults.supervised_config(run.config)
   cv_config.train.candidates = grid
+  if criterion == "rho":  # scored after training, from every epoch's checkpoint
+    cv_config.train.update(checkpoint_every=1,
+                           keep_checkpoints=cv_config.train.epochs)
   cv_data = cross_validation_data(data, evaluation.supervised_folds,
                                   run.config.data.split.seed)
+  cv_dir = run_dir.baseline("supervised_cv")
   tick = time.perf_counter()
-  cv = train_lib.train(cv_config, run_dir.baseline("supervised_cv").path,
-                       cv_data, progress=progress)
+  cv = train_lib.train(cv_config, cv_dir.path, cv_data, progress=progress)
+  r2 = fold_scores(cv_data, evaluation.supervised_folds, run.config.seeds,
+                   len(settings), cv_dir.read_metrics())
+  scores = r2
+  if criterion == "rho":
+    scores = fold_rank_scores(
+        cv_data, evaluation.supervised_folds, run.config.seeds,
+        len(settings), cross_validation_estimates(cv_dir, cv.run, cv_data))
   cv_seconds = time.perf_counter() - tick
-  scores = fold_scores(cv_data, evaluation.supervised_folds,
-                       run.config.seeds, len(settings),
-                       run_dir.baseline("supervised_cv").read_metrics())
   mean = scores.mean(axis=(2, 3))  # (C, epochs)
   c, epoch = np.unravel_index(np.argmax(mean), mean.shape)
   chosen = dict(settings[c], epochs=int(epoch) + 1)
@@ -288,9 +373,8 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
       refit_dir.path, data, progress=progress)
   trained = result.run
   refit_dir.write_cross_validation({
-      "score": "out-of-fold R^2 of the standardised targets against the "
-               "fold's training materials' mean, per epoch, mean over "
-               "members and folds",
+      "criterion": criterion,
+      "score": SUPERVISED_CRITERIA[criterion],
       "targets": list(defaults.SUPERVISED_TARGETS),
       "log_targets": list(defaults.SUPERVISED_LOG_TARGETS),
       "folds": [{"split": s.name,
@@ -298,7 +382,8 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                  "held_out": [int(m) for m in data.material_ids[s.unknown]]}
                 for s in cv_data.splits],
       "candidates": [dict(setting, mean=[float(v) for v in mean[i]],
-                          fold_scores=scores[i].tolist())
+                          fold_scores=scores[i].tolist(),
+                          r2_mean=[float(v) for v in r2[i].mean(axis=(1, 2))])
                      for i, setting in enumerate(settings)],
       "chosen": dict(chosen, mean=float(mean[c, epoch])),
       # The same batch as the proposed model's, so the same steps per epoch

@@ -49,6 +49,8 @@ DEFAULT_BASELINES = tuple(b for b in BASELINES if b != "supervised")
 # decades).
 SUPERVISED_TARGETS = ("roughness", "hardness", "friction")
 SUPERVISED_LOG_TARGETS = ("hardness",)
+# What its cross-validation can choose by (`evaluation.supervised_criterion`).
+SUPERVISED_CRITERIA = ("rho", "r2")
 
 
 def epochs_for_steps(steps: int, num_known: int, train_trials: int,
@@ -185,6 +187,11 @@ def evaluation_config() -> ml_collections.ConfigDict:
       supervised_weight_decays=(0.0, 0.1),
       supervised_folds=3,
       supervised_epochs=0,
+      # What the cross-validation chooses by: "rho", the out-of-fold
+      # Spearman rho of each held-out fold material's mean estimate (what
+      # the ceiling is scored by on the held-out materials; its folds keep a
+      # checkpoint of every epoch for it), or "r2", the out-of-fold R^2.
+      supervised_criterion="rho",
       # Candidate L2 penalties of the ridge probe on standardised latents;
       # each member and property takes the one with the least leave-one-out
       # error on its known materials.
