@@ -302,3 +302,14 @@ def test_the_ceiling_trains_at_a_constant_rate_whatever_the_runs_schedule():
         "constant", 0)
   # The proposed model's own config keeps its schedule.
   assert config.train.lr_schedule == "cosine"
+
+
+def test_the_baselines_share_the_proposed_encoders_pooling():
+  config = smoke.get_config()
+  config.model.encoder_pooling = "mean"
+  for baseline in (defaults.supervised_config(config),
+                   defaults.classification_config(config)):
+    assert baseline.model.encoder_pooling == "mean"
+  # A run written before the field existed used the paper's flattening.
+  del config.model["encoder_pooling"]
+  assert defaults.supervised_config(config).model.encoder_pooling == "flatten"

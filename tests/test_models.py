@@ -92,6 +92,32 @@ def test_the_envelope_decoder_outputs_six_channels():
   assert tactile.shape == (2, 90, 16, 6) and z.shape == (2, 4)
 
 
+@pytest.mark.parametrize("name", ["visuo_tactile", "regression",
+                                  "classification"])
+def test_mean_pooling_feeds_each_channels_mean_to_the_latent(name):
+  config = defaults.model_config(name)
+  config.update(image_size=100, encoder_channels=(4, 4, 4, 6),
+                encoder_pooling="mean")
+  net = models.model_from_config(config)
+  flat = models.model_from_config(dict(config, encoder_pooling="flatten"))
+  pooled, paper = init(net), init(flat)
+  # 100 px leave a 3x3 map of 6 channels: 6 inputs instead of 54.
+  first = "image_features" if name == "classification" else "latent"
+  assert pooled["params"][first]["dense"]["kernel"].shape[0] == 6
+  assert paper["params"][first]["dense"]["kernel"].shape[0] == 54
+  assert (models.count_params(paper["params"])
+          - models.count_params(pooled["params"])) == 48 * config.get(
+              "feature_dim", config.latent_dim)
+  features = jax.random.normal(jax.random.key(0), (2, 3, 3, 6))
+  np.testing.assert_allclose(models.pool_features(features, "mean"),
+                             features.mean(axis=(1, 2)))
+  # Mean pooling is invariant to where on the map a feature appears.
+  moved = jnp.roll(features, (1, 2), axis=(1, 2))
+  np.testing.assert_allclose(models.pool_features(moved, "mean"),
+                             models.pool_features(features, "mean"), rtol=1e-6)
+  assert models.pool_features(features, "flatten").shape == (2, 54)
+
+
 @pytest.mark.parametrize("batch", [1, 15])
 def test_forward_pass_shapes_and_finite(paper_net, paper_variables, batch):
   images = jax.random.uniform(jax.random.key(batch), (batch, 200, 200, 1),
@@ -237,6 +263,8 @@ def test_layers_are_not_a_model_field(name):
     (dict(latent_dim=0), "latent_dim must be at least 1"),
     (dict(tactile_target="envelop"), r"unknown tactile_target 'envelop'; "
      r"choose one of \['sequence', 'envelope'\]"),
+    (dict(encoder_pooling="max"), r"unknown encoder_pooling 'max'; choose "
+     r"one of \['flatten', 'mean'\]"),
 ])
 def test_bad_model_fields_raise(kwargs, message):
   with pytest.raises(ValueError, match=message):

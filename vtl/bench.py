@@ -91,7 +91,8 @@ def forward_macs(net=None) -> int:
     macs += math.prod(shape) * math.prod(spec.kernel) * channels * out
     channels = out
   seed = net.num_taxels * models.DECODER_SEED_STEPS
-  macs += math.prod(shape) * channels * net.latent_dim + net.latent_dim * seed
+  pooled = 1 if net.encoder_pooling == "mean" else math.prod(shape)
+  macs += pooled * channels * net.latent_dim + net.latent_dim * seed
   shape, channels = (*net.taxel_layout, models.DECODER_SEED_STEPS), 1
   for spec, out in zip(models.TACTILE_DECODER,
                        (*net.decoder_channels, models.NUM_AXES)):

@@ -257,6 +257,7 @@ FIELD_CHOICES = (
     ("model.tactile_target", defaults.TACTILE_TARGETS),
     ("train.target_average", defaults.TARGET_AVERAGES),
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
+    ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )
 
 

@@ -36,6 +36,11 @@ TARGET_CHANNELS = {
 TARGET_AVERAGES = ("trial", "material")
 
 MODELS = ("visuo_tactile", "classification", "regression")
+# How the image encoder's last feature map becomes the latent layer's input
+# (`vtl.models.pool_features`): "flatten" (the paper's: every position its
+# own weights) or "mean" (each channel's mean over positions: translation
+# invariant, a filter bank's texture energies).
+ENCODER_POOLINGS = ("flatten", "mean")
 # What the latent-space evaluation can score beside the proposed model
 # (`vtl.baselines.BASELINES` computes each).
 BASELINES = ("classification", "pca", "supervised", "texture", "untrained")
@@ -112,7 +117,8 @@ def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
   """The model section: every field of model `name` (`vtl.models.MODELS`,
   whose attributes document them) at the paper's value."""
   common = dict(image_size=CROP_SIZE, encoder_channels=(32, 32, 32, 32),
-                taxel_layout=(4, 4), latent_dim=4, compute_dtype="float32")
+                encoder_pooling="flatten", taxel_layout=(4, 4), latent_dim=4,
+                compute_dtype="float32")
   if name == "visuo_tactile":  # Table I
     fields = dict(common, latent_activation="relu",
                   decoder_channels=(32, 32, 32), tactile_target="sequence")
@@ -247,12 +253,15 @@ def _baseline_model(config: ml_collections.ConfigDict, name: str
                                ml_collections.ConfigDict]:
   """A copy of `config` (through JSON, as a run's config.json holds it:
   tuples become lists) whose model is `name` with the same input size,
-  encoder, taxel layout and compute dtype as its model; and that model."""
+  encoder (its pooling too), taxel layout and compute dtype as its model;
+  and that model."""
   config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
   proposed = config.model
   config.model = model_config(name)
   config.model.update(image_size=proposed.image_size,
                       encoder_channels=proposed.encoder_channels,
+                      encoder_pooling=proposed.get("encoder_pooling",
+                                                   "flatten"),
                       taxel_layout=proposed.taxel_layout,
                       compute_dtype=proposed.compute_dtype)
   return config, proposed

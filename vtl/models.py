@@ -15,6 +15,11 @@ encoders, 10 features each, concatenated, a 4-unit tanh latent, logits over the
 known materials. `RegressionNet` is the supervised ceiling: Table I's image
 encoder (the same layers) with a linear head onto material properties.
 
+The encoder's last feature map is flattened into the latent layer as in the
+paper (``encoder_pooling="flatten"``) or averaged over its positions
+(``"mean"``, `pool_features`), which makes the latent layer's input a
+translation-invariant set of texture energies.
+
 Batch norm follows every layer but each network's last; its statistics live in
 the ``batch_stats`` collection. Both networks are plain linen modules: call
 ``init`` / ``apply`` and keep ``params`` and ``batch_stats`` as pytrees, so an
@@ -169,8 +174,12 @@ def _check_channels(what: str, channels: Sequence[int], count: int) -> None:
 
 def _check_common(image_size: int, encoder_channels: Sequence[int],
                   latent_dim: int, latent_activation: str,
-                  taxel_layout: Sequence[int], compute_dtype: str) -> None:
+                  taxel_layout: Sequence[int], compute_dtype: str,
+                  encoder_pooling: str) -> None:
   layers.check_dtype(compute_dtype)
+  if encoder_pooling not in defaults.ENCODER_POOLINGS:
+    raise ValueError(f"unknown encoder_pooling {encoder_pooling!r}; choose "
+                     f"one of {list(defaults.ENCODER_POOLINGS)}")
   _check_channels("encoder_channels", encoder_channels, len(IMAGE_ENCODER))
   if latent_dim < 1:
     raise ValueError(f"latent_dim must be at least 1, got {latent_dim}")
@@ -220,13 +229,22 @@ def image_encoder(channels: Sequence[int], latent_dim: int,
           DenseBlock(latent_dim, latent_activation))
 
 
+def pool_features(features: jax.Array, pooling: str) -> jax.Array:
+  """The image encoder's (B, H, W, C) feature map -> (B, F) inputs of the
+  layer after it: flattened (F = H W C, the paper's) or each channel's
+  mean over the positions (F = C; `defaults.ENCODER_POOLINGS`)."""
+  if pooling == "mean":
+    return features.mean(axis=(1, 2))
+  return features.reshape(features.shape[0], -1)
+
+
 def encode_images(encoder: ConvBlocks, latent: DenseBlock, images: jax.Array,
-                  image_size: int, train: bool) -> jax.Array:
+                  image_size: int, train: bool,
+                  pooling: str = "flatten") -> jax.Array:
   """(B, S, S, 1) edge images in [-1, 1] -> z (B, latent_dim) through
-  `image_encoder`'s layers."""
+  `image_encoder`'s layers, the feature map pooled by `pool_features`."""
   _check_images(images, image_size)
-  features = encoder(images, train)
-  return latent(features.reshape(images.shape[0], -1), train)
+  return latent(pool_features(encoder(images, train), pooling), train)
 
 
 class VisuoTactileNet(nn.Module):
@@ -235,6 +253,9 @@ class VisuoTactileNet(nn.Module):
   Attributes:
     image_size: side of the square input edge image, in pixels (paper: 200).
     encoder_channels: output channels of the four encoder convolutions.
+    encoder_pooling: how their last feature map enters the latent layer,
+      one of `defaults.ENCODER_POOLINGS` (`pool_features`): "flatten" (the
+      paper's) or "mean" over positions.
     latent_dim: number of latent units z (paper: 4).
     latent_activation: activation of z, one of `ACTIVATIONS` (paper: relu).
     decoder_channels: output channels of the first three decoder layers; the
@@ -250,6 +271,7 @@ class VisuoTactileNet(nn.Module):
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
+  encoder_pooling: str = "flatten"
   latent_dim: int = 4
   latent_activation: str = "relu"
   decoder_channels: Sequence[int] = (32, 32, 32)
@@ -260,7 +282,7 @@ class VisuoTactileNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype)
+                  self.compute_dtype, self.encoder_pooling)
     _check_channels("decoder_channels", self.decoder_channels,
                     len(TACTILE_DECODER) - 1)
     if self.tactile_target not in defaults.TACTILE_TARGETS:
@@ -300,7 +322,7 @@ class VisuoTactileNet(nn.Module):
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train)
+                         train, self.encoder_pooling)
 
   def decode(self, z: jax.Array, train: bool = False) -> jax.Array:
     """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, channels): the
@@ -341,7 +363,8 @@ class ClassificationNet(nn.Module):
   latent, from which a dense layer gives the logits.
 
   Attributes:
-    image_size, encoder_channels, taxel_layout: as in `VisuoTactileNet`.
+    image_size, encoder_channels, encoder_pooling, taxel_layout: as in
+      `VisuoTactileNet`.
     tactile_channels: output channels of the four tactile-encoder layers
       (the paper's table prints 31 for the last, most likely a typo for 32).
     sequence_length: time steps of the tactile input (90).
@@ -353,6 +376,7 @@ class ClassificationNet(nn.Module):
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
+  encoder_pooling: str = "flatten"
   tactile_channels: Sequence[int] = (32, 32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
   sequence_length: int = 90
@@ -365,7 +389,7 @@ class ClassificationNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype)
+                  self.compute_dtype, self.encoder_pooling)
     _check_channels("tactile_channels", self.tactile_channels,
                     len(TACTILE_ENCODER))
     if self.feature_dim < 1 or self.num_classes < 2:
@@ -409,7 +433,8 @@ class ClassificationNet(nn.Module):
       raise ValueError(f"{images.shape[0]} images but {tactile.shape[0]} "
                        "tactile sequences")
     b = images.shape[0]
-    image = self.image_encoder(images, train).reshape(b, -1)
+    image = pool_features(self.image_encoder(images, train),
+                          self.encoder_pooling)
     touch = self.tactile_encoder(sequence_to_grid(tactile, self.taxel_layout),
                                  train).reshape(b, -1)
     features = jnp.concatenate(
@@ -432,14 +457,15 @@ class RegressionNet(nn.Module):
   (B, num_targets) standardised property estimates.
 
   Attributes:
-    image_size, encoder_channels, latent_dim, latent_activation,
-    compute_dtype: as in `VisuoTactileNet`.
+    image_size, encoder_channels, encoder_pooling, latent_dim,
+    latent_activation, compute_dtype: as in `VisuoTactileNet`.
     taxel_layout: unused by the network; kept so a run's data checks (taxel
       count) read the same field as every model's.
     num_targets: properties estimated (3: roughness, hardness, friction).
   """
   image_size: int = 200
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
+  encoder_pooling: str = "flatten"
   latent_dim: int = 4
   latent_activation: str = "relu"
   taxel_layout: Sequence[int] = (4, 4)
@@ -449,7 +475,7 @@ class RegressionNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype)
+                  self.compute_dtype, self.encoder_pooling)
     if self.num_targets < 1:
       raise ValueError(f"num_targets must be at least 1, got {self.num_targets}")
     super().__post_init__()
@@ -463,7 +489,7 @@ class RegressionNet(nn.Module):
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train)
+                         train, self.encoder_pooling)
 
   def __call__(self, images: jax.Array,
                train: bool = False) -> tuple[jax.Array, jax.Array]:

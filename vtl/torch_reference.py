@@ -23,6 +23,10 @@ def torch_model(net: models.VisuoTactileNet) -> nn.Module:
   The module maps images (B, 1, S, S) to tactile grids
   (B, 3, rows, cols, 90).
   """
+  if net.encoder_pooling != "flatten" or net.tactile_target != "sequence":
+    raise ValueError("the PyTorch reference is the paper's network: "
+                     "encoder_pooling='flatten', tactile_target='sequence'; "
+                     f"got {net.encoder_pooling!r}, {net.tactile_target!r}")
 
   def norm(cls, c):
     return cls(c, eps=models.BATCH_NORM_EPSILON,
