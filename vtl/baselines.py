@@ -34,6 +34,7 @@ from vtl import metrics
 from vtl import preprocess
 from vtl import rundir
 from vtl import train as train_lib
+from vtl.data import splits as splits_lib
 from vtl.ensemble import Dataset
 from vtl.ensemble import Ensemble
 from vtl.ensemble import Member
@@ -295,9 +296,18 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
                                data: data_lib.VisuoTactileData) -> np.ndarray:
   """(epochs, members, M, T) every cross-validation member's material-mean
   estimates after each epoch, from the checkpoints the run kept of every
-  epoch; materials no fold holds out are NaN (not computed)."""
+  epoch; materials no fold holds out are NaN (not computed).
+
+  A material's estimate is the mean over the crops of its validation and
+  test trials (2 of PFN-VT's 10), which no fold trains on either way: a
+  fifth of the inference of all its trials, enough to rank materials; all
+  its trials where it has none in those roles.
+  """
   held_out = np.any([s.unknown for s in data.splits], axis=0)
-  trials = np.flatnonzero(held_out[data.material])
+  scored = held_out[data.material] & (data.role != splits_lib.TRAIN)
+  lacking = held_out & ~np.isin(np.arange(len(held_out)),
+                                data.material[scored])
+  trials = np.flatnonzero(scored | lacking[data.material])
   crops = data.edges.shape[1]
   ids = (trials[:, None] * crops + np.arange(crops)).ravel()
   steps = cv_dir.checkpoint_steps()
