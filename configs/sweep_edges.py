@@ -4,10 +4,12 @@
     python launch/sweep.py --config configs/sweep_edges.py:smoke --workdir /tmp/sweep
 
 Each point is configs/default.py with data.edges.operator in (sobel,
-scharr, laplacian, canny) and crops rotated by up to 0 or 180 degrees
-(data.crops.max_rotation), 8 points; the summary plots the best validation
+scharr, laplacian, canny, grey) and crops rotated by up to 0 or 180 degrees
+(data.crops.max_rotation), 10 points; the summary plots the best validation
 and unknown-material losses per point. Sobel and Scharr keep edge strength
-and should score alike; Canny keeps only where edges are, not how strong.
+and should score alike; Canny keeps only where edges are, not how strong;
+grey extracts no edges (docs/results.md: it orders roughness and hardness
+that the edges hide, and loses the catalogue's friction).
 Arguments: smoke (each point is configs/smoke.py; sobel and laplacian at
 180 degrees), epochs (0: the base config's).
 """
@@ -22,7 +24,7 @@ def get_config(arg=None):
   base = pathlib.Path(__file__).resolve().parent / (
       "smoke.py" if arg.smoke else "default.py")
   operators = (("sobel", "laplacian") if arg.smoke
-               else ("sobel", "scharr", "laplacian", "canny"))
+               else ("sobel", "scharr", "laplacian", "canny", "grey"))
   rotations = (180.0,) if arg.smoke else (0.0, 180.0)
   # Smoke points skip the latent-space evaluation: they check the machinery.
   args = ",".join((["evaluate=False"] if arg.smoke else []) +
