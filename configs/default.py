@@ -51,8 +51,9 @@ def get_config(arg=None):
   config.evaluation.baselines = BASELINES
   # The ceiling within the 10 minutes: one learning rate and no weight
   # decay (what the cross-validations with 15 known materials chose,
-  # docs/results.md), the epoch chosen by 2-fold leave-materials-out
-  # cross-validation. The scaling study tries the whole grid.
+  # docs/results.md), the epoch chosen by the out-of-fold rank correlation
+  # of a 2-fold leave-materials-out cross-validation. The scaling study
+  # tries the whole grid.
   config.evaluation.update(supervised_learning_rates=(1e-3,),
                            supervised_weight_decays=(0.0,),
                            supervised_folds=2)
