@@ -227,6 +227,24 @@ def test_fold_rank_scores_read_each_members_own_fold_in_order():
       scores)
 
 
+def test_fold_scores_lay_members_out_by_candidate_epoch_member_and_fold():
+  rng = np.random.default_rng(4)
+  data, cv = _fold_data(rng)
+  folds, seeds, candidates = 2, 2, 3
+  truth = data.properties.astype(np.float64)
+  # Member ((j * folds + k) * seeds + s) * C + c estimates the truth (rho 1)
+  # for one (k, s, c) only, its reverse (rho -1) for all others.
+  members = folds * seeds * candidates
+  estimates = np.broadcast_to(-truth, (1, members, 12, 3)).copy()
+  k, s, c = 1, 0, 2
+  estimates[0, (k * seeds + s) * candidates + c] = truth
+  scores = baselines.fold_rank_scores(cv, folds, seeds, candidates, estimates)
+  assert scores.shape == (candidates, 1, seeds, folds)
+  expected = np.full(scores.shape, -1.0)
+  expected[c, 0, s, k] = 1.0
+  np.testing.assert_allclose(scores, expected)
+
+
 def test_the_supervised_training_uses_only_the_known_labels(small_data_dir,
                                                            tmp_path):
   config, data = _small_data(small_data_dir)

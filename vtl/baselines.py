@@ -226,21 +226,37 @@ SUPERVISED_CRITERIA = {
 }
 
 
-def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
-                candidates: int, metrics: Sequence[dict]) -> np.ndarray:
-  """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run.
+def _fold_table(per_member: np.ndarray, folds: int, seeds: int,
+                candidates: int) -> np.ndarray:
+  """(cross-validation members, epochs) scores -> (C, epochs, E, folds).
 
   Member ``((j * folds + k) * seeds + s) * C + c`` (`train.with_candidates`
   over `cross_validation_data`'s splits) is candidate c on fold k of member
-  ``j * seeds + s``. Its score at an epoch is 1 - its fold MSE (the
-  "unknown" loss, on standardised targets) / the fold's mean squared target:
-  > 0 where it estimates the held-out known materials better than their
-  training materials' mean does, 1 if exactly.
+  ``j * seeds + s``.
+  """
+  epochs = per_member.shape[1]
+  table = per_member.reshape(-1, folds, seeds, candidates, epochs)
+  return table.transpose(3, 4, 0, 2, 1).reshape(candidates, epochs, -1, folds)
+
+
+def _split_of(member: int, seeds: int, candidates: int) -> int:
+  """The cross-validation split (``j * folds + k``) a member trains on."""
+  return member // (seeds * candidates)
+
+
+def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
+                candidates: int, metrics: Sequence[dict]) -> np.ndarray:
+  """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run
+  (members numbered as `_fold_table` says).
+
+  A member's score at an epoch is 1 - its fold MSE (the "unknown" loss, on
+  standardised targets) / the fold's mean squared target: > 0 where it
+  estimates the held-out known materials better than their training
+  materials' mean does, 1 if exactly.
   """
   records = [r for r in metrics if "unknown_loss" in r]
   epochs = max(r["epoch"] for r in records)
-  members = len(cv_data.splits) // folds * seeds
-  loss = np.full((members * folds * candidates, epochs), np.nan)
+  loss = np.full((len(cv_data.splits) * seeds * candidates, epochs), np.nan)
   for r in records:
     loss[r["member"], r["epoch"] - 1] = r["unknown_loss"]
   scale = np.empty(len(cv_data.splits))
@@ -249,14 +265,8 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
         cv_data.properties, cv_data.property_names, split.known, split.unknown)
     trials = cv_data.material[cv_data.indices(split, "unknown")]
     scale[i] = np.mean(targets[trials] ** 2)
-  out = np.empty((candidates, epochs, members, folds))
-  for j_k in range(len(cv_data.splits)):
-    j, k = divmod(j_k, folds)
-    for s in range(seeds):
-      for c in range(candidates):
-        out[c, :, j * seeds + s, k] = 1 - loss[(j_k * seeds + s) * candidates
-                                               + c] / scale[j_k]
-  return out
+  splits = [_split_of(m, seeds, candidates) for m in range(len(loss))]
+  return _fold_table(1 - loss / scale[splits, None], folds, seeds, candidates)
 
 
 def fold_rank_scores(cv_data: data_lib.VisuoTactileData, folds: int,
@@ -267,29 +277,24 @@ def fold_rank_scores(cv_data: data_lib.VisuoTactileData, folds: int,
 
   `estimates` is (epochs, members, M, T): each cross-validation member's
   material-mean estimates of `defaults.SUPERVISED_TARGETS` after each
-  epoch (members numbered as in `fold_scores`). A member's score at an
+  epoch (members numbered as `_fold_table` says). A member's score at an
   epoch is the mean over targets of the rank correlation between its
   estimates and the ground truth on its fold's held-out materials (a
   standardised or logged target ranks as the raw one does).
   """
   estimates = np.asarray(estimates, np.float64)
-  epochs = estimates.shape[0]
   columns = [list(cv_data.property_names).index(n)
              for n in defaults.SUPERVISED_TARGETS]
   truth = np.asarray(cv_data.properties, np.float64)[:, columns]
-  members = len(cv_data.splits) // folds * seeds
-  out = np.empty((candidates, epochs, members, folds))
-  for j_k, split in enumerate(cv_data.splits):
-    j, k = divmod(j_k, folds)
+  per_member = np.empty(estimates.shape[1::-1])  # (members, epochs)
+  for member in range(len(per_member)):
+    split = cv_data.splits[_split_of(member, seeds, candidates)]
     rows = np.flatnonzero(split.unknown)
-    for s in range(seeds):
-      for c in range(candidates):
-        member = (j_k * seeds + s) * candidates + c
-        for e in range(epochs):
-          out[c, e, j * seeds + s, k] = np.mean([
-              metrics.spearman(estimates[e, member, rows, t], truth[rows, t])
-              for t in range(truth.shape[1])])
-  return out
+    for e in range(len(estimates)):
+      per_member[member, e] = np.mean([
+          metrics.spearman(estimates[e, member, rows, t], truth[rows, t])
+          for t in range(truth.shape[1])])
+  return _fold_table(per_member, folds, seeds, candidates)
 
 
 def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
@@ -316,6 +321,8 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
         f"the supervised ceiling's cross-validation in {cv_dir.path} kept "
         f"the checkpoints of epochs {steps}, not of every epoch 1-"
         f"{run.config.train.epochs}; delete it to run it again")
+  scored_materials = np.flatnonzero(held_out)
+  position = np.searchsorted(scored_materials, data.material[trials])
   out = np.full((len(steps), len(run.member_records),
                  len(data.material_ids), len(defaults.SUPERVISED_TARGETS)),
                 np.nan)
@@ -323,10 +330,9 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
     state = cv_dir.restore_step(run.ensemble, run.members, step)
     per_crop = run.ensemble.infer(state.params, state.batch_stats,
                                   run.dataset, run.members, ids, "prediction")
-    per_trial = per_crop.reshape(len(run.member_records), len(trials), crops,
-                                 -1).mean(axis=2)
-    for m in np.flatnonzero(held_out):
-      out[e, :, m] = per_trial[:, data.material[trials] == m].mean(axis=1)
+    out[e][:, scored_materials] = material_latents(
+        per_crop.reshape(len(run.member_records), len(trials), crops, -1),
+        position, len(scored_materials))
   return out
 
 

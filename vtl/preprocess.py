@@ -402,6 +402,12 @@ def brightness(image) -> np.ndarray:
   return (value.astype(np.float32) / np.float32(scale))
 
 
+def _check_operator(operator: str) -> None:
+  if operator not in EDGE_OPERATORS:
+    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
+                     f"{list(EDGE_OPERATORS)}")
+
+
 def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
                scale: float | None = None,
                canny_thresholds: Sequence[float] = (40.0, 120.0)) -> np.ndarray:
@@ -436,9 +442,7 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   Returns:
     (H, W) float32 in [-1, 1].
   """
-  if operator not in EDGE_OPERATORS:
-    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
-                     f"{list(EDGE_OPERATORS)}")
+  _check_operator(operator)
   if not blur_sigma >= 0:
     raise ValueError(f"blur_sigma must be >= 0 pixels, got {blur_sigma}")
   if scale is None:
@@ -489,9 +493,7 @@ def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   Returns:
     (...) float64 in [0, 1].
   """
-  if operator not in EDGE_OPERATORS:
-    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
-                     f"{list(EDGE_OPERATORS)}")
+  _check_operator(operator)
   x = _numeric_array(edges, "edges")
   if x.ndim < 2:
     raise ValueError(f"edges must be (..., H, W), got shape {x.shape}")
