@@ -7,9 +7,9 @@ import pytest
 
 from vtl import configuration
 from vtl import errors
-from vtl import evaluate
 from vtl import preprocess
 from vtl import targets
+from vtl import train
 from vtl.data import splits
 
 from conftest import CONFIGS
@@ -27,7 +27,7 @@ def _pressing(data, signs):
 
 def test_material_mean_targets_average_the_training_trials(smoke_data):
   for target in preprocess.TACTILE_TARGETS:
-    means = evaluate.material_mean_targets(smoke_data, 0, target)
+    means = train.material_mean_targets(smoke_data, 0, target)
     every = np.asarray(preprocess.tactile_target(
         smoke_data.tactile, smoke_data.splits[0].scale, target))
     for m in range(len(smoke_data.material_ids)):

@@ -1,6 +1,7 @@
 """Training: the vmapped ensemble, determinism, resume, and failure handling."""
 
 import contextlib
+import dataclasses
 import functools
 import json
 import math
@@ -260,6 +261,76 @@ def test_the_envelope_task_scores_each_axis_over_its_level_and_spread(
   model = ensemble.model.clone(tactile_target="envelope")
   assert ensemble_lib.task_for(model).target == "envelope"
   assert ensemble_lib.task_for(ensemble.model).target == "sequence"
+
+
+def test_channel_weights_equalise_how_much_the_materials_differ():
+  # 5 materials, (L=4, taxels=2, C=3): channel 1's materials differ 2x as
+  # much (standard deviation) as channel 0's, channel 2's 10x.
+  levels = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])[:, None, None, None]
+  means = np.broadcast_to(levels * np.array([1.0, 2.0, 10.0]), (5, 4, 2, 3))
+  weights = ensemble_lib.channel_weights(means)
+  # Variances 2, 8 and 200: weights 1 : 1/4 : 1/100, averaging 1.
+  np.testing.assert_allclose(weights, np.array([1, 0.25, 0.01]) * 3 / 1.26,
+                             rtol=1e-5)
+  np.testing.assert_array_equal(
+      ensemble_lib.channel_weights(means, "uniform"), [1, 1, 1])
+  flat = means.copy()
+  flat[..., 1] = 0.5
+  with pytest.raises(ValueError, match=r"do not differ in channel\(s\) \[1\]"):
+    ensemble_lib.channel_weights(flat)
+  with pytest.raises(ValueError, match="unknown channel weighting 'materal'"):
+    ensemble_lib.channel_weights(means, "materal")
+  with pytest.raises(ValueError, match=">= 2 known materials"):
+    ensemble_lib.channel_weights(means[:1])
+
+
+def test_weighted_channels_weigh_the_loss_not_the_reported_errors(
+    ensemble_parts):
+  _, members, _, _, dataset, _ = ensemble_parts
+  member = _member(members, 0)
+  task = ensemble_lib.Reconstruction(target="envelope")
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  (_, ), targets = task.batch(dataset, member, ids)
+  zeros = (jnp.zeros_like(targets), None)
+  plain = task.losses(zeros, targets, member, ids, dataset)
+  weights = jnp.array([2.0, 0.5, 1.0, 1.0, 0.5, 1.0])
+  weighted = task.losses(zeros, targets, member.replace(channel_weights=weights),
+                         ids, dataset)
+  squared = np.asarray(targets)**2
+  np.testing.assert_allclose(
+      weighted["loss"], (squared * np.asarray(weights)).mean(axis=(1, 2, 3)),
+      rtol=1e-5)
+  assert not np.allclose(weighted["loss"], plain["loss"])
+  for name in ("mse_x", "mse_y", "mse_z"):
+    np.testing.assert_array_equal(weighted[name], plain[name])
+
+
+def test_members_weigh_channels_by_their_own_known_materials(config_96,
+                                                             data_96):
+  data = data_96
+  members, _, records = train.make_members(data, 2, 0, 16, "material",
+                                           "envelope")
+  assert members.channel_weights.shape == (4, 6)
+  for i, record in enumerate(records):
+    split = data.splits[i // 2]
+    means = train.material_mean_targets(data, split, "envelope")[split.known]
+    expected = ensemble_lib.channel_weights(means.reshape(len(means), -1, 6))
+    np.testing.assert_allclose(members.channel_weights[i], expected, rtol=1e-6)
+    np.testing.assert_allclose(record.channel_weights, expected, rtol=1e-6)
+    # members.json keeps them.
+    again = rundir.MemberRecord.from_json(record.to_json())
+    assert again.channel_weights == record.channel_weights
+  # The held-out materials' recordings change nothing.
+  unknown = data.splits[0].unknown[data.material]
+  changed = dataclasses.replace(
+      data, tactile=np.where(unknown[:, None, None, None], data.tactile * 3.0,
+                             data.tactile))
+  again, _, _ = train.make_members(changed, 2, 0, 16, "material", "envelope")
+  np.testing.assert_allclose(again.channel_weights[:2],
+                             members.channel_weights[:2], rtol=1e-6)
+  uniform, _, records = train.make_members(data, 2, 0, 16)
+  assert uniform.channel_weights is None and records[0].channel_weights is None
+  assert "channel_weights" not in records[0].to_json()
 
 
 def test_material_trials_lists_each_materials_training_trials():
@@ -619,6 +690,9 @@ def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
     ("train.spectral_loss", -0.3, r"train.spectral_loss=-0.3: .* >= 0"),
     ("model.tactile_target", "envelop",
      r"model.tactile_target='envelop': must be one of 'sequence', 'envelope'"),
+    ("train.channel_weighting", "materials",
+     r"train.channel_weighting='materials': must be one of 'uniform', "
+     r"'material'"),
     ("train.target_average", "materials",
      r"train.target_average='materials': must be one of 'trial', 'material'"),
     ("train.latent_decorrelation", float("nan"),

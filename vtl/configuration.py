@@ -256,6 +256,7 @@ FIELD_CHOICES = (
     ("train.lr_schedule", ("constant", "cosine")),
     ("model.tactile_target", defaults.TACTILE_TARGETS),
     ("train.target_average", defaults.TARGET_AVERAGES),
+    ("train.channel_weighting", defaults.CHANNEL_WEIGHTINGS),
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )

@@ -80,12 +80,12 @@ def material_mean_floor(data: data_lib.VisuoTactileData, split: int,
   """The validation MSE of predicting each known material's validation
   trials by the mean of its training trials (the decoder's `target`, scaled
   with the split's tactile scale, as the training loss sees them;
-  `evaluate.material_mean_targets`)."""
+  `train_lib.material_mean_targets`)."""
   validation = data.indices(split, "validation")
   if not len(validation):
     raise ValueError("the data has no validation trials (data.validation_trials"
                      " = 0): there is no validation MSE to compare with")
-  means = evaluate.material_mean_targets(data, split, target)
+  means = train_lib.material_mean_targets(data, split, target)
   values = np.asarray(preprocess.tactile_target(
       data.tactile[validation], data.splits[split].scale, target))
   predicted = means[data.material[validation]]

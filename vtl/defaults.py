@@ -34,6 +34,10 @@ TARGET_CHANNELS = {
 # What the reconstruction's training targets average over: each trial's own
 # recording (the paper's), or the mean of its material's training trials.
 TARGET_AVERAGES = ("trial", "material")
+# How the reconstruction loss weighs the target's channels
+# (`vtl.ensemble.channel_weights`): each the same (the paper's), or each by
+# the inverse of how much its known materials' mean targets differ.
+CHANNEL_WEIGHTINGS = ("uniform", "material")
 
 MODELS = ("visuo_tactile", "classification", "regression")
 # How the image encoder's last feature map becomes the latent layer's input
@@ -159,6 +163,13 @@ def train_config() -> ml_collections.ConfigDict:
       # model.tactile_target), so a trial's noise (its plate tilt, relief
       # phase) is nothing to fit. Evaluation losses score each trial's own.
       target_average="trial",
+      # How the reconstruction loss weighs the target's channels: "uniform"
+      # (the paper's: every channel's squared error counts the same) or
+      # "material" (each member divides a channel's squared error by the
+      # variance of its known materials' mean targets in that channel, so the
+      # pressure, whose materials differ a tenth as much as the shear's
+      # level, counts as much; `ensemble.channel_weights`).
+      channel_weighting="uniform",
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.

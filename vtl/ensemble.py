@@ -42,6 +42,8 @@ EVALUATED_PARTS = ("validation", "test", "unknown")
 # What a reconstruction's training targets average over
 # (`defaults.train_config`'s target_average).
 TARGET_AVERAGES = defaults.TARGET_AVERAGES
+# How a reconstruction loss weighs its target's channels (`channel_weights`).
+CHANNEL_WEIGHTINGS = defaults.CHANNEL_WEIGHTINGS
 
 
 # ----------------------------------------------------------------------------
@@ -82,6 +84,45 @@ def material_trials(material: np.ndarray, train: np.ndarray) -> np.ndarray:
   return out
 
 
+def channel_weights(material_targets: np.ndarray,
+                    weighting: str = "material") -> np.ndarray:
+  """(C,) float32 weights of a reconstruction target's channels from the
+  mean targets of a member's known materials (M, ..., C), e.g. each
+  material's mean over its training trials (M, L, taxels, C).
+
+  "uniform": every channel 1 (the paper's MSE). "material": each channel
+  the inverse of its between-material variance (over the materials, averaged
+  over the other axes), scaled so the weights average 1. A channel in which
+  the known materials differ little then counts as much as one in which they
+  differ much: under uniform weights the MSE is mostly the shear's level
+  (friction), and the pressure, where hardness and roughness are, is a tenth
+  of it.
+
+  Raises:
+    ValueError: an unknown weighting, fewer than 2 materials, non-finite
+      targets, or a channel in which the materials do not differ at all.
+  """
+  if weighting not in CHANNEL_WEIGHTINGS:
+    raise ValueError(f"unknown channel weighting {weighting!r}; choose one of "
+                     f"{list(CHANNEL_WEIGHTINGS)}")
+  means = np.asarray(material_targets, np.float64)
+  if means.ndim < 2 or len(means) < 2:
+    raise ValueError("channel weights need the mean targets of >= 2 known "
+                     f"materials (M, ..., C), got shape {means.shape}")
+  if weighting == "uniform":
+    return np.ones(means.shape[-1], np.float32)
+  if not np.all(np.isfinite(means)):
+    raise ValueError("the known materials' mean targets hold NaN or inf")
+  spread = means.var(axis=0).reshape(-1, means.shape[-1]).mean(axis=0)
+  if np.any(spread <= 0):
+    raise ValueError(f"the known materials' mean targets do not differ in "
+                     f"channel(s) {np.flatnonzero(spread <= 0).tolist()}, so "
+                     "no weight makes them count; use "
+                     "train.channel_weighting=uniform")
+  weights = 1.0 / spread
+  return (weights / weights.mean()).astype(np.float32)
+
+
 @flax.struct.dataclass
 class Member:
   """What makes one member different; stacked on axis 0 for an ensemble.
@@ -100,6 +141,9 @@ class Member:
     hyperparameters: None, or the optimiser's hyperparameters of this member
       (() float32 each, e.g. learning_rate, weight_decay), replacing the
       ones an `optax.inject_hyperparams` optimiser starts with.
+    channel_weights: None (every channel the same), or (C,) float32 the
+      weight of each target channel in its reconstruction loss
+      (`channel_weights`).
   """
   init_key: jax.Array
   data_key: jax.Array
@@ -108,6 +152,7 @@ class Member:
   classes: jax.Array
   targets: jax.Array
   hyperparameters: Any = None
+  channel_weights: Any = None
 
   @classmethod
   def placeholders(cls, count: int) -> Member:
@@ -234,13 +279,18 @@ class Reconstruction:
     return (targets * weights).sum(axis=1)
 
   def losses(self, outputs, targets, member: Member, ids, dataset):
-    del member, ids, dataset
+    del ids, dataset
     reconstruction, _ = outputs
     squared = (reconstruction - targets)**2  # (B, L, taxels, channels)
-    # Each axis' MSE over its channels (the envelope's level and spread).
+    # Each axis' MSE over its channels (the envelope's level and spread),
+    # unweighted; the loss weighs the channels as the member says.
     per_axis = squared.reshape(*squared.shape[:3], -1,
                                preprocess.NUM_AXES).mean(axis=(1, 2, 3))
-    return {"loss": per_axis.mean(axis=-1), "mse_x": per_axis[:, 0],
+    if member.channel_weights is None:
+      loss = per_axis.mean(axis=-1)
+    else:
+      loss = (squared * member.channel_weights).mean(axis=(1, 2, 3))
+    return {"loss": loss, "mse_x": per_axis[:, 0],
             "mse_y": per_axis[:, 1], "mse_z": per_axis[:, 2]}
 
 

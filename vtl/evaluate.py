@@ -421,22 +421,6 @@ def split_held_out_parts(data: data_lib.VisuoTactileData,
   return parts
 
 
-def material_mean_targets(data: data_lib.VisuoTactileData, split: int,
-                          target: str) -> np.ndarray:
-  """(M, L * taxels * channels) each material's `target` averaged over its
-  training-role trials, scaled with split `split`'s tactile scale."""
-  scale = data.splits[split].scale
-  train = data.role == splits_lib.TRAIN
-  values = np.asarray(preprocess.tactile_target(data.tactile, scale, target))
-  missing = [int(data.material_ids[m]) for m in range(len(data.material_ids))
-             if not np.any(train & (data.material == m))]
-  if missing:
-    raise ValueError(f"materials {missing} have no training-role trials; "
-                     "lower data.validation_trials or data.test_trials")
-  return np.stack([values[train & (data.material == m)].mean(axis=0).ravel()
-                   for m in range(len(data.material_ids))])
-
-
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
                      ) -> tuple[list[np.ndarray], list[str]]:
   """True and reconstructed targets ((L, taxels, channels), scaled as the

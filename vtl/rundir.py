@@ -400,12 +400,17 @@ class MemberRecord:
   split: str
   known: tuple[int, ...]  # material ids trained on
   scale: preprocess.TactileScale  # (3,) center and half_range, float32
+  # Its reconstruction loss's target channel weights (None: uniform).
+  channel_weights: tuple[float, ...] | None = None
 
   def to_json(self) -> dict:
-    return {"index": self.index, "seed": self.seed, "split": self.split,
-            "known": list(self.known),
-            "scale_center": [float(c) for c in self.scale.center],
-            "scale_half_range": [float(r) for r in self.scale.half_range]}
+    record = {"index": self.index, "seed": self.seed, "split": self.split,
+              "known": list(self.known),
+              "scale_center": [float(c) for c in self.scale.center],
+              "scale_half_range": [float(r) for r in self.scale.half_range]}
+    if self.channel_weights is not None:
+      record["channel_weights"] = list(self.channel_weights)
+    return record
 
   @classmethod
   def from_json(cls, record: Mapping) -> MemberRecord:
@@ -413,7 +418,9 @@ class MemberRecord:
                tuple(int(m) for m in record["known"]),
                preprocess.TactileScale(
                    np.asarray(record["scale_center"], np.float32),
-                   np.asarray(record["scale_half_range"], np.float32)))
+                   np.asarray(record["scale_half_range"], np.float32)),
+               (tuple(float(w) for w in record["channel_weights"])
+                if "channel_weights" in record else None))
 
 
 @dataclasses.dataclass

@@ -42,7 +42,7 @@ def target_latents(data: data_lib.VisuoTactileData, split: int, target: str,
   """(M, k) the material mean targets' projections on their first k =
   min(`components`, known materials) principal axes, fitted on split
   `split`'s known materials only."""
-  means = evaluate.material_mean_targets(data, split, target)
+  means = train_lib.material_mean_targets(data, split, target)
   known = data.splits[split].known
   mean, axes = baselines_lib.fit_pca(means[known], components)
   return (means - mean) @ axes.T

@@ -126,13 +126,37 @@ def check_equal_training_sets(data: data_lib.VisuoTactileData) -> None:
         "(data.split.count=1 with another data.split.seed each)")
 
 
+def material_mean_targets(data: data_lib.VisuoTactileData,
+                          split: int | splits_lib.MaterialSplit,
+                          target: str) -> np.ndarray:
+  """(M, L * taxels * channels) each material's `target` averaged over its
+  training-role trials, scaled with split `split`'s tactile scale (a
+  `MaterialSplit` or its position in `data.splits`)."""
+  scale = (data.splits[split] if isinstance(split, int) else split).scale
+  train = data.role == splits_lib.TRAIN
+  values = np.asarray(preprocess.tactile_target(data.tactile, scale, target))
+  missing = [int(data.material_ids[m]) for m in range(len(data.material_ids))
+             if not np.any(train & (data.material == m))]
+  if missing:
+    raise ValueError(f"materials {missing} have no training-role trials; "
+                     "lower data.validation_trials or data.test_trials")
+  return np.stack([values[train & (data.material == m)].mean(axis=0).ravel()
+                   for m in range(len(data.material_ids))])
+
+
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
-                 eval_chunk: int) -> tuple[Member, dict[str, EvalSet],
-                                           list[MemberRecord]]:
-  """Members for every (split, seed) pair, their evaluation sets and records."""
+                 eval_chunk: int, channel_weighting: str = "uniform",
+                 tactile_target: str = "sequence"
+                 ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
+  """Members for every (split, seed) pair, their evaluation sets and records.
+
+  `channel_weighting` other than "uniform" gives each member the weights of
+  its reconstruction target's (`tactile_target`) channels from its known
+  materials' mean targets (`ensemble.channel_weights`)."""
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
+  weights = []
   parts = {p: [] for p in ensemble_lib.EVALUATED_PARTS}
   for k, split in enumerate(data.splits):
     known_ids = data.material_ids[split.known]
@@ -142,6 +166,13 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     # the split holds them out of a known set's cross-validation fold.
     split_targets = regression_targets(data.properties, data.property_names,
                                        split.known, split.unknown)
+    if channel_weighting != "uniform":
+      means = material_mean_targets(data, split, tactile_target)[split.known]
+      channels = len(defaults.TARGET_CHANNELS[tactile_target])
+      split_weights = ensemble_lib.channel_weights(
+          means.reshape(len(means), -1, channels), channel_weighting)
+      logging.info("split %s: target channel weights %s", split.name,
+                   np.round(split_weights, 3).tolist())
     for s in range(seeds):
       keys.append(jax.random.fold_in(jax.random.fold_in(base, s), k))
       train.append(_sample_ids(data.indices(split, "train"), crops))
@@ -150,9 +181,12 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       scales.append(split.scale)
       classes.append(class_of)
       targets.append(split_targets)
-      records.append(MemberRecord(len(records), s, split.name,
-                                  tuple(int(i) for i in known_ids),
-                                  split.scale))
+      if channel_weighting != "uniform":
+        weights.append(split_weights)
+      records.append(MemberRecord(
+          len(records), s, split.name, tuple(int(i) for i in known_ids),
+          split.scale, (tuple(float(w) for w in split_weights)
+                        if channel_weighting != "uniform" else None)))
   check_equal_training_sets(data)
   init_keys, data_keys = zip(*(jax.random.split(key) for key in keys))
   members = Member(
@@ -162,7 +196,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
           jnp.asarray(np.stack([sc.center for sc in scales])),
           jnp.asarray(np.stack([sc.half_range for sc in scales]))),
       classes=jnp.asarray(np.stack(classes)),
-      targets=jnp.asarray(np.stack(targets)))
+      targets=jnp.asarray(np.stack(targets)),
+      channel_weights=jnp.asarray(np.stack(weights)) if weights else None)
   evalsets = {p: EvalSet(*_pad(parts[p], eval_chunk)) for p in parts}
   return members, evalsets, records
 
@@ -421,7 +456,11 @@ def build_ensemble(config: ml_collections.ConfigDict,
                               list[MemberRecord]]:
   """The config's jitted ensemble and its members on `data` (no state yet)."""
   members, evalsets, member_records = make_members(
-      data, config.seeds, config.seed, config.train.eval_chunk)
+      data, config.seeds, config.seed, config.train.eval_chunk,
+      # Only a reconstruction's loss weighs target channels.
+      (config.train.get("channel_weighting", "uniform")
+       if config.model.name == "visuo_tactile" else "uniform"),
+      config.model.get("tactile_target", "sequence"))
   ensemble = ensemble_lib.from_config(
       config, steps_per_epoch(members, config.train.batch_size))
   mesh = ensemble.mesh
