@@ -133,7 +133,7 @@ def _fake_data_without_ground_truth():
   split = loading.Split("paper", np.array([1, 1, 1, 0], bool),
                         None, np.array([0, 0, 0, 1], bool))
   return loading.VisuoTactileData(
-      edges=np.zeros((n, 4, 64, 64), np.uint8),
+      edges=np.zeros((n, 4, 64, 64, 1), np.uint8),
       tactile=np.zeros((n, 90, 16, 3), np.float32),
       noise=np.ones((n, 16, 3), np.float32),
       material=np.arange(n) % m, trial=np.arange(n) // m,
@@ -187,7 +187,7 @@ def _fold_data(rng, materials=12, folds=2):
   split = loading.Split("s", known, None, ~known)
   n = materials
   data = loading.VisuoTactileData(
-      edges=np.zeros((n, 1, 64, 64), np.uint8),
+      edges=np.zeros((n, 1, 64, 64, 1), np.uint8),
       tactile=np.zeros((n, 90, 16, 3), np.float32),
       noise=np.ones((n, 16, 3), np.float32),
       material=np.arange(n), trial=np.zeros(n, np.int32),

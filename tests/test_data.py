@@ -39,7 +39,7 @@ def small_data(small_data_dir):
 
 def test_load_gives_compact_arrays_and_splits(small_data):
   data = small_data
-  assert data.edges.shape == (24, 8, 200, 200) and data.edges.dtype == np.uint8
+  assert data.edges.shape == (24, 8, 200, 200, 1) and data.edges.dtype == np.uint8
   assert data.tactile.shape == (24, 90, 16, 3)
   assert data.tactile.dtype == np.float32
   assert data.noise.shape == (24, 16, 3) and np.all(data.noise > 0)

@@ -72,7 +72,7 @@ def _unknown_mse_z(model, params, batch_stats, data, split, scale):
   trials, in eval mode: the network applied directly, one member."""
   trials = np.flatnonzero(split.unknown[data.material])
   crops = data.edges[trials].reshape(-1, *data.edges.shape[2:])
-  images = crops.astype(np.float32)[..., None] / 127.5 - 1
+  images = crops.astype(np.float32) / 127.5 - 1  # (n, S, S, 1)
   apply = jax.jit(functools.partial(model.apply, train=False))
   reconstruction, _ = apply({"params": params, "batch_stats": batch_stats},
                             images)

@@ -118,6 +118,28 @@ def test_mean_pooling_feeds_each_channels_mean_to_the_latent(name):
   assert models.pool_features(features, "flatten").shape == (2, 54)
 
 
+@pytest.mark.parametrize("name", ["visuo_tactile", "regression",
+                                  "classification"])
+def test_image_channels_widen_only_the_first_convolution(name):
+  config = defaults.model_config(name)
+  config.update(image_size=64, encoder_channels=(4, 4, 4, 6))
+  one = init(models.model_from_config(config))
+  two_net = models.model_from_config(dict(config, image_channels=2))
+  two = init(two_net)
+  conv = "image_encoder" if name == "classification" else "encoder"
+  assert one["params"][conv]["conv1"]["kernel"].shape[-2] == 1
+  assert two["params"][conv]["conv1"]["kernel"].shape[-2] == 2
+  assert (models.count_params(two["params"]) - models.count_params(
+      one["params"])) == one["params"][conv]["conv1"]["kernel"].size
+  inputs = models.example_inputs(two_net, 3)
+  assert inputs[0].shape == (3, 64, 64, 2)
+  with pytest.raises(ValueError, match=r"\(batch, 64, 64, 2\)"):
+    two_net.apply(two, jnp.zeros((3, 64, 64, 1)), *inputs[1:], train=False,
+                  method="encode")
+  with pytest.raises(ValueError, match="image_channels must be at least 1"):
+    models.model_from_config(dict(config, image_channels=0))
+
+
 @pytest.mark.parametrize("batch", [1, 15])
 def test_forward_pass_shapes_and_finite(paper_net, paper_variables, batch):
   images = jax.random.uniform(jax.random.key(batch), (batch, 200, 200, 1),

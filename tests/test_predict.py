@@ -258,7 +258,8 @@ def test_a_centre_crop_is_the_unrotated_middle_of_the_edge_map():
   image = np.random.default_rng(0).integers(0, 256, (240, 300, 3), np.uint8)
   [crop] = preprocess.edge_crops(image, seed=0, num_crops=1, crop_size=200,
                                  centre=True)
-  np.testing.assert_allclose(crop, preprocess.edge_image(image)[20:220, 50:250],
+  np.testing.assert_allclose(crop[..., 0],
+                             preprocess.edge_image(image)[20:220, 50:250],
                              atol=1e-5)
   with pytest.raises(ValueError, match="a centre crop is one crop"):
     preprocess.edge_crops(image, seed=0, num_crops=2, centre=True)

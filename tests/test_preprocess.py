@@ -227,13 +227,48 @@ def test_edge_energy_of_grey_maps_measures_their_texture_not_brightness():
   flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator="grey")
   black = P.edge_image(np.zeros((50, 60, 3), np.uint8), operator="grey")
   textured = P.edge_image(texture(4, blur=1.5), operator="grey")
-  energy = P.edge_energy(np.stack([flat, black]), operator="grey")
+  energy = P.edge_energy(np.stack([flat, black])[..., None], operator="grey")
   np.testing.assert_allclose(energy, 0.0, atol=1e-6)
-  assert float(P.edge_energy(textured, operator="grey")) > 0.05
+  assert float(P.edge_energy(textured[..., None], operator="grey")) > 0.05
   # Read as edges, the flat grey map would count as texture.
-  assert float(P.edge_energy(flat)) == pytest.approx(0.5, abs=1e-6)
+  assert float(P.edge_energy(flat[..., None])) == pytest.approx(0.5, abs=1e-6)
   with pytest.raises(ValueError, match="unknown edge operator 'gray'"):
-    P.edge_energy(flat, operator="gray")
+    P.edge_energy(flat[..., None], operator="gray")
+  with pytest.raises(ValueError, match=r"must be \(\.\.\., H, W, 1\)"):
+    P.edge_energy(flat, operator="grey")
+
+
+def test_combined_operators_stack_each_operators_own_map():
+  rgb = texture(4, blur=1.5)
+  both = P.edge_maps(rgb, operator="sobel+grey")
+  assert both.shape == (*rgb.shape[:2], 2) and both.dtype == np.float32
+  np.testing.assert_array_equal(both[..., 0], P.edge_image(rgb))
+  np.testing.assert_array_equal(both[..., 1], P.edge_image(rgb, "grey"))
+  np.testing.assert_array_equal(P.edge_maps(rgb), P.edge_image(rgb)[..., None])
+  # Crops cut every channel at the same place, as each operator's own crops.
+  crops = P.edge_crops(rgb, seed=(0, 3, 1), num_crops=2, crop_size=100,
+                       resize=50, operator="sobel+grey")
+  assert crops.shape == (2, 50, 50, 2)
+  for c, operator in enumerate(("sobel", "grey")):
+    np.testing.assert_array_equal(
+        crops[..., c], P.edge_crops(rgb, seed=(0, 3, 1), num_crops=2,
+                                    crop_size=100, resize=50,
+                                    operator=operator)[..., 0])
+  # The energy averages each channel's own measure.
+  np.testing.assert_allclose(
+      P.edge_energy(crops, "sobel+grey"),
+      (P.edge_energy(crops[..., :1], "sobel")
+       + P.edge_energy(crops[..., 1:], "grey")) / 2)
+  assert P.edge_operators("sobel+grey") == ("sobel", "grey")
+  with pytest.raises(ValueError, match="names an operator twice"):
+    P.edge_operators("grey+grey")
+  with pytest.raises(ValueError, match="unknown edge operator 'gery' in "
+                     "'sobel\\+gery'"):
+    P.edge_maps(rgb, operator="sobel+gery")
+  with pytest.raises(ValueError, match="takes each operator's default"):
+    P.edge_maps(rgb, operator="sobel+grey", scale=0.5)
+  with pytest.raises(ValueError, match="use edge_maps"):
+    P.edge_image(rgb, operator="sobel+grey")
 
 
 def test_grey_and_float_images_match_rgb():
@@ -247,7 +282,7 @@ def test_grey_and_float_images_match_rgb():
 def test_crops_are_deterministic_per_seed_and_differ_across_seeds():
   rgb = texture(6)
   a, b = P.edge_crops(rgb, seed=(0, 3, 1)), P.edge_crops(rgb, seed=(0, 3, 1))
-  assert a.shape == (8, 200, 200) and a.dtype == np.float32
+  assert a.shape == (8, 200, 200, 1) and a.dtype == np.float32
   np.testing.assert_array_equal(a, b)
   c = P.edge_crops(rgb, seed=(0, 3, 2))
   assert np.abs(a - c).mean() > 0.05
@@ -355,9 +390,9 @@ def test_resized_crops_keep_the_field_of_view():
   rgb = texture(8, blur=1.5)
   full = P.edge_crops(rgb, seed=3)
   small = P.edge_crops(rgb, seed=3, resize=50)
-  assert small.shape == (8, 50, 50) and small.dtype == np.float32
+  assert small.shape == (8, 50, 50, 1) and small.dtype == np.float32
   # Each small crop is the block mean of the full one.
-  np.testing.assert_allclose(small, full.reshape(8, 50, 4, 50, 4).mean(
+  np.testing.assert_allclose(small, full.reshape(8, 50, 4, 50, 4, 1).mean(
       axis=(2, 4)), atol=1e-5)
   with pytest.raises(ValueError, match=r"crops must be \(n, S, S\)"):
     P.resize_crops(np.zeros((8, 10, 12)), 5)
@@ -389,6 +424,7 @@ def _purity_cases():
                             "envelope"), {}),
       "brightness": (P.brightness, (image,), {}),
       "edge_image": (P.edge_image, (image,), {}),
+      "edge_maps": (P.edge_maps, (image,), {"operator": "sobel+grey"}),
       "centre_crop_params": (P.centre_crop_params, (edges.shape,), {}),
       "upscale": (P.upscale, (image[:40, :50], 300), {}),
       "crop_params": (P.crop_params, (edges.shape, [3, 4]), {"num_crops": 4,
@@ -401,7 +437,7 @@ def _purity_cases():
       "encode_edges": (P.encode_edges, (crops,), {}),
       "decode_edges": (P.decode_edges, (P.encode_edges(crops),), {}),
       "min_image_side": (P.min_image_side, (64, 30.0), {}),
-      "edge_energy": (P.edge_energy, (crops,), {}),
+      "edge_energy": (P.edge_energy, (crops[..., None],), {}),
       "texture_features": (P.texture_features, (crops,), {}),
   }
 

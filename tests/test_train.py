@@ -23,6 +23,7 @@ import pytest
 import oracle_layers
 
 import vtl
+from vtl import baselines
 from vtl import configuration
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
@@ -331,6 +332,41 @@ def test_members_weigh_channels_by_their_own_known_materials(config_96,
   uniform, _, records = train.make_members(data, 2, 0, 16)
   assert uniform.channel_weights is None and records[0].channel_weights is None
   assert "channel_weights" not in records[0].to_json()
+
+
+def test_two_edge_operators_train_on_two_channel_crops(small_data_dir,
+                                                       smoke_data):
+  config = smoke.get_config()
+  config.data.data_dir = str(small_data_dir)
+  config.data.edges.operator = "sobel+grey"
+  config.model.image_channels = 2
+  data = train.load_data(config)
+  assert data.edges.shape == (*smoke_data.edges.shape[:-1], 2)
+  # The first channel is the Sobel edges of a run on them alone.
+  np.testing.assert_array_equal(data.edges[..., :1], smoke_data.edges)
+  assert not np.array_equal(data.edges[..., 1], data.edges[..., 0])
+  ensemble, members, _, records = train.build_ensemble(config, data)
+  state = ensemble.init(members)
+  # (members, kh, kw, input channels, output channels)
+  assert state.params["encoder"]["conv1"]["kernel"].shape[-2] == 2
+  state, loss = ensemble.epoch(state, train.device_dataset(data), members)
+  assert loss.shape == (len(records),) and np.all(np.isfinite(loss))
+  crops = preprocess.decode_edges(data.edges[:3, 0])
+  assert ensemble.encode(state.params, state.batch_stats, crops).shape == (
+      len(records), 3, config.model.latent_dim)
+  # The texture floor describes each channel; the energy averages them.
+  features = baselines.texture_latents(data)
+  assert features.shape == (*data.edges.shape[:2],
+                            2 * len(preprocess.TEXTURE_FEATURES))
+  np.testing.assert_allclose(features[..., :len(preprocess.TEXTURE_FEATURES)],
+                             baselines.texture_latents(smoke_data))
+  energy = evaluate.material_edge_energy(data, "sobel+grey")
+  assert energy.shape == (len(data.material_ids),) and np.all(energy > 0)
+  # A config whose model does not take both channels is refused first.
+  config.model.image_channels = 1
+  with pytest.raises(errors.ConfigError, match="model.image_channels=1: must "
+                     "be 2"):
+    configuration.validate(config)
 
 
 def test_material_trials_lists_each_materials_training_trials():

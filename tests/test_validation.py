@@ -64,6 +64,13 @@ def test_every_shipped_config_is_in_range():
     ("evaluation.supervised_weight_decays", (0.0, -0.1),
      r"supervised_weight_decays=.*must be a non-empty list of finite numbers "
      r">= 0"),
+    ("data.edges.operator", "sobel+gery",
+     r"data.edges.operator='sobel\+gery': unknown edge operator 'gery'"),
+    ("data.edges.operator", "sobel+grey",
+     r"model.image_channels=1: must be 2, a channel per operator of "
+     r"data.edges.operator='sobel\+grey'"),
+    ("model.image_channels", 0, r"model.image_channels=0: must be an integer "
+     r"in \[1, 4\]"),
 ])
 def test_a_field_out_of_range_is_named_with_its_value_and_range(
     smoke_config, field, value, message):

@@ -117,10 +117,13 @@ def pca_latents(data: data_lib.VisuoTactileData, split: int, components: int,
 
 def texture_latents(data: data_lib.VisuoTactileData,
                     chunk: int = 256) -> np.ndarray:
-  """(N, crops, F) `preprocess.texture_features` of every crop of `data`."""
-  crops = data.edges.reshape(-1, *data.edges.shape[2:])
+  """(N, crops, C * F) `preprocess.texture_features` of every crop of
+  `data`, each of its C channels' F features in turn."""
+  crops = data.edges.reshape(-1, *data.edges.shape[2:])  # (N crops, S, S, C)
   out = np.concatenate([
-      preprocess.texture_features(preprocess.decode_edges(crops[i:i + chunk]))
+      preprocess.texture_features(np.moveaxis(
+          preprocess.decode_edges(crops[i:i + chunk]), -1, 1)).reshape(
+              len(crops[i:i + chunk]), -1)
       for i in range(0, len(crops), chunk)])
   return out.reshape(*data.edges.shape[:2], out.shape[-1])
 

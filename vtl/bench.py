@@ -84,7 +84,7 @@ def forward_macs(net=None) -> int:
   `VisuoTactileNet`, the paper's by default)."""
   from vtl import layers, models
   net = net or paper_network()
-  macs, shape, channels = 0, (net.image_size, net.image_size), 1
+  macs, shape, channels = 0, (net.image_size, net.image_size), net.image_channels
   for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
     shape = layers.conv_output_shape(shape, spec.kernel, spec.stride,
                                      spec.padding)
@@ -164,8 +164,9 @@ def bench_jax(impl: str, members: int, steps: int, repeats: int,
   crops = 4
   trials = max(32, -(-n // crops))
   dataset = ensemble.Dataset(
-      edges=jnp.asarray(rng.integers(0, 256, (trials, crops, size, size),
-                                     dtype=np.uint8)),
+      edges=jnp.asarray(rng.integers(
+          0, 256, (trials, crops, size, size, model.image_channels),
+          dtype=np.uint8)),
       tactile=jnp.asarray(rng.normal(size=(trials, model.sequence_length,
                                            model.num_taxels, models.NUM_AXES)),
                           jnp.float32),

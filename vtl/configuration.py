@@ -230,6 +230,7 @@ FIELD_RANGES = (
     ("data.tactile.calibration_steps", "int", 1, None),
     ("data.tactile.length", "int", 1, None),
     ("model.image_size", "int", 8, None),
+    ("model.image_channels", "int", 1, 4),
     ("model.latent_dim", "int", 1, None),
     ("train.epochs", "int", 1, None),
     ("train.batch_size", "int", 1, None),
@@ -318,6 +319,17 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
     if field in flat and flat[field] not in choices:
       bad.append(f"{field}={flat[field]!r}: must be one of "
                  + ", ".join(map(repr, choices)))
+  if "data.edges.operator" in flat:
+    try:
+      operators = defaults.edge_operators(flat["data.edges.operator"])
+    except ValueError as e:
+      bad.append(f"data.edges.operator={flat['data.edges.operator']!r}: {e}")
+    else:
+      channels = flat.get("model.image_channels", 1)
+      if channels != len(operators):
+        bad.append(f"model.image_channels={channels!r}: must be "
+                   f"{len(operators)}, a channel per operator of "
+                   f"data.edges.operator={flat['data.edges.operator']!r}")
   for field in ("model.encoder_channels", "model.decoder_channels",
                 "model.tactile_channels", "model.taxel_layout"):
     values = flat.get(field, (1,))

@@ -39,6 +39,30 @@ TARGET_AVERAGES = ("trial", "material")
 # the inverse of how much its known materials' mean targets differ.
 CHANNEL_WEIGHTINGS = ("uniform", "material")
 
+# The image's edge extraction (`preprocess.edge_image`); "grey" extracts
+# none.
+EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny", "grey")
+
+
+def edge_operators(operator: str) -> tuple[str, ...]:
+  """The `EDGE_OPERATORS` of an input's channels, one each: "sobel" is one
+  channel, "sobel+grey" two (the Sobel edges and the grey image), in order.
+
+  Raises:
+    ValueError: an unknown operator, or one named twice.
+  """
+  parts = tuple(str(operator).split("+"))
+  unknown = [p for p in parts if p not in EDGE_OPERATORS]
+  if unknown:
+    raise ValueError(f"unknown edge operator {unknown[0]!r} in {operator!r}; "
+                     f"choose one of {list(EDGE_OPERATORS)}, or several "
+                     "joined by '+' (one input channel each, e.g. "
+                     "'sobel+grey')")
+  if len(set(parts)) != len(parts):
+    raise ValueError(f"edge operator {operator!r} names an operator twice")
+  return parts
+
+
 MODELS = ("visuo_tactile", "classification", "regression")
 # How the image encoder's last feature map becomes the latent layer's input
 # (`vtl.models.pool_features`): "flatten" (the paper's: every position its
@@ -105,9 +129,10 @@ def data_config() -> ml_collections.ConfigDict:
       # with the same field of view).
       crops=dict(num_crops=NUM_CROPS, size=CROP_SIZE, max_rotation=180.0,
                  resize=0, seed=0),
-      # Edge extraction (`preprocess.edge_image`): sobel, scharr, laplacian,
-      # canny, or grey (no edges: the relative brightness); scale None: the
-      # operator's default.
+      # Edge extraction (`preprocess.edge_maps`): sobel, scharr, laplacian,
+      # canny, or grey (no edges: the relative brightness), or several joined
+      # by "+", one input channel each ("sobel+grey"; model.image_channels
+      # must match); scale None: each operator's default.
       edges=dict(operator="sobel", blur_sigma=1.0,
                  scale=config_dict.placeholder(float),
                  canny_thresholds=(40.0, 120.0)),
@@ -120,7 +145,8 @@ def data_config() -> ml_collections.ConfigDict:
 def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
   """The model section: every field of model `name` (`vtl.models.MODELS`,
   whose attributes document them) at the paper's value."""
-  common = dict(image_size=CROP_SIZE, encoder_channels=(32, 32, 32, 32),
+  common = dict(image_size=CROP_SIZE, image_channels=1,
+                encoder_channels=(32, 32, 32, 32),
                 encoder_pooling="flatten", taxel_layout=(4, 4), latent_dim=4,
                 compute_dtype="float32")
   if name == "visuo_tactile":  # Table I
@@ -263,13 +289,14 @@ def _baseline_model(config: ml_collections.ConfigDict, name: str
                     ) -> tuple[ml_collections.ConfigDict,
                                ml_collections.ConfigDict]:
   """A copy of `config` (through JSON, as a run's config.json holds it:
-  tuples become lists) whose model is `name` with the same input size,
-  encoder (its pooling too), taxel layout and compute dtype as its model;
+  tuples become lists) whose model is `name` with the same input size and
+  channels, encoder (its pooling too), taxel layout and compute dtype as its model;
   and that model."""
   config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
   proposed = config.model
   config.model = model_config(name)
   config.model.update(image_size=proposed.image_size,
+                      image_channels=proposed.get("image_channels", 1),
                       encoder_channels=proposed.encoder_channels,
                       encoder_pooling=proposed.get("encoder_pooling",
                                                    "flatten"),

@@ -55,7 +55,7 @@ class Dataset:
   """The whole dataset on device, shared by every member.
 
   Attributes:
-    edges: (N, crops, S, S) uint8 edge crops.
+    edges: (N, crops, S, S, C) uint8 edge crops, C input channels.
     tactile: (N, L, taxels, 3) float32 calibrated, resampled counts.
     material: (N,) int32 material index of each trial.
     material_trials: (M, K) int32 each material's training-role trials,
@@ -256,7 +256,7 @@ class Reconstruction:
   def batch(self, dataset: Dataset, member: Member, ids: jax.Array,
             train: bool = False):
     trial, crop = ids // dataset.crops, ids % dataset.crops
-    images = preprocess.decode_edges(dataset.edges[trial, crop])[..., None]
+    images = preprocess.decode_edges(dataset.edges[trial, crop])
     if train and self.average == "material":
       return (images,), self.material_targets(dataset, member, trial)
     targets = preprocess.tactile_target(dataset.tactile[trial], member.scale,
@@ -467,7 +467,7 @@ def infer(params, batch_stats, dataset: Dataset, member: Member, ids: jax.Array,
 
 def encode(params, batch_stats, images: jax.Array, *, model: nn.Module
            ) -> jax.Array:
-  """Latents z (n, latent_dim) of edge crops (n, S, S, 1) in [-1, 1], eval mode."""
+  """Latents z (n, latent_dim) of edge crops (n, S, S, C) in [-1, 1], eval mode."""
   return model.apply({"params": params, "batch_stats": batch_stats}, images,
                      train=False, method="encode")
 
@@ -597,12 +597,13 @@ class Ensemble:
     return distributed.to_host(out)[:, :len(ids)]
 
   def encode(self, params, batch_stats, images: np.ndarray) -> np.ndarray:
-    """(E, n, U) latents of every member for edge crops (n, S, S) in [-1, 1].
+    """(E, n, U) latents of every member for edge crops (n, S, S, C) in
+    [-1, 1].
 
     Crops go through in chunks of `eval_chunk`; a last, shorter chunk is
     padded to a power of two, so a few sizes compile once each.
     """
-    images = np.asarray(images, np.float32)[..., None]
+    images = np.asarray(images, np.float32)
     return self._chunked(lambda x: self._encode(params, batch_stats, x),
                          images, axis=0)
 

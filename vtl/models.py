@@ -3,7 +3,7 @@
 `VisuoTactileNet` (Table I) maps an edge image to a tactile sequence through a
 small latent z:
 
-    image (B, S, S, 1) in [-1, 1]
+    image (B, S, S, C) in [-1, 1] (C = 1 in the paper)
       -> 2D conv encoder, 4 layers            -> (B, 9, 9, 32) for S = 200
       -> dense `latent_dim` (the latent z)    -> (B, 4)
       -> dense rows * cols * 10, reshaped     -> (B, rows, cols, 10, 1)
@@ -175,8 +175,11 @@ def _check_channels(what: str, channels: Sequence[int], count: int) -> None:
 def _check_common(image_size: int, encoder_channels: Sequence[int],
                   latent_dim: int, latent_activation: str,
                   taxel_layout: Sequence[int], compute_dtype: str,
-                  encoder_pooling: str) -> None:
+                  encoder_pooling: str, image_channels: int = 1) -> None:
   layers.check_dtype(compute_dtype)
+  if image_channels < 1:
+    raise ValueError(f"image_channels must be at least 1, got "
+                     f"{image_channels}")
   if encoder_pooling not in defaults.ENCODER_POOLINGS:
     raise ValueError(f"unknown encoder_pooling {encoder_pooling!r}; choose "
                      f"one of {list(defaults.ENCODER_POOLINGS)}")
@@ -210,10 +213,12 @@ def min_image_size() -> int:
   return size
 
 
-def _check_images(images: jax.Array, image_size: int) -> None:
-  if images.ndim != 4 or images.shape[1:] != (image_size, image_size, 1):
-    raise ValueError(f"images must be (batch, {image_size}, {image_size}, 1) "
-                     f"edge maps, got shape {tuple(images.shape)}")
+def _check_images(images: jax.Array, image_size: int,
+                  image_channels: int = 1) -> None:
+  expected = (image_size, image_size, image_channels)
+  if images.ndim != 4 or images.shape[1:] != expected:
+    raise ValueError(f"images must be (batch, {', '.join(map(str, expected))}"
+                     f") edge maps, got shape {tuple(images.shape)}")
 
 
 def image_encoder(channels: Sequence[int], latent_dim: int,
@@ -239,11 +244,11 @@ def pool_features(features: jax.Array, pooling: str) -> jax.Array:
 
 
 def encode_images(encoder: ConvBlocks, latent: DenseBlock, images: jax.Array,
-                  image_size: int, train: bool,
-                  pooling: str = "flatten") -> jax.Array:
-  """(B, S, S, 1) edge images in [-1, 1] -> z (B, latent_dim) through
+                  image_size: int, train: bool, pooling: str = "flatten",
+                  image_channels: int = 1) -> jax.Array:
+  """(B, S, S, C) edge images in [-1, 1] -> z (B, latent_dim) through
   `image_encoder`'s layers, the feature map pooled by `pool_features`."""
-  _check_images(images, image_size)
+  _check_images(images, image_size, image_channels)
   return latent(pool_features(encoder(images, train), pooling), train)
 
 
@@ -252,6 +257,8 @@ class VisuoTactileNet(nn.Module):
 
   Attributes:
     image_size: side of the square input edge image, in pixels (paper: 200).
+    image_channels: channels of the input, one per edge operator
+      (`preprocess.edge_operators`; paper: 1, the Sobel edges).
     encoder_channels: output channels of the four encoder convolutions.
     encoder_pooling: how their last feature map enters the latent layer,
       one of `defaults.ENCODER_POOLINGS` (`pool_features`): "flatten" (the
@@ -270,6 +277,7 @@ class VisuoTactileNet(nn.Module):
       and spread, 6 channels).
   """
   image_size: int = 200
+  image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
   latent_dim: int = 4
@@ -282,7 +290,8 @@ class VisuoTactileNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype, self.encoder_pooling)
+                  self.compute_dtype, self.encoder_pooling,
+                  self.image_channels)
     _check_channels("decoder_channels", self.decoder_channels,
                     len(TACTILE_DECODER) - 1)
     if self.tactile_target not in defaults.TACTILE_TARGETS:
@@ -320,9 +329,9 @@ class VisuoTactileNet(nn.Module):
                               prefix="deconv", dtype=self.compute_dtype)
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
-    """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
+    """(B, S, S, C) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train, self.encoder_pooling)
+                         train, self.encoder_pooling, self.image_channels)
 
   def decode(self, z: jax.Array, train: bool = False) -> jax.Array:
     """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, channels): the
@@ -363,8 +372,8 @@ class ClassificationNet(nn.Module):
   latent, from which a dense layer gives the logits.
 
   Attributes:
-    image_size, encoder_channels, encoder_pooling, taxel_layout: as in
-      `VisuoTactileNet`.
+    image_size, image_channels, encoder_channels, encoder_pooling,
+      taxel_layout: as in `VisuoTactileNet`.
     tactile_channels: output channels of the four tactile-encoder layers
       (the paper's table prints 31 for the last, most likely a typo for 32).
     sequence_length: time steps of the tactile input (90).
@@ -375,6 +384,7 @@ class ClassificationNet(nn.Module):
     compute_dtype: as in `VisuoTactileNet`.
   """
   image_size: int = 200
+  image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
   tactile_channels: Sequence[int] = (32, 32, 32, 32)
@@ -389,7 +399,8 @@ class ClassificationNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype, self.encoder_pooling)
+                  self.compute_dtype, self.encoder_pooling,
+                  self.image_channels)
     _check_channels("tactile_channels", self.tactile_channels,
                     len(TACTILE_ENCODER))
     if self.feature_dim < 1 or self.num_classes < 2:
@@ -423,8 +434,8 @@ class ClassificationNet(nn.Module):
 
   def encode(self, images: jax.Array, tactile: jax.Array,
              train: bool = False) -> jax.Array:
-    """Edge images (B, S, S, 1) and tactile (B, T, taxels, 3) -> z (B, latent_dim)."""
-    _check_images(images, self.image_size)
+    """Edge images (B, S, S, C) and tactile (B, T, taxels, 3) -> z (B, latent_dim)."""
+    _check_images(images, self.image_size, self.image_channels)
     expected = (self.sequence_length, self.num_taxels, NUM_AXES)
     if tactile.ndim != 4 or tactile.shape[1:] != expected:
       raise ValueError(f"tactile must be (batch, {', '.join(map(str, expected))})"
@@ -453,17 +464,18 @@ class RegressionNet(nn.Module):
   """The supervised ceiling: `VisuoTactileNet`'s image encoder (the same
   layers, `image_encoder`) and a linear head from z to material properties.
 
-  image (B, S, S, 1) -> conv encoder -> z (B, latent_dim) -> dense ->
+  image (B, S, S, C) -> conv encoder -> z (B, latent_dim) -> dense ->
   (B, num_targets) standardised property estimates.
 
   Attributes:
-    image_size, encoder_channels, encoder_pooling, latent_dim,
-    latent_activation, compute_dtype: as in `VisuoTactileNet`.
+    image_size, image_channels, encoder_channels, encoder_pooling,
+      latent_dim, latent_activation, compute_dtype: as in `VisuoTactileNet`.
     taxel_layout: unused by the network; kept so a run's data checks (taxel
       count) read the same field as every model's.
     num_targets: properties estimated (3: roughness, hardness, friction).
   """
   image_size: int = 200
+  image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
   latent_dim: int = 4
@@ -475,7 +487,8 @@ class RegressionNet(nn.Module):
   def __post_init__(self):
     _check_common(self.image_size, self.encoder_channels, self.latent_dim,
                   self.latent_activation, self.taxel_layout,
-                  self.compute_dtype, self.encoder_pooling)
+                  self.compute_dtype, self.encoder_pooling,
+                  self.image_channels)
     if self.num_targets < 1:
       raise ValueError(f"num_targets must be at least 1, got {self.num_targets}")
     super().__post_init__()
@@ -487,9 +500,9 @@ class RegressionNet(nn.Module):
     self.head = nn.Dense(self.num_targets)
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
-    """(B, S, S, 1) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
+    """(B, S, S, C) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train, self.encoder_pooling)
+                         train, self.encoder_pooling, self.image_channels)
 
   def __call__(self, images: jax.Array,
                train: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -532,7 +545,8 @@ def model_from_config(config: ml_collections.ConfigDict | dict) -> nn.Module:
 
 def example_inputs(model: nn.Module, batch_size: int = 1) -> tuple[jax.Array, ...]:
   """Zero inputs of the right shapes for `model` (for init and summaries)."""
-  images = jnp.zeros((batch_size, model.image_size, model.image_size, 1))
+  images = jnp.zeros((batch_size, model.image_size, model.image_size,
+                      model.image_channels))
   if isinstance(model, ClassificationNet):
     tactile = jnp.zeros((batch_size, model.sequence_length, model.num_taxels,
                          NUM_AXES))

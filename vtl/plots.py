@@ -272,7 +272,8 @@ def metric_distributions(values: dict[str, dict[str, Sequence[float]]],
 
 def prediction(image: np.ndarray, edges: np.ndarray, estimate,
                known_values: np.ndarray, path: str | pathlib.Path | None):
-  """One image's `vtl.predict.Estimate`: the image, its edge map, every
+  """One image's `vtl.predict.Estimate`: the image, its edge map ((H, W) or
+  (H, W, C), the first channel shown), every
   property's estimate with the members' spread against the known materials'
   range, and the predicted tactile sequence (mean over the members)."""
   names = list(estimate.properties)
@@ -286,8 +287,13 @@ def prediction(image: np.ndarray, edges: np.ndarray, estimate,
   ax.set_title(textwrap.fill(f"{estimate.source}", 40), fontsize=9)
   ax.axis("off")
   ax = fig.add_subplot(grid[0, 1])
-  ax.imshow(edges, cmap="gray", vmin=-1, vmax=1)
-  ax.set_title("edge map (network input before cropping)", fontsize=9)
+  edges = np.asarray(edges)
+  ax.imshow(edges[..., 0] if edges.ndim == 3 else edges, cmap="gray",
+            vmin=-1, vmax=1)
+  ax.set_title("edge map (network input before cropping"
+               + (f"; channel 1 of {edges.shape[-1]})"
+                  if edges.ndim == 3 and edges.shape[-1] > 1 else ")"),
+               fontsize=9)
   ax.axis("off")
   bars = grid[0, 2].subgridspec(len(shown), 1, hspace=1.6)
   for row, name in enumerate(shown):

@@ -353,8 +353,9 @@ class Predictor:
     return int(self.config.data.crops.num_crops)
 
   def edge_map(self, image: np.ndarray) -> np.ndarray:
-    """The run's edge operator on a `prepare`d image: (H, W) in [-1, 1]."""
-    return preprocess.edge_image(image, **dict(self.config.data.edges))
+    """The run's edge operators on a `prepare`d image: (H, W, C) in [-1, 1],
+    a channel per operator (`preprocess.edge_maps`)."""
+    return preprocess.edge_maps(image, **dict(self.config.data.edges))
 
   def min_image_side(self, num_crops: int | None = None) -> int:
     """The smallest image side that takes `num_crops` crops without upscaling."""
@@ -396,7 +397,7 @@ class Predictor:
         trial's own crops).
 
     Returns:
-      ((n, S, S) float32 edge crops in [-1, 1], warnings).
+      ((n, S, S, C) float32 edge crops in [-1, 1], warnings).
     """
     num_crops = self.num_crops if num_crops is None else int(num_crops)
     if num_crops < 1:
@@ -415,7 +416,7 @@ class Predictor:
   # -- the ensemble ----------------------------------------------------------
 
   def encode(self, crops: np.ndarray) -> np.ndarray:
-    """(E, n, U) every member's latents of edge crops (n, S, S)."""
+    """(E, n, U) every member's latents of edge crops (n, S, S, C)."""
     return self.ensemble.encode(self.params, self.batch_stats, crops)
 
   @property

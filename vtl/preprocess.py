@@ -28,8 +28,10 @@ Image inputs::
     image (H, W, 3) RGB, or (H, W) grey
       edge_image            brightness (HSV value, so colour and hue do not
                             matter) -> edge magnitude -> (H, W) in [-1, 1]
+      edge_maps             one edge_image per operator of a combination
+                            ("sobel+grey") -> (H, W, C), C channels
       crop_params(seed)     spread-out centres and rotations, 8 per trial
-      extract_crops         -> (8, 200, 200) rotated crops of the edge map
+      extract_crops         -> (8, 200, 200, C) rotated crops of the maps
 """
 
 from __future__ import annotations
@@ -59,7 +61,9 @@ TARGET_CHANNELS = defaults.TARGET_CHANNELS
 ENVELOPE_WINDOW = 9
 # The paper's edge extraction and its alternatives; "grey" is none, the
 # ablation that says what the edges hide: the lighting-normalised brightness.
-EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny", "grey")
+# A "+"-joined combination gives an input channel each (`edge_operators`).
+EDGE_OPERATORS = defaults.EDGE_OPERATORS
+edge_operators = defaults.edge_operators
 # Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
 # brightness per pixel for the gradients, per pixel squared for the Laplacian,
 # whose magnitudes run lower on the same texture; for "grey", the relative
@@ -403,9 +407,9 @@ def brightness(image) -> np.ndarray:
 
 
 def _check_operator(operator: str) -> None:
-  if operator not in EDGE_OPERATORS:
-    raise ValueError(f"unknown edge operator {operator!r}; choose one of "
-                     f"{list(EDGE_OPERATORS)}")
+  if len(edge_operators(operator)) != 1:
+    raise ValueError(f"edge_image makes one edge map, got the combination "
+                     f"{operator!r}; use edge_maps for one map per operator")
 
 
 def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
@@ -476,31 +480,64 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   return (2.0 * np.clip(magnitude / scale, 0.0, 1.0) - 1.0).astype(np.float32)
 
 
+def edge_maps(image, operator: str = "sobel", blur_sigma: float = 1.0,
+              scale: float | None = None,
+              canny_thresholds: Sequence[float] = (40.0, 120.0)) -> np.ndarray:
+  """An image's network input: `edge_image` for each operator of `operator`
+  (`edge_operators`), stacked as channels.
+
+  Args:
+    image: RGB or grey image, see `brightness`.
+    operator: one of `EDGE_OPERATORS`, or several joined by "+".
+    blur_sigma, canny_thresholds: as `edge_image` takes them, for every
+      channel.
+    scale: as `edge_image` takes it; for a combination None only (each
+      operator its `DEFAULT_EDGE_SCALE`).
+
+  Returns:
+    (H, W, C) float32 in [-1, 1], C = the number of operators.
+  """
+  parts = edge_operators(operator)
+  if len(parts) > 1 and scale is not None:
+    raise ValueError(f"edge scale {scale} is one operator's; the combination "
+                     f"{operator!r} takes each operator's default (scale None)")
+  return np.stack([edge_image(image, part, blur_sigma, scale, canny_thresholds)
+                   for part in parts], axis=-1)
+
+
 def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   """How much texture edge maps hold: the mean edge magnitude of each, as a
   fraction of the saturating magnitude (0 for a flat or black image, 1 when
-  every pixel saturates).
+  every pixel saturates), averaged over the channels.
 
-  For ``operator="grey"`` (`edge_image` extracted no edges) the same
+  For a ``"grey"`` channel (`edge_image` extracted no edges) the same
   measure of the brightness itself: its mean absolute deviation from each
   map's mean, in the same units (0 for a flat or black image).
 
   Args:
-    edges: (..., H, W) edge maps or crops in [-1, 1] (`edge_image`,
-      `edge_crops`, `decode_edges`).
-    operator: the `EDGE_OPERATORS` entry that made them.
+    edges: (..., H, W, C) edge maps or crops in [-1, 1] (`edge_maps`,
+      `edge_crops`, `decode_edges`), a channel per operator.
+    operator: the `EDGE_OPERATORS` entry, or "+"-joined entries, that made
+      them.
 
   Returns:
     (...) float64 in [0, 1].
   """
-  _check_operator(operator)
+  parts = edge_operators(operator)
   x = _numeric_array(edges, "edges")
-  if x.ndim < 2:
-    raise ValueError(f"edges must be (..., H, W), got shape {x.shape}")
+  if x.ndim < 3 or x.shape[-1] != len(parts):
+    raise ValueError(f"edges of {operator!r} must be (..., H, W, "
+                     f"{len(parts)}), got shape {x.shape}")
   x = x.astype(np.float64)
-  if operator == "grey":
-    return np.abs(x - x.mean(axis=(-2, -1), keepdims=True)).mean(axis=(-2, -1))
-  return ((x + 1.0) / 2.0).mean(axis=(-2, -1))
+  energies = []
+  for c, part in enumerate(parts):
+    channel = x[..., c]
+    if part == "grey":
+      energies.append(np.abs(channel - channel.mean(
+          axis=(-2, -1), keepdims=True)).mean(axis=(-2, -1)))
+    else:
+      energies.append(((channel + 1.0) / 2.0).mean(axis=(-2, -1)))
+  return np.mean(energies, axis=0)
 
 
 def _crop_reach(crop_size: int, max_rotation: float) -> float:
@@ -596,29 +633,33 @@ def crop_params(image_shape: Sequence[int], seed: int | Sequence[int],
 
 
 def extract_crops(image, params, crop_size: int = CROP_SIZE) -> np.ndarray:
-  """Cuts rotated square crops out of a single-channel image (bilinear).
+  """Cuts rotated square crops out of an image (bilinear), every channel at
+  the same place.
 
   Args:
-    image: (H, W) float image, e.g. an `edge_image`.
+    image: (H, W) or (H, W, C) float image, e.g. an `edge_image` or
+      `edge_maps`; C at most 4.
     params: (n, 3) centre row, centre column, angle in degrees (`crop_params`).
     crop_size: side of each crop, in pixels.
 
   Returns:
-    (n, crop_size, crop_size) float32.
+    (n, crop_size, crop_size) float32, or (n, crop_size, crop_size, C).
   """
   array = _numeric_array(image, "image")
-  if array.ndim != 2:
-    raise ValueError(f"image must be (H, W) single-channel, got shape "
-                     f"{array.shape}")
+  if array.ndim not in (2, 3) or (array.ndim == 3
+                                  and not 1 <= array.shape[2] <= 4):
+    raise ValueError(f"image must be (H, W) or (H, W, C) with 1-4 channels, "
+                     f"got shape {array.shape}")
   _check_finite(array, "image")
   params = _numeric_array(params, "crop params")
   if params.ndim != 2 or params.shape[1] != 3:
     raise ValueError("crop params must be (n, 3) rows of (centre row, centre "
                      f"column, angle), got shape {params.shape}")
-  height, width = array.shape
+  height, width = array.shape[:2]
   source = array.astype(np.float32)
   middle = (crop_size - 1) / 2
-  crops = np.empty((len(params), crop_size, crop_size), np.float32)
+  crops = np.empty((len(params), crop_size, crop_size, *array.shape[2:]),
+                   np.float32)
   for i, (row, col, angle) in enumerate(params):
     theta = math.radians(angle)
     cos, sin = math.cos(theta), math.sin(theta)
@@ -632,31 +673,46 @@ def extract_crops(image, params, crop_size: int = CROP_SIZE) -> np.ndarray:
     # crop's centre, then move the centre to (col, row).
     to_source = np.array([[cos, -sin, col - cos * middle + sin * middle],
                           [sin, cos, row - sin * middle - cos * middle]])
-    crops[i] = cv2.warpAffine(source, to_source, (crop_size, crop_size),
-                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REFLECT101)
+    # A channel at a time: OpenCV interpolates several channels on another
+    # path, so a combination's channel would differ from its operator alone.
+    for c, channel in enumerate(_channels(source)):
+      crops[(i, Ellipsis, c) if source.ndim == 3 else i] = cv2.warpAffine(
+          channel, to_source, (crop_size, crop_size),
+          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+          borderMode=cv2.BORDER_REFLECT101)
   return crops
 
 
+def _channels(image: np.ndarray) -> list[np.ndarray]:
+  """(H, W) -> [it]; (H, W, C) -> its C contiguous (H, W) channels."""
+  if image.ndim == 2:
+    return [image]
+  return [np.ascontiguousarray(image[..., c]) for c in range(image.shape[-1])]
+
+
 def resize_crops(crops, size: int) -> np.ndarray:
-  """Area-resamples (n, S, S) crops to (n, size, size): the same field of view
-  at a coarser resolution (a smaller network input)."""
+  """Area-resamples (n, S, S[, C]) crops to (n, size, size[, C]): the same
+  field of view at a coarser resolution (a smaller network input)."""
   crops = _numeric_array(crops, "crops")
-  if crops.ndim != 3 or crops.shape[1] != crops.shape[2]:
-    raise ValueError(f"crops must be (n, S, S), got shape {crops.shape}")
+  if crops.ndim not in (3, 4) or crops.shape[1] != crops.shape[2]:
+    raise ValueError(f"crops must be (n, S, S) or (n, S, S, C), got shape "
+                     f"{crops.shape}")
   if not 1 <= size:
     raise ValueError(f"resize size must be >= 1 pixel, got {size}")
   if size == crops.shape[1]:
     return crops.astype(np.float32)
-  return np.stack([cv2.resize(c.astype(np.float32), (size, size),
-                              interpolation=cv2.INTER_AREA) for c in crops])
+  resized = [np.stack([cv2.resize(channel.astype(np.float32), (size, size),
+                                  interpolation=cv2.INTER_AREA)
+                       for channel in _channels(crop)], axis=-1)
+             for crop in crops]
+  return np.stack(resized).reshape(len(crops), size, size, *crops.shape[3:])
 
 
 def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
                crop_size: int = CROP_SIZE, max_rotation: float = 180.0,
                resize: int = 0, centre: bool = False,
                **edge_options) -> np.ndarray:
-  """An image's training inputs: `edge_image`, then seeded rotated crops.
+  """An image's training inputs: `edge_maps`, then seeded rotated crops.
 
   Args:
     image: RGB or grey image, see `brightness`.
@@ -666,15 +722,15 @@ def edge_crops(image, seed: int | Sequence[int], num_crops: int = NUM_CROPS,
       (0 keeps `crop_size`).
     centre: instead, one unrotated crop at the image's centre
       (`centre_crop_params`; seed and max_rotation unused, num_crops 1).
-    **edge_options: passed to `edge_image` (operator, blur_sigma, ...).
+    **edge_options: passed to `edge_maps` (operator, blur_sigma, ...).
 
   Returns:
-    (num_crops, side, side) float32 edge crops in [-1, 1], side = resize or
-    crop_size.
+    (num_crops, side, side, C) float32 edge crops in [-1, 1], side = resize
+    or crop_size, a channel per operator.
   """
   if centre and num_crops != 1:
     raise ValueError(f"a centre crop is one crop, got num_crops={num_crops}")
-  edges = edge_image(image, **edge_options)
+  edges = edge_maps(image, **edge_options)
   params = (centre_crop_params(edges.shape) if centre else
             crop_params(edges.shape, seed, num_crops, crop_size, max_rotation))
   crops = extract_crops(edges, params, crop_size)

@@ -23,10 +23,12 @@ def torch_model(net: models.VisuoTactileNet) -> nn.Module:
   The module maps images (B, 1, S, S) to tactile grids
   (B, 3, rows, cols, 90).
   """
-  if net.encoder_pooling != "flatten" or net.tactile_target != "sequence":
+  if (net.encoder_pooling != "flatten" or net.tactile_target != "sequence"
+      or net.image_channels != 1):
     raise ValueError("the PyTorch reference is the paper's network: "
-                     "encoder_pooling='flatten', tactile_target='sequence'; "
-                     f"got {net.encoder_pooling!r}, {net.tactile_target!r}")
+                     "encoder_pooling='flatten', tactile_target='sequence', "
+                     f"image_channels=1; got {net.encoder_pooling!r}, "
+                     f"{net.tactile_target!r}, {net.image_channels}")
 
   def norm(cls, c):
     return cls(c, eps=models.BATCH_NORM_EPSILON,

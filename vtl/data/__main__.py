@@ -69,10 +69,13 @@ def _show(args) -> None:
                               title=f"{data.info['dataset']}: trial 0 of each "
                               "material")
   edges = [preprocess.decode_edges(data.edges[np.flatnonzero(
-      data.material == list(data.material_ids).index(m))[0], 0]) for m in ids]
+      data.material == list(data.material_ids).index(m))[0], 0, :, :, 0])
+      for m in ids]
   edge_sheet = plots.contact_sheet(edges, [f"({m}) edges" for m in ids],
                                    out / "edge_crops.png",
-                                   title="first edge crop of trial 0")
+                                   title="first edge crop of trial 0"
+                                   + (", channel 1" if data.edges.shape[-1] > 1
+                                      else ""))
   material = args.material if args.material is not None else int(ids[0])
   index = np.flatnonzero(data.material_ids[data.material] == material)
   if not len(index):

@@ -68,7 +68,8 @@ class VisuoTactileData:
   """A whole dataset in memory: N trials of M materials.
 
   Attributes:
-    edges: (N, crops, S, S) uint8 edge crops (`preprocess.decode_edges` -> [-1, 1]);
+    edges: (N, crops, S, S, C) uint8 edge crops, a channel per edge operator
+      (`preprocess.edge_operators`; `preprocess.decode_edges` -> [-1, 1]);
       S is the crop size, or its resize.
     tactile: (N, L, taxels, 3) float32 calibrated, resampled counts (raw
       datasets) or values (already-normalised datasets), not normalised.
