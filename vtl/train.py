@@ -171,8 +171,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       channels = len(defaults.TARGET_CHANNELS[tactile_target])
       split_weights = ensemble_lib.channel_weights(
           means.reshape(len(means), -1, channels), channel_weighting)
-      logging.info("split %s: target channel weights %s", split.name,
-                   np.round(split_weights, 3).tolist())
+      log.info("split %s: target channel weights %s", split.name,
+               np.round(split_weights, 3).tolist())
     for s in range(seeds):
       keys.append(jax.random.fold_in(jax.random.fold_in(base, s), k))
       train.append(_sample_ids(data.indices(split, "train"), crops))
