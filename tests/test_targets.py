@@ -52,6 +52,25 @@ def test_target_latents_are_fitted_on_the_known_materials_only(smoke_data):
   assert np.abs(moved[~known] - latents[~known]).max() > 1e-3
 
 
+def test_weighted_target_latents_code_the_weighted_means(smoke_data):
+  """With the loss's channel weights, the code is the PCA of the means with
+  each channel scaled by the square root of its weight."""
+  weights = train.split_channel_weights(smoke_data, 0, "envelope", "material")
+  means = train.material_mean_targets(smoke_data, 0, "envelope")
+  scaled = (means.reshape(len(means), -1, 6) * np.sqrt(weights)).reshape(
+      len(means), -1)
+  known = smoke_data.splits[0].known
+  centre = scaled[known].mean(axis=0)
+  latents = targets.target_latents(smoke_data, 0, "envelope", 2, "material")
+  # Its first unit is the scaled means' direction of most variance.
+  _, _, axes = np.linalg.svd(scaled[known] - centre, full_matrices=False)
+  np.testing.assert_allclose(np.abs(latents[:, 0]),
+                             np.abs((scaled - centre) @ axes[0]), rtol=1e-4,
+                             atol=1e-6)
+  plain = targets.target_latents(smoke_data, 0, "envelope", 2)
+  assert not np.allclose(np.abs(plain[:, 0]), np.abs(latents[:, 0]))
+
+
 def test_a_random_press_direction_hides_hardness_from_the_sequence_only(
     smoke_data):
   config = configuration.load_config(str(CONFIGS / "smoke.py"))

@@ -38,11 +38,21 @@ from vtl import train as train_lib
 
 
 def target_latents(data: data_lib.VisuoTactileData, split: int, target: str,
-                   components: int) -> np.ndarray:
+                   components: int, channel_weighting: str = "uniform"
+                   ) -> np.ndarray:
   """(M, k) the material mean targets' projections on their first k =
   min(`components`, known materials) principal axes, fitted on split
-  `split`'s known materials only."""
+  `split`'s known materials only: the least-squares k-unit code of the
+  means, each channel weighted as the loss weighs it
+  (`train.split_channel_weights` for a `channel_weighting` other than
+  "uniform")."""
   means = train_lib.material_mean_targets(data, split, target)
+  if channel_weighting != "uniform":
+    weights = train_lib.split_channel_weights(data, split, target,
+                                              channel_weighting)
+    channels = len(weights)
+    means = (means.reshape(len(means), -1, channels)
+             * np.sqrt(weights)).reshape(len(means), -1)
   known = data.splits[split].known
   mean, axes = baselines_lib.fit_pca(means[known], components)
   return (means - mean) @ axes.T
@@ -63,6 +73,7 @@ def target_scores(data: data_lib.VisuoTactileData,
         "synthetic_vt)")
   reference = refs["ground_truth"]
   components = int(config.model.latent_dim)
+  weighting = config.train.get("channel_weighting", "uniform")
   known = np.stack([s.known for s in data.splits])
   held_out = evaluate.split_held_out_parts(data, range(len(data.splits)))
   out = {}
@@ -70,7 +81,8 @@ def target_scores(data: data_lib.VisuoTactileData,
     per_split = []
     for j in range(len(data.splits)):
       metrics = evaluate.member_metrics(
-          target_latents(data, j, target, components), known[j], reference,
+          target_latents(data, j, target, components, weighting), known[j],
+          reference,
           config.evaluation.probe_alphas,
           held_out={part: rows[j] for part, rows in held_out.items()})
       per_split.append(metrics)
@@ -87,7 +99,7 @@ def target_scores(data: data_lib.VisuoTactileData,
   return {"score": "probe rho of the target latents (each material's mean "
                    "target, PCA to the latent's size), fitted on the known "
                    "materials; mean over splits",
-          "components": components,
+          "components": components, "channel_weighting": weighting,
           "splits": [s.name for s in data.splits],
           "targets": out}
 

@@ -144,6 +144,18 @@ def material_mean_targets(data: data_lib.VisuoTactileData,
                    for m in range(len(data.material_ids))])
 
 
+def split_channel_weights(data: data_lib.VisuoTactileData,
+                          split: int | splits_lib.MaterialSplit, target: str,
+                          weighting: str) -> np.ndarray:
+  """(C,) `ensemble.channel_weights` of `target`'s channels from the mean
+  targets of split `split`'s known materials (their training trials)."""
+  split = data.splits[split] if isinstance(split, int) else split
+  means = material_mean_targets(data, split, target)[split.known]
+  channels = len(defaults.TARGET_CHANNELS[target])
+  return ensemble_lib.channel_weights(means.reshape(len(means), -1, channels),
+                                      weighting)
+
+
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  eval_chunk: int, channel_weighting: str = "uniform",
                  tactile_target: str = "sequence"
@@ -167,10 +179,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     split_targets = regression_targets(data.properties, data.property_names,
                                        split.known, split.unknown)
     if channel_weighting != "uniform":
-      means = material_mean_targets(data, split, tactile_target)[split.known]
-      channels = len(defaults.TARGET_CHANNELS[tactile_target])
-      split_weights = ensemble_lib.channel_weights(
-          means.reshape(len(means), -1, channels), channel_weighting)
+      split_weights = split_channel_weights(data, split, tactile_target,
+                                            channel_weighting)
       log.info("split %s: target channel weights %s", split.name,
                np.round(split_weights, 3).tolist())
     for s in range(seeds):
