@@ -182,7 +182,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       split_weights = split_channel_weights(data, split, tactile_target,
                                             channel_weighting)
       log.info("split %s: target channel weights %s", split.name,
-               np.round(split_weights, 3).tolist())
+               " ".join(f"{w:.3f}" for w in split_weights))
     for s in range(seeds):
       keys.append(jax.random.fold_in(jax.random.fold_in(base, s), k))
       train.append(_sample_ids(data.indices(split, "train"), crops))
