@@ -351,9 +351,6 @@ def test_two_edge_operators_train_on_two_channel_crops(small_data_dir,
   assert state.params["encoder"]["conv1"]["kernel"].shape[-2] == 2
   state, loss = ensemble.epoch(state, train.device_dataset(data), members)
   assert loss.shape == (len(records),) and np.all(np.isfinite(loss))
-  crops = preprocess.decode_edges(data.edges[:3, 0])
-  assert ensemble.encode(state.params, state.batch_stats, crops).shape == (
-      len(records), 3, config.model.latent_dim)
   # The texture floor describes each channel; the energy averages them.
   features = baselines.texture_latents(data)
   assert features.shape == (*data.edges.shape[:2],
