@@ -258,6 +258,16 @@ def test_the_envelope_task_scores_each_axis_over_its_level_and_spread(
         rtol=1e-5)
   np.testing.assert_allclose(losses["loss"], squared.mean(axis=(1, 2, 3)),
                              rtol=1e-5)
+  # A member's channel weights weigh its loss, not the per-axis errors.
+  weights = jnp.array([2.0, 0.5, 1.0, 1.0, 0.5, 1.0])
+  weighted = task.losses((reconstruction, None), targets,
+                         member.replace(channel_weights=weights), ids, dataset)
+  np.testing.assert_allclose(
+      weighted["loss"], (squared * np.asarray(weights)).mean(axis=(1, 2, 3)),
+      rtol=1e-5)
+  assert not np.allclose(weighted["loss"], losses["loss"])
+  for name in ("mse_x", "mse_y", "mse_z"):
+    np.testing.assert_array_equal(weighted[name], losses[name])
   # A model decoding the envelope trains on it (task_for reads the model).
   model = ensemble.model.clone(tactile_target="envelope")
   assert ensemble_lib.task_for(model).target == "envelope"
@@ -283,27 +293,6 @@ def test_channel_weights_equalise_how_much_the_materials_differ():
     ensemble_lib.channel_weights(means, "materal")
   with pytest.raises(ValueError, match=">= 2 known materials"):
     ensemble_lib.channel_weights(means[:1])
-
-
-def test_weighted_channels_weigh_the_loss_not_the_reported_errors(
-    ensemble_parts):
-  _, members, _, _, dataset, _ = ensemble_parts
-  member = _member(members, 0)
-  task = ensemble_lib.Reconstruction(target="envelope")
-  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
-  (_, ), targets = task.batch(dataset, member, ids)
-  zeros = (jnp.zeros_like(targets), None)
-  plain = task.losses(zeros, targets, member, ids, dataset)
-  weights = jnp.array([2.0, 0.5, 1.0, 1.0, 0.5, 1.0])
-  weighted = task.losses(zeros, targets, member.replace(channel_weights=weights),
-                         ids, dataset)
-  squared = np.asarray(targets)**2
-  np.testing.assert_allclose(
-      weighted["loss"], (squared * np.asarray(weights)).mean(axis=(1, 2, 3)),
-      rtol=1e-5)
-  assert not np.allclose(weighted["loss"], plain["loss"])
-  for name in ("mse_x", "mse_y", "mse_z"):
-    np.testing.assert_array_equal(weighted[name], plain[name])
 
 
 def test_members_weigh_channels_by_their_own_known_materials(config_96,
