@@ -178,6 +178,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     # the split holds them out of a known set's cross-validation fold.
     split_targets = regression_targets(data.properties, data.property_names,
                                        split.known, split.unknown)
+    split_weights = None  # the paper's uniform MSE
     if channel_weighting != "uniform":
       split_weights = split_channel_weights(data, split, tactile_target,
                                             channel_weighting)
@@ -191,12 +192,11 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
       scales.append(split.scale)
       classes.append(class_of)
       targets.append(split_targets)
-      if channel_weighting != "uniform":
-        weights.append(split_weights)
+      weights.append(split_weights)
       records.append(MemberRecord(
           len(records), s, split.name, tuple(int(i) for i in known_ids),
-          split.scale, (tuple(float(w) for w in split_weights)
-                        if channel_weighting != "uniform" else None)))
+          split.scale, None if split_weights is None
+          else tuple(float(w) for w in split_weights)))
   check_equal_training_sets(data)
   init_keys, data_keys = zip(*(jax.random.split(key) for key in keys))
   members = Member(
@@ -207,7 +207,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
           jnp.asarray(np.stack([sc.half_range for sc in scales]))),
       classes=jnp.asarray(np.stack(classes)),
       targets=jnp.asarray(np.stack(targets)),
-      channel_weights=jnp.asarray(np.stack(weights)) if weights else None)
+      channel_weights=(None if split_weights is None
+                       else jnp.asarray(np.stack(weights))))
   evalsets = {p: EvalSet(*_pad(parts[p], eval_chunk)) for p in parts}
   return members, evalsets, records
 
