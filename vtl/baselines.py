@@ -120,11 +120,13 @@ def texture_latents(data: data_lib.VisuoTactileData,
   """(N, crops, C * F) `preprocess.texture_features` of every crop of
   `data`, each of its C channels' F features in turn."""
   crops = data.edges.reshape(-1, *data.edges.shape[2:])  # (N crops, S, S, C)
-  out = np.concatenate([
-      preprocess.texture_features(np.moveaxis(
-          preprocess.decode_edges(crops[i:i + chunk]), -1, 1)).reshape(
-              len(crops[i:i + chunk]), -1)
-      for i in range(0, len(crops), chunk)])
+
+  def features(encoded):  # (n, S, S, C) -> (n, C * F)
+    per_channel = np.moveaxis(preprocess.decode_edges(encoded), -1, 1)
+    return preprocess.texture_features(per_channel).reshape(len(encoded), -1)
+
+  out = np.concatenate([features(crops[i:i + chunk])
+                        for i in range(0, len(crops), chunk)])
   return out.reshape(*data.edges.shape[:2], out.shape[-1])
 
 

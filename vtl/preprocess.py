@@ -447,17 +447,29 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     (H, W) float32 in [-1, 1].
   """
   _check_operator(operator)
+  return _edges_of(_relative_brightness(image, blur_sigma), operator, scale,
+                   canny_thresholds)
+
+
+def _relative_brightness(image, blur_sigma: float) -> np.ndarray:
+  """`brightness` over its image mean (floored for dark images), blurred:
+  what every operator of `edge_image` differentiates."""
   if not blur_sigma >= 0:
     raise ValueError(f"blur_sigma must be >= 0 pixels, got {blur_sigma}")
-  if scale is None:
-    scale = DEFAULT_EDGE_SCALE.get(operator, 1.0)
-  if not scale > 0:
-    raise ValueError(f"edge scale must be > 0, got {scale}")
   value = brightness(image)
   relative = value / max(float(value.mean()), _MIN_MEAN_BRIGHTNESS)
   if blur_sigma > 0:
     relative = cv2.GaussianBlur(relative, (0, 0), blur_sigma)
+  return relative
 
+
+def _edges_of(relative: np.ndarray, operator: str, scale: float | None,
+              canny_thresholds: Sequence[float]) -> np.ndarray:
+  """One operator's (H, W) edge map in [-1, 1] of a `_relative_brightness`."""
+  if scale is None:
+    scale = DEFAULT_EDGE_SCALE.get(operator, 1.0)
+  if not scale > 0:
+    raise ValueError(f"edge scale must be > 0, got {scale}")
   if operator == "canny":
     low, high = (float(t) for t in canny_thresholds)
     if not 0 <= low <= high:
@@ -483,8 +495,8 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
 def edge_maps(image, operator: str = "sobel", blur_sigma: float = 1.0,
               scale: float | None = None,
               canny_thresholds: Sequence[float] = (40.0, 120.0)) -> np.ndarray:
-  """An image's network input: `edge_image` for each operator of `operator`
-  (`edge_operators`), stacked as channels.
+  """An image's network input: the `edge_image` of each operator of
+  `operator` (`edge_operators`), stacked as channels.
 
   Args:
     image: RGB or grey image, see `brightness`.
@@ -501,7 +513,9 @@ def edge_maps(image, operator: str = "sobel", blur_sigma: float = 1.0,
   if len(parts) > 1 and scale is not None:
     raise ValueError(f"edge scale {scale} is one operator's; the combination "
                      f"{operator!r} takes each operator's default (scale None)")
-  return np.stack([edge_image(image, part, blur_sigma, scale, canny_thresholds)
+  # The brightness once; each operator differentiates it.
+  relative = _relative_brightness(image, blur_sigma)
+  return np.stack([_edges_of(relative, part, scale, canny_thresholds)
                    for part in parts], axis=-1)
 
 

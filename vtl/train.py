@@ -231,13 +231,9 @@ def check_config(config: ml_collections.ConfigDict,
     vtl.errors.ConfigError: naming the fields and what to change.
   """
   configuration.validate(config)
-  side, channels = data.edges.shape[-2], data.edges.shape[-1]
-  if config.model.get("image_channels", 1) != channels:
-    raise ConfigError(
-        f"model.image_channels={config.model.get('image_channels', 1)} but "
-        f"the data's edge crops have {channels} channel(s) (data.edges."
-        f"operator={config.data.edges.operator!r}: one per operator); set "
-        f"model.image_channels={channels}")
+  # The channels follow data.edges.operator, which `validate` checks
+  # against model.image_channels; the side depends on data.crops.resize.
+  side = data.edges.shape[-2]
   if config.model.image_size != side:
     raise ConfigError(f"model.image_size={config.model.image_size} but the data's "
                      f"edge crops are {side} px; set model.image_size={side} or "
