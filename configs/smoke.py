@@ -34,8 +34,10 @@ def get_config(arg=None):
   else:
     config.model.decoder_channels = (4, 4, 4)
     # Every baseline, the supervised ceiling included, so the tests' smoke
-    # run covers them all.
-    config.evaluation.baselines = defaults.BASELINES
+    # run covers them, but the distilled encoder: its 4 principal components
+    # need more than 3 known materials (tests/test_baselines.py trains it).
+    config.evaluation.baselines = tuple(b for b in defaults.BASELINES
+                                        if b != "distilled")
   config.model.update(image_size=64, encoder_channels=(4,) * 4)
   config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
                       eval_chunk=16)

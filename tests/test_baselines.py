@@ -331,3 +331,75 @@ def test_the_baselines_share_the_proposed_encoders_pooling():
   # A run written before the field existed used the paper's flattening.
   del config.model["encoder_pooling"]
   assert defaults.supervised_config(config).model.encoder_pooling == "flatten"
+
+
+def _distilled_config(small_data_dir, latent_dim=2):
+  """The smoke config whose distilled encoder regresses `latent_dim`
+  principal components of the envelope: fewer than its 3 known materials."""
+  config, data = _small_data(small_data_dir)
+  config.model.update(latent_dim=latent_dim, tactile_target="envelope")
+  return config, data
+
+
+def test_the_distilled_targets_are_the_known_materials_standardised_code(
+    smoke_data):
+  split = smoke_data.splits[0]
+  out = train.split_regression_targets(smoke_data, split, "envelope", 2)
+  code = train.target_latents(smoke_data, 0, "envelope", 2)
+  rows = split.known | split.unknown
+  assert out.shape == (len(smoke_data.material_ids), 2)
+  np.testing.assert_allclose(out[split.known].mean(axis=0), 0, atol=1e-5)
+  np.testing.assert_allclose(out[split.known].std(axis=0), 1, rtol=1e-5)
+  np.testing.assert_allclose(
+      out[rows], code[rows] / code[split.known].std(axis=0), rtol=1e-5,
+      atol=1e-6)
+  assert np.isnan(out[~rows]).all()
+  # No labels: the ground truth can be anything.
+  blind = dataclasses.replace(
+      smoke_data, properties=np.full_like(smoke_data.properties, np.nan))
+  np.testing.assert_array_equal(
+      train.split_regression_targets(blind, split, "envelope", 2), out)
+  # The ceiling's are the properties' own.
+  np.testing.assert_array_equal(
+      train.split_regression_targets(smoke_data, split, "properties", 2),
+      train.regression_targets(smoke_data.properties,
+                               smoke_data.property_names, split.known,
+                               split.unknown))
+
+
+def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
+    small_data_dir, tmp_path):
+  config, data = _distilled_config(small_data_dir)
+  data = dataclasses.replace(data, splits=data.splits[:1])
+  run_config = defaults.supervised_config(config, 1e-3, 0.0, 1, "envelope")
+  assert run_config.model.num_targets == 2
+  assert run_config.train.regression_target == "envelope"
+  rng = np.random.default_rng(0)
+  relabelled = dataclasses.replace(
+      data, properties=rng.permutation(data.properties) * 5.0)
+  params = []
+  for name, d in (("original", data), ("relabelled", relabelled)):
+    result = train.train(run_config, tmp_path / name, d, progress=False)
+    params.append(jax.tree_util.tree_leaves(
+        (result.run.state.params, result.run.state.batch_stats)))
+  np.testing.assert_array_equal(
+      np.asarray(result.run.members.targets[0]),
+      train.split_regression_targets(data, data.splits[0], "envelope", 2))
+  for a, b in zip(*params):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_distilled_code_wider_than_the_known_materials_is_refused(
+    small_data_dir):
+  config, data = _distilled_config(small_data_dir, latent_dim=4)
+  with pytest.raises(ValueError, match=r"model.num_targets=4 principal "
+                     r"components of 'envelope' need more known materials"):
+    train.check_config(defaults.supervised_config(config, target="envelope"),
+                       data)
+  config.train.regression_target = "envelop"
+  with pytest.raises(ValueError, match=r"train.regression_target='envelop': "
+                     r"must be one of 'properties', 'sequence', 'envelope'"):
+    configuration.validate(config)
+  with pytest.raises(ValueError, match="chosen by 'r2'"):
+    baselines.regression_baseline(None, data, None, "distilled", "envelope",
+                                  "rho")

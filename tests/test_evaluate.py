@@ -160,8 +160,8 @@ def test_the_report_leads_with_the_headline_table(main_job):
   assert (f"{mean:.2f} ± {std:.2f} "
           f"(p {hardness['chance']['probe_rho']['p_value']:.3f})") in row
   assert "Goals" not in text and "chance" in text.lower()
-  for title in report.MODEL_TITLES.values():
-    assert f"| {title} |" in text
+  for model in ("proposed",) + tuple(main_job[1].evaluation.baselines):
+    assert f"| {report.MODEL_TITLES[model]} |" in text
   assert "## Does the proposed model beat the baselines?" in text
   # Random splits of 6 materials, 3 known: each member its own 3 unknown.
   assert "scored each on its own unknown materials (3 per member)" in text
@@ -320,7 +320,7 @@ def test_pca_finds_the_directions_of_largest_variance():
   axes = np.linalg.qr(rng.normal(size=(50, 2)))[0].T  # orthonormal rows
   x = rng.normal(size=(200, 2)) * [10.0, 3.0] @ axes + 0.01 * rng.normal(
       size=(200, 50)) + 5.0
-  mean, found = baselines.fit_pca(x, 2)
+  mean, found = metrics.fit_pca(x, 2)
   np.testing.assert_allclose(mean, x.mean(axis=0))
   np.testing.assert_allclose(np.abs(np.sum(found * axes, axis=1)), 1.0,
                              atol=1e-3)

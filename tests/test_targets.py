@@ -39,14 +39,14 @@ def test_material_mean_targets_average_the_training_trials(smoke_data):
 
 def test_target_latents_are_fitted_on_the_known_materials_only(smoke_data):
   known = smoke_data.splits[0].known
-  latents = targets.target_latents(smoke_data, 0, "envelope", 4)
+  latents = train.target_latents(smoke_data, 0, "envelope", 4)
   # 3 known materials span 3 axes at most.
   assert known.sum() == 3
   assert latents.shape == (len(smoke_data.material_ids), 3)
   # Another recording for every held-out material moves their latents only.
   tactile = smoke_data.tactile.copy()
   tactile[~known[smoke_data.material]] *= 3.0
-  moved = targets.target_latents(
+  moved = train.target_latents(
       dataclasses.replace(smoke_data, tactile=tactile), 0, "envelope", 4)
   np.testing.assert_allclose(moved[known], latents[known], atol=1e-9)
   assert np.abs(moved[~known] - latents[~known]).max() > 1e-3
@@ -61,13 +61,13 @@ def test_weighted_target_latents_code_the_weighted_means(smoke_data):
       len(means), -1)
   known = smoke_data.splits[0].known
   centre = scaled[known].mean(axis=0)
-  latents = targets.target_latents(smoke_data, 0, "envelope", 2, "material")
+  latents = train.target_latents(smoke_data, 0, "envelope", 2, "material")
   # Its first unit is the scaled means' direction of most variance.
   _, _, axes = np.linalg.svd(scaled[known] - centre, full_matrices=False)
   np.testing.assert_allclose(np.abs(latents[:, 0]),
                              np.abs((scaled - centre) @ axes[0]), rtol=1e-4,
                              atol=1e-6)
-  plain = targets.target_latents(smoke_data, 0, "envelope", 2)
+  plain = train.target_latents(smoke_data, 0, "envelope", 2)
   assert not np.allclose(np.abs(plain[:, 0]), np.abs(latents[:, 0]))
 
 

@@ -11,6 +11,10 @@ run it is compared with, so every comparison is member by member:
 - ``supervised``: the ceiling, the same image encoder with a head trained
   on the known materials' ground-truth properties (`supervised`): labels
   used, an upper bound on what the images say about unseen materials;
+- ``distilled``: the same image encoder and bottleneck trained, with the
+  ceiling's recipe and no labels, to regress the principal components of
+  the known materials' mean tactile target (`distilled`): the most the
+  proposed decoder could teach, regressed directly;
 - ``untrained``: the encoder at the members' initial weights;
 - ``texture``: hand-crafted texture statistics of the edge crops
   (`preprocess.texture_features`: radial power spectrum and orientation
@@ -84,30 +88,13 @@ def split_index(data: data_lib.VisuoTactileData, name: str) -> int:
   return [s.name for s in data.splits].index(name)
 
 
-def fit_pca(x: np.ndarray, components: int) -> tuple[np.ndarray, np.ndarray]:
-  """Principal components of the rows of `x` (n, D): mean (D,), (k, D) axes.
-
-  Each axis' sign is fixed so its largest-magnitude entry is positive.
-  """
-  x = np.asarray(x, np.float64)
-  mean = x.mean(axis=0)
-  centred = x - mean
-  # The n x n Gram matrix: n (hundreds of crops) is far below D (pixels).
-  eigenvalues, vectors = np.linalg.eigh(centred @ centred.T)
-  order = np.argsort(eigenvalues)[::-1][:components]
-  axes = vectors[:, order].T @ centred
-  axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-12)
-  signs = np.sign(axes[np.arange(len(axes)), np.argmax(np.abs(axes), axis=1)])
-  return mean, axes * signs[:, None]
-
-
 def pca_latents(data: data_lib.VisuoTactileData, split: int, components: int,
                 chunk: int = 256) -> np.ndarray:
   """(N, crops, components) PCA projections of every crop, the axes fitted on
   the known materials' training crops of split `split` only."""
   train = data.indices(split, "train")
   flat = lambda e: preprocess.decode_edges(e).reshape(len(e), -1)  # noqa: E731
-  mean, axes = fit_pca(flat(data.edges[train].reshape(-1, *data.edges.shape[2:])),
+  mean, axes = metrics.fit_pca(flat(data.edges[train].reshape(-1, *data.edges.shape[2:])),
                        components)
   crops = data.edges.reshape(-1, *data.edges.shape[2:])
   out = np.concatenate([(flat(crops[i:i + chunk]) - mean) @ axes.T
@@ -250,9 +237,13 @@ def _split_of(member: int, seeds: int, candidates: int) -> int:
 
 
 def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
-                candidates: int, metrics: Sequence[dict]) -> np.ndarray:
+                candidates: int, metrics: Sequence[dict],
+                target: str = "properties", components: int = 0,
+                channel_weighting: str = "uniform") -> np.ndarray:
   """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run
-  (members numbered as `_fold_table` says).
+  (members numbered as `_fold_table` says) whose members fit `target`
+  (`train.split_regression_targets` with `components` and
+  `channel_weighting`).
 
   A member's score at an epoch is 1 - its fold MSE (the "unknown" loss, on
   standardised targets) / the fold's mean squared target: > 0 where it
@@ -266,8 +257,8 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
     loss[r["member"], r["epoch"] - 1] = r["unknown_loss"]
   scale = np.empty(len(cv_data.splits))
   for i, split in enumerate(cv_data.splits):
-    targets = train_lib.regression_targets(
-        cv_data.properties, cv_data.property_names, split.known, split.unknown)
+    targets = train_lib.split_regression_targets(
+        cv_data, split, target, components, channel_weighting)
     trials = cv_data.material[cv_data.indices(split, "unknown")]
     scale[i] = np.mean(targets[trials] ** 2)
   splits = [_split_of(m, seeds, candidates) for m in range(len(loss))]
@@ -348,34 +339,75 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   (`defaults.supervised_config`), its latents the head's estimates.
 
   Its learning rate, weight decay and epochs are chosen by cross-validation
-  over folds of each member's known materials (every candidate on every
-  fold one member of a single ensemble, in ``baselines/supervised_cv``;
-  the setting with the best mean fold score, `fold_rank_scores` (criterion
-  "rho": the held-out materials' own score) or `fold_scores` ("r2"), in
-  `evaluation.supervised_criterion`), then it is
-  refitted on all known materials for the chosen epochs in
-  ``baselines/supervised``, whose ``cross_validation.json`` holds the
-  table; its parameters after those epochs are the ceiling's (the
-  cross-validation chose when to stop). Both runs resume and are reused
-  when finished.
+  over folds of each member's known materials (`regression_baseline`, by
+  `evaluation.supervised_criterion`), in ``baselines/supervised_cv``, then
+  it is refitted on all known materials for the chosen epochs in
+  ``baselines/supervised``.
   """
+  return regression_baseline(run_dir, data, run, "supervised", "properties",
+                             run.config.evaluation.supervised_criterion,
+                             progress)
+
+
+def distilled(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
+              run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
+  """The distilled encoder: the proposed model's image encoder and 4-unit
+  bottleneck trained, with the ceiling's recipe and no labels, to regress
+  the first principal components of its known materials' mean tactile
+  target (the proposed model's model.tactile_target, weighted by its
+  train.channel_weighting; `train.split_regression_targets`). That code is
+  the most the proposed model's decoder can learn from a material's images
+  (`vtl.targets`); regressed directly, it says whether the decoder or the
+  target keeps the proposed latent from it. Its learning rate, weight decay
+  and epochs are chosen as the ceiling's, by the out-of-fold R^2 of the code
+  (no labels; `regression_baseline`), in ``baselines/distilled_cv`` and
+  ``baselines/distilled``.
+  """
+  return regression_baseline(run_dir, data, run, "distilled",
+                             run.config.model.tactile_target, "r2", progress)
+
+
+def regression_baseline(run_dir: rundir.RunDir,
+                        data: data_lib.VisuoTactileData,
+                        run: rundir.FinishedRun, name: str, target: str,
+                        criterion: str, progress: bool = True
+                        ) -> ModelLatents:
+  """A regression of the proposed model's image encoder onto `target`
+  (`defaults.supervised_config`), its latents the head's estimates.
+
+  Its learning rate, weight decay and epochs (the grid of
+  ``evaluation.supervised_*``) are chosen by cross-validation over folds of
+  each member's known materials (every candidate on every fold one member
+  of a single ensemble, in ``baselines/<name>_cv``; the setting with the
+  best mean fold score by `criterion`: `fold_rank_scores` ("rho": the
+  held-out materials' own score, for `target` "properties") or
+  `fold_scores` ("r2")), then it is refitted on all known materials for the
+  chosen epochs in ``baselines/<name>``, whose ``cross_validation.json``
+  holds the table; its parameters after those epochs are the baseline's
+  (the cross-validation chose when to stop). Both runs resume and are
+  reused when finished.
+  """
+  if criterion == "rho" and target != "properties":
+    raise ValueError("the rank criterion scores estimates of the properties; "
+                     f"a regression onto {target!r} is chosen by 'r2'")
   evaluation = run.config.evaluation
   grid = {"learning_rates": tuple(evaluation.supervised_learning_rates),
           "weight_decays": tuple(evaluation.supervised_weight_decays)}
   settings = train_lib.candidate_settings(grid)
-  criterion = evaluation.supervised_criterion  # one of SUPERVISED_CRITERIA
-  cv_config = defaults.supervised_config(run.config)
+  cv_config = defaults.supervised_config(run.config, target=target)
   cv_config.train.candidates = grid
   if criterion == "rho":  # scored after training, from every epoch's checkpoint
     cv_config.train.update(checkpoint_every=1,
                            keep_checkpoints=cv_config.train.epochs)
   cv_data = cross_validation_data(data, evaluation.supervised_folds,
                                   run.config.data.split.seed)
-  cv_dir = run_dir.baseline("supervised_cv")
+  cv_dir = run_dir.baseline(f"{name}_cv")
   tick = time.perf_counter()
   cv = train_lib.train(cv_config, cv_dir.path, cv_data, progress=progress)
   r2 = fold_scores(cv_data, evaluation.supervised_folds, run.config.seeds,
-                   len(settings), cv_dir.read_metrics())
+                   len(settings), cv_dir.read_metrics(), target,
+                   cv_config.model.num_targets,
+                   cv_config.train.channel_weighting)
   scores = r2
   if criterion == "rho":
     scores = fold_rank_scores(
@@ -387,17 +419,21 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   chosen = dict(settings[c], epochs=int(epoch) + 1)
   del cv
   tick = time.perf_counter()
-  refit_dir = run_dir.baseline("supervised")
+  refit_dir = run_dir.baseline(name)
   result = train_lib.train(
       defaults.supervised_config(run.config, chosen["learning_rate"],
-                                 chosen["weight_decay"], chosen["epochs"]),
+                                 chosen["weight_decay"], chosen["epochs"],
+                                 target),
       refit_dir.path, data, progress=progress)
   trained = result.run
   refit_dir.write_cross_validation({
       "criterion": criterion,
       "score": SUPERVISED_CRITERIA[criterion],
-      "targets": list(defaults.SUPERVISED_TARGETS),
-      "log_targets": list(defaults.SUPERVISED_LOG_TARGETS),
+      "targets": (list(defaults.SUPERVISED_TARGETS) if target == "properties"
+                  else [f"{target} principal component {i + 1}"
+                        for i in range(cv_config.model.num_targets)]),
+      "log_targets": (list(defaults.SUPERVISED_LOG_TARGETS)
+                      if target == "properties" else []),
       "folds": [{"split": s.name,
                  "known": [int(m) for m in data.material_ids[s.known]],
                  "held_out": [int(m) for m in data.material_ids[s.unknown]]}
@@ -416,8 +452,9 @@ def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
           "refit": _steps(trained.config, data)},
       "wall_s": {"cross_validation": cv_seconds,
                  "refit": time.perf_counter() - tick}})
-  # The estimates, not z: each unit is one property, so the unit score reads
-  # it directly, and the probe's linear map of them spans the head's.
+  # The estimates, not z: each unit is one property (or code component), so
+  # the unit score reads it directly, and the probe's linear map of them
+  # spans the head's.
   return ensemble_latents(trained.ensemble, trained.state.params,
                           trained.state.batch_stats, trained.dataset,
                           trained.members, data, "prediction")
@@ -431,6 +468,7 @@ def _steps(config, data: data_lib.VisuoTactileData) -> list[int]:
 
 BASELINES: dict[str, Baseline] = {
     "classification": classification,
+    "distilled": distilled,
     "pca": pca,
     "supervised": supervised,
     "texture": texture,

@@ -258,6 +258,7 @@ FIELD_CHOICES = (
     ("model.tactile_target", defaults.TACTILE_TARGETS),
     ("train.target_average", defaults.TARGET_AVERAGES),
     ("train.channel_weighting", defaults.CHANNEL_WEIGHTINGS),
+    ("train.regression_target", defaults.REGRESSION_TARGETS),
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )

@@ -71,12 +71,15 @@ MODELS = ("visuo_tactile", "classification", "regression")
 ENCODER_POOLINGS = ("flatten", "mean")
 # What the latent-space evaluation can score beside the proposed model
 # (`vtl.baselines.BASELINES` computes each).
-BASELINES = ("classification", "pca", "supervised", "texture", "untrained")
+BASELINES = ("classification", "distilled", "pca", "supervised", "texture",
+             "untrained")
 # Those a run scores unless its config says otherwise: all but the supervised
-# ceiling, whose cross-validation trains folds x settings as many networks
-# as the run itself (6 min beside 3 of training at 64 px; far more at the
-# paper's 200 px). Name it in evaluation.baselines to score it.
-DEFAULT_BASELINES = tuple(b for b in BASELINES if b != "supervised")
+# ceiling and the distilled encoder, whose cross-validations train folds x
+# settings as many networks as the run itself (6 min beside 3 of training
+# at 64 px; far more at the paper's 200 px). Name them in
+# evaluation.baselines to score them.
+DEFAULT_BASELINES = tuple(b for b in BASELINES
+                          if b not in ("supervised", "distilled"))
 # The ground-truth properties the supervised ceiling (model "regression")
 # estimates, and those it fits in log space (strictly positive, spread over
 # decades).
@@ -84,6 +87,9 @@ SUPERVISED_TARGETS = ("roughness", "hardness", "friction")
 SUPERVISED_LOG_TARGETS = ("hardness",)
 # What its cross-validation can choose by (`evaluation.supervised_criterion`).
 SUPERVISED_CRITERIA = ("rho", "r2")
+# What a regression model can fit (`train.regression_target`): the ground
+# truth, or a tactile target's principal components (label-free).
+REGRESSION_TARGETS = ("properties",) + TACTILE_TARGETS
 
 
 def epochs_for_steps(steps: int, num_known: int, train_trials: int,
@@ -196,6 +202,13 @@ def train_config() -> ml_collections.ConfigDict:
       # pressure, whose materials differ a tenth as much as the shear's
       # level, counts as much; `ensemble.channel_weights`).
       channel_weighting="uniform",
+      # What a regression model (model.name "regression") fits: "properties"
+      # (the ground truth `SUPERVISED_TARGETS`: the supervised ceiling) or a
+      # tactile target's name (no labels: the first model.num_targets
+      # principal components of the known materials' mean target, each
+      # channel weighted as channel_weighting says; the distilled baseline;
+      # `vtl.train.split_regression_targets`).
+      regression_target="properties",
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.
@@ -330,14 +343,20 @@ def classification_config(config: ml_collections.ConfigDict
 def supervised_config(config: ml_collections.ConfigDict,
                       learning_rate: float | None = None,
                       weight_decay: float = 0.0,
-                      epochs: int | None = None
+                      epochs: int | None = None,
+                      target: str = "properties"
                       ) -> ml_collections.ConfigDict:
-  """The supervised ceiling trained on `config`'s data and members.
+  """The supervised ceiling trained on `config`'s data and members, or
+  (`target` a tactile target's name) the distilled encoder.
 
   Model "regression": the proposed model's image encoder (the same sizes)
-  with a head onto `SUPERVISED_TARGETS`; the same seeds, splits, crops and
-  batch size as `config`, so an epoch is as many steps as the proposed
-  model's. Optimiser AdamW at `learning_rate` (None: `config`'s) and
+  with a head onto `SUPERVISED_TARGETS` (`target` "properties"), or onto
+  the first model.latent_dim principal components of the known materials'
+  mean `target` (`train.regression_target`, weighted by `config`'s
+  train.channel_weighting): the tactile code the proposed model's decoder
+  can at best reconstruct, regressed directly, no labels. The same seeds,
+  splits, crops and batch size as `config`, so an epoch is as many steps as
+  the proposed model's. Optimiser AdamW at `learning_rate` (None: `config`'s) and
   decoupled `weight_decay`, for `epochs` (None: the largest the
   cross-validation tries, `evaluation.supervised_epochs` or the run's,
   whichever is more), at a constant rate: the cross-validation chooses the
@@ -349,6 +368,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   parent = config.evaluation
   config.model.update(latent_dim=proposed.latent_dim,
                       latent_activation=proposed.latent_activation)
+  if target != "properties":
+    config.model.num_targets = proposed.latent_dim
+  config.train.regression_target = target
   if learning_rate is not None:
     config.train.learning_rate = learning_rate
   config.train.weight_decay = weight_decay

@@ -18,7 +18,9 @@ latent units or properties:
   among its nearest in property space;
 - `dead_units`: latent units that do not vary over the inputs;
 - `effective_dimension`: how many independent directions the units span;
-- `interval`: mean, std and a 95% interval of a metric over ensemble members.
+- `interval`: mean, std and a 95% interval of a metric over ensemble members;
+- `fit_pca`: principal axes of a set of rows (the PCA baseline's, and the
+  code of a tactile target's material means, `vtl.train.target_latents`).
 """
 
 from __future__ import annotations
@@ -321,3 +323,20 @@ def interval(values: np.ndarray, confidence: float = 0.95) -> Interval:
   half = float(stats.t.ppf(0.5 + confidence / 2, values.size - 1)
                * std / np.sqrt(values.size))
   return Interval(mean, std, mean - half, mean + half, int(values.size))
+
+
+def fit_pca(x: np.ndarray, components: int) -> tuple[np.ndarray, np.ndarray]:
+  """Principal components of the rows of `x` (n, D): mean (D,), (k, D) axes.
+
+  Each axis' sign is fixed so its largest-magnitude entry is positive.
+  """
+  x = np.asarray(x, np.float64)
+  mean = x.mean(axis=0)
+  centred = x - mean
+  # The n x n Gram matrix: n (hundreds of crops) is far below D (pixels).
+  eigenvalues, vectors = np.linalg.eigh(centred @ centred.T)
+  order = np.argsort(eigenvalues)[::-1][:components]
+  axes = vectors[:, order].T @ centred
+  axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-12)
+  signs = np.sign(axes[np.arange(len(axes)), np.argmax(np.abs(axes), axis=1)])
+  return mean, axes * signs[:, None]

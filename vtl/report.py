@@ -64,6 +64,7 @@ SCORES = {"probe_rho": "probe ρ", "probe_r2": "probe R²",
 MODEL_TITLES = {
     "proposed": "proposed (encoder-decoder)",
     "classification": "classification network",
+    "distilled": "distilled encoder (tactile code, no labels)",
     "pca": "PCA of edge crops",
     "supervised": "supervised ceiling (labels used)",
     "texture": "texture features of edge crops",
@@ -505,7 +506,9 @@ def markdown(summary: Mapping) -> str:
           "weights; supervised (a ceiling, labels used): the same image "
           "encoder trained on the known materials' ground-truth properties, "
           "tuned by cross-validation on them, its estimates scored as "
-          "latents.", ""]
+          "latents; distilled (no labels): the same encoder and bottleneck "
+          "trained, as the ceiling is, to regress the principal components "
+          "of the known materials' mean tactile target.", ""]
   return "\n".join(out)
 
 

@@ -17,7 +17,7 @@ and carries the format's version; everyone else goes through `RunDir`.
 | ``summary.json``, ``report.md``, ``plots/`` | evaluation | the latent space's scores |
 | ``predictor.json`` | evaluation | each member's property probes, for `vtl.predict` |
 | ``baselines/NAME/`` | evaluation | a baseline's own run (a run directory itself) |
-| ``cross_validation.json`` | the supervised baseline | its hyperparameters' cross-validation table, in ``baselines/supervised/`` |
+| ``cross_validation.json`` | the supervised and distilled baselines | its hyperparameters' cross-validation table, in ``baselines/supervised/`` (``distilled/``) |
 | ``evaluation_timings.json`` | evaluation | its wall seconds per baseline |
 | ``timings.json`` | main job | wall seconds of each phase |
 | ``finished.json`` | main job, last | marks a finished run |

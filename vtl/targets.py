@@ -6,7 +6,7 @@
 The proposed model's decoder minimises the MSE of its target given an image,
 so the most it can learn from a material's images is the material's mean
 target; a latent that encodes anything else has nothing in the loss to
-reward it. The **target latents** (`target_latents`) are that bound made
+reward it. The **target latents** (`vtl.train.target_latents`) are that bound made
 concrete for each of `preprocess.TACTILE_TARGETS`: every material's mean
 target over its training-role trials (the split's tactile scale), reduced to
 the latent's size by PCA fitted on the known materials. Scored exactly as a
@@ -27,7 +27,6 @@ from collections.abc import Sequence
 import ml_collections
 import numpy as np
 
-from vtl import baselines as baselines_lib
 from vtl import configuration
 from vtl import data as data_lib
 from vtl import defaults
@@ -35,27 +34,6 @@ from vtl import errors
 from vtl import evaluate
 from vtl import provenance
 from vtl import train as train_lib
-
-
-def target_latents(data: data_lib.VisuoTactileData, split: int, target: str,
-                   components: int, channel_weighting: str = "uniform"
-                   ) -> np.ndarray:
-  """(M, k) the material mean targets' projections on their first k =
-  min(`components`, known materials) principal axes, fitted on split
-  `split`'s known materials only: the least-squares k-unit code of the
-  means, each channel weighted as the loss weighs it
-  (`train.split_channel_weights` for a `channel_weighting` other than
-  "uniform")."""
-  means = train_lib.material_mean_targets(data, split, target)
-  if channel_weighting != "uniform":
-    weights = train_lib.split_channel_weights(data, split, target,
-                                              channel_weighting)
-    channels = len(weights)
-    means = (means.reshape(len(means), -1, channels)
-             * np.sqrt(weights)).reshape(len(means), -1)
-  known = data.splits[split].known
-  mean, axes = baselines_lib.fit_pca(means[known], components)
-  return (means - mean) @ axes.T
 
 
 def target_scores(data: data_lib.VisuoTactileData,
@@ -81,7 +59,8 @@ def target_scores(data: data_lib.VisuoTactileData,
     per_split = []
     for j in range(len(data.splits)):
       metrics = evaluate.member_metrics(
-          target_latents(data, j, target, components, weighting), known[j],
+          train_lib.target_latents(data, j, target, components, weighting),
+          known[j],
           reference,
           config.evaluation.probe_alphas,
           held_out={part: rows[j] for part, rows in held_out.items()})

@@ -29,6 +29,7 @@ from vtl import data as data_lib
 from vtl import defaults
 from vtl import distributed
 from vtl import ensemble as ensemble_lib
+from vtl import metrics
 from vtl import preprocess
 from vtl import rundir
 from vtl.data import splits as splits_lib
@@ -156,15 +157,65 @@ def split_channel_weights(data: data_lib.VisuoTactileData,
                                       weighting)
 
 
+def target_latents(data: data_lib.VisuoTactileData,
+                   split: int | splits_lib.MaterialSplit, target: str,
+                   components: int, channel_weighting: str = "uniform"
+                   ) -> np.ndarray:
+  """(M, k) the material mean targets' projections on their first k =
+  min(`components`, known materials) principal axes, fitted on split
+  `split`'s known materials only: the least-squares k-unit code of the
+  means, each channel weighted as the loss weighs it
+  (`split_channel_weights` for a `channel_weighting` other than
+  "uniform")."""
+  split = data.splits[split] if isinstance(split, int) else split
+  means = material_mean_targets(data, split, target)
+  if channel_weighting != "uniform":
+    weights = split_channel_weights(data, split, target, channel_weighting)
+    channels = len(weights)
+    means = (means.reshape(len(means), -1, channels)
+             * np.sqrt(weights)).reshape(len(means), -1)
+  mean, axes = metrics.fit_pca(means[split.known], components)
+  return (means - mean) @ axes.T
+
+
+def split_regression_targets(data: data_lib.VisuoTactileData,
+                             split: splits_lib.MaterialSplit, target: str,
+                             components: int,
+                             channel_weighting: str = "uniform") -> np.ndarray:
+  """(M, T) float32 what a regression member of split `split` fits
+  (`train.regression_target`), NaN outside its known and unknown materials.
+
+  "properties": `regression_targets`, the ground truth (the supervised
+  ceiling). A tactile target's name: no labels, the first `components`
+  principal components of the materials' mean target (`target_latents`,
+  fitted on the known materials), each standardised by its standard
+  deviation over the known materials, as the properties are.
+  """
+  if target == "properties":
+    return regression_targets(data.properties, data.property_names,
+                              split.known, split.unknown)
+  code = target_latents(data, split, target, components, channel_weighting)
+  std = code[split.known].std(axis=0)
+  out = np.full(code.shape, np.nan, np.float32)
+  rows = split.known | split.unknown
+  out[rows] = code[rows] / np.where(std > 0, std, 1.0)
+  return out
+
+
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  eval_chunk: int, channel_weighting: str = "uniform",
-                 tactile_target: str = "sequence"
+                 tactile_target: str = "sequence",
+                 regression_target: str = "properties",
+                 regression_components: int = 0,
+                 code_weighting: str = "uniform"
                  ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
   """Members for every (split, seed) pair, their evaluation sets and records.
 
   `channel_weighting` other than "uniform" gives each member the weights of
   its reconstruction target's (`tactile_target`) channels from its known
-  materials' mean targets (`ensemble.channel_weights`)."""
+  materials' mean targets (`ensemble.channel_weights`). Each member's
+  regression targets are `split_regression_targets(regression_target,
+  regression_components, code_weighting)`."""
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
@@ -176,8 +227,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     class_of[split.known] = np.arange(split.known.sum())
     # Standardised on the known materials; the unknown ones are scored where
     # the split holds them out of a known set's cross-validation fold.
-    split_targets = regression_targets(data.properties, data.property_names,
-                                       split.known, split.unknown)
+    split_targets = split_regression_targets(
+        data, split, regression_target, regression_components, code_weighting)
     split_weights = None  # the paper's uniform MSE
     if channel_weighting != "uniform":
       split_weights = split_channel_weights(data, split, tactile_target,
@@ -248,7 +299,15 @@ def check_config(config: ml_collections.ConfigDict,
     if known != {config.model.num_classes}:
       raise ConfigError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
-  if config.model.name == "regression":
+  target = config.train.get("regression_target", "properties")
+  if config.model.name == "regression" and target != "properties":
+    for split in data.splits:
+      if split.known.sum() <= config.model.num_targets:
+        raise ConfigError(
+            f"model.num_targets={config.model.num_targets} principal "
+            f"components of {target!r} need more known materials than "
+            f"that; split {split.name} has {int(split.known.sum())}")
+  elif config.model.name == "regression":
     for split in data.splits:
       targets = regression_targets(data.properties, data.property_names,
                                    split.known)
@@ -473,7 +532,10 @@ def build_ensemble(config: ml_collections.ConfigDict,
       # Only a reconstruction's loss weighs target channels.
       (config.train.get("channel_weighting", "uniform")
        if config.model.name == "visuo_tactile" else "uniform"),
-      config.model.get("tactile_target", "sequence"))
+      config.model.get("tactile_target", "sequence"),
+      config.train.get("regression_target", "properties"),
+      config.model.get("num_targets", 0),
+      config.train.get("channel_weighting", "uniform"))
   ensemble = ensemble_lib.from_config(
       config, steps_per_epoch(members, config.train.batch_size))
   mesh = ensemble.mesh
