@@ -354,6 +354,13 @@ def test_the_distilled_targets_are_the_known_materials_standardised_code(
       out[rows], code[rows] / code[split.known].std(axis=0), rtol=1e-5,
       atol=1e-6)
   assert np.isnan(out[~rows]).all()
+  # Unwhitened, the components keep their spreads relative to the first's.
+  raw = train.split_regression_targets(smoke_data, split, "envelope", 2,
+                                       whiten=False)
+  spread = code[split.known].std(axis=0)
+  np.testing.assert_allclose(raw[split.known].std(axis=0), spread / spread[0],
+                             rtol=1e-5)
+  assert spread[1] < 0.9 * spread[0]
   # No labels: the ground truth can be anything.
   blind = dataclasses.replace(
       smoke_data, properties=np.full_like(smoke_data.properties, np.nan))
@@ -374,6 +381,11 @@ def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
   run_config = defaults.supervised_config(config, 1e-3, 0.0, 1, "envelope")
   assert run_config.model.num_targets == 2
   assert run_config.train.regression_target == "envelope"
+  assert run_config.train.regression_whiten
+  config.evaluation.distilled_whiten = False
+  assert not defaults.supervised_config(
+      config, target="envelope").train.regression_whiten
+  config.evaluation.distilled_whiten = True
   rng = np.random.default_rng(0)
   relabelled = dataclasses.replace(
       data, properties=rng.permutation(data.properties) * 5.0)

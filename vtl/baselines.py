@@ -239,11 +239,12 @@ def _split_of(member: int, seeds: int, candidates: int) -> int:
 def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
                 candidates: int, metrics: Sequence[dict],
                 target: str = "properties", components: int = 0,
-                channel_weighting: str = "uniform") -> np.ndarray:
+                channel_weighting: str = "uniform",
+                whiten: bool = True) -> np.ndarray:
   """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run
   (members numbered as `_fold_table` says) whose members fit `target`
-  (`train.split_regression_targets` with `components` and
-  `channel_weighting`).
+  (`train.split_regression_targets` with `components`, `channel_weighting`
+  and `whiten`).
 
   A member's score at an epoch is 1 - its fold MSE (the "unknown" loss, on
   standardised targets) / the fold's mean squared target: > 0 where it
@@ -258,7 +259,7 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
   scale = np.empty(len(cv_data.splits))
   for i, split in enumerate(cv_data.splits):
     targets = train_lib.split_regression_targets(
-        cv_data, split, target, components, channel_weighting)
+        cv_data, split, target, components, channel_weighting, whiten)
     trials = cv_data.material[cv_data.indices(split, "unknown")]
     scale[i] = np.mean(targets[trials] ** 2)
   splits = [_split_of(m, seeds, candidates) for m in range(len(loss))]
@@ -407,7 +408,8 @@ def regression_baseline(run_dir: rundir.RunDir,
   r2 = fold_scores(cv_data, evaluation.supervised_folds, run.config.seeds,
                    len(settings), cv_dir.read_metrics(), target,
                    cv_config.model.num_targets,
-                   cv_config.train.channel_weighting)
+                   cv_config.train.channel_weighting,
+                   cv_config.train.regression_whiten)
   scores = r2
   if criterion == "rho":
     scores = fold_rank_scores(

@@ -209,6 +209,10 @@ def train_config() -> ml_collections.ConfigDict:
       # channel weighted as channel_weighting says; the distilled baseline;
       # `vtl.train.split_regression_targets`).
       regression_target="properties",
+      # For a tactile target: standardise each principal component (True),
+      # or divide all by the first's spread (False: the squared error weighs
+      # them as the target's reconstruction error does).
+      regression_whiten=True,
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.
@@ -248,6 +252,10 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # the ceiling is scored by on the held-out materials; its folds keep a
       # checkpoint of every epoch for it), or "r2", the out-of-fold R^2.
       supervised_criterion="rho",
+      # The distilled encoder's code (`vtl.baselines.distilled`): each
+      # principal component standardised (True), or all scaled by the
+      # first's spread (`train.regression_whiten`).
+      distilled_whiten=True,
       # Candidate L2 penalties of the ridge probe on standardised latents;
       # each member and property takes the one with the least leave-one-out
       # error on its known materials.
@@ -370,6 +378,7 @@ def supervised_config(config: ml_collections.ConfigDict,
                       latent_activation=proposed.latent_activation)
   if target != "properties":
     config.model.num_targets = proposed.latent_dim
+    config.train.regression_whiten = bool(parent.get("distilled_whiten", True))
   config.train.regression_target = target
   if learning_rate is not None:
     config.train.learning_rate = learning_rate

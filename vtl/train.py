@@ -181,7 +181,8 @@ def target_latents(data: data_lib.VisuoTactileData,
 def split_regression_targets(data: data_lib.VisuoTactileData,
                              split: splits_lib.MaterialSplit, target: str,
                              components: int,
-                             channel_weighting: str = "uniform") -> np.ndarray:
+                             channel_weighting: str = "uniform",
+                             whiten: bool = True) -> np.ndarray:
   """(M, T) float32 what a regression member of split `split` fits
   (`train.regression_target`), NaN outside its known and unknown materials.
 
@@ -189,13 +190,17 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   ceiling). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents`,
   fitted on the known materials), each standardised by its standard
-  deviation over the known materials, as the properties are.
+  deviation over the known materials, as the properties are (`whiten`);
+  else all divided by the first's, so the squared error weighs them as the
+  target's own reconstruction error does.
   """
   if target == "properties":
     return regression_targets(data.properties, data.property_names,
                               split.known, split.unknown)
   code = target_latents(data, split, target, components, channel_weighting)
   std = code[split.known].std(axis=0)
+  if not whiten:
+    std = np.full_like(std, std[0])
   out = np.full(code.shape, np.nan, np.float32)
   rows = split.known | split.unknown
   out[rows] = code[rows] / np.where(std > 0, std, 1.0)
@@ -207,7 +212,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  tactile_target: str = "sequence",
                  regression_target: str = "properties",
                  regression_components: int = 0,
-                 code_weighting: str = "uniform"
+                 code_weighting: str = "uniform", whiten_code: bool = True
                  ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
   """Members for every (split, seed) pair, their evaluation sets and records.
 
@@ -215,7 +220,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
   its reconstruction target's (`tactile_target`) channels from its known
   materials' mean targets (`ensemble.channel_weights`). Each member's
   regression targets are `split_regression_targets(regression_target,
-  regression_components, code_weighting)`."""
+  regression_components, code_weighting, whiten_code)`."""
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
@@ -228,7 +233,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     # Standardised on the known materials; the unknown ones are scored where
     # the split holds them out of a known set's cross-validation fold.
     split_targets = split_regression_targets(
-        data, split, regression_target, regression_components, code_weighting)
+        data, split, regression_target, regression_components, code_weighting,
+        whiten_code)
     split_weights = None  # the paper's uniform MSE
     if channel_weighting != "uniform":
       split_weights = split_channel_weights(data, split, tactile_target,
@@ -535,7 +541,8 @@ def build_ensemble(config: ml_collections.ConfigDict,
       config.model.get("tactile_target", "sequence"),
       config.train.get("regression_target", "properties"),
       config.model.get("num_targets", 0),
-      config.train.get("channel_weighting", "uniform"))
+      config.train.get("channel_weighting", "uniform"),
+      config.train.get("regression_whiten", True))
   ensemble = ensemble_lib.from_config(
       config, steps_per_epoch(members, config.train.batch_size))
   mesh = ensemble.mesh
