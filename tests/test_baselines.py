@@ -412,6 +412,36 @@ def test_a_distilled_code_wider_than_the_known_materials_is_refused(
   with pytest.raises(ValueError, match=r"train.regression_target='envelop': "
                      r"must be one of 'properties', 'sequence', 'envelope'"):
     configuration.validate(config)
-  with pytest.raises(ValueError, match="chosen by 'r2'"):
-    baselines.regression_baseline(None, data, None, "distilled", "envelope",
-                                  "rho")
+  config.train.regression_target = "envelope"
+  config.evaluation.distilled_criterion = "rank"
+  with pytest.raises(ValueError, match=r"evaluation.distilled_criterion="
+                     r"'rank': must be one of 'rho', 'r2'"):
+    configuration.validate(config)
+
+
+def test_fold_probe_scores_fit_on_each_members_training_materials():
+  """A member whose code is a linear map of its materials' standardised
+  ground truth ranks its fold's held-out materials perfectly through the
+  probe; one whose code is noise does not, and the table is laid out as
+  `fold_rank_scores`' is."""
+  rng = np.random.default_rng(5)
+  data, cv = _fold_data(rng)
+  folds, seeds, candidates = 2, 2, 3
+  members = folds * seeds * candidates
+  estimates = rng.normal(size=(1, members, 12, 4))
+  k, s, c = 1, 1, 0
+  member = (k * seeds + s) * candidates + c
+  split = cv.splits[k]
+  truth = train.regression_targets(data.properties, data.property_names,
+                                   split.known, split.unknown)
+  mixing = rng.normal(size=(3, 4))
+  rows = split.known | split.unknown
+  estimates[0, member] = np.nan  # materials the member has no estimate of
+  estimates[0, member, rows] = truth[rows] @ mixing
+  scores = baselines.fold_probe_scores(cv, folds, seeds, candidates,
+                                       estimates, alpha=1e-9)
+  assert scores.shape == (candidates, 1, seeds, folds)
+  assert scores[c, 0, s, k] == pytest.approx(1.0)
+  others = np.delete(scores.ravel(), np.ravel_multi_index(
+      (c, 0, s, k), scores.shape))
+  assert np.all(others < 0.99)

@@ -294,10 +294,43 @@ def fold_rank_scores(cv_data: data_lib.VisuoTactileData, folds: int,
   return _fold_table(per_member, folds, seeds, candidates)
 
 
+def fold_probe_scores(cv_data: data_lib.VisuoTactileData, folds: int,
+                      seeds: int, candidates: int, estimates: np.ndarray,
+                      alpha: float = 1.0) -> np.ndarray:
+  """(C, epochs, E, folds) out-of-fold Spearman rho of a ridge probe from a
+  cross-validation member's estimates to the properties, for heads whose
+  outputs are not the properties (the distilled code).
+
+  `estimates` as `fold_rank_scores` takes them. At each epoch a member's
+  probe (`metrics.fit_probe`, penalty `alpha`) is fitted on its training
+  materials' estimates (those of them other folds hold out, whose
+  estimates `cross_validation_estimates` computes) against their
+  `train.regression_targets`, and scored by the mean over targets of the
+  rank correlation on its fold's held-out materials: labels of known
+  materials only, as the evaluation's probe reads them.
+  """
+  estimates = np.asarray(estimates, np.float64)
+  per_member = np.empty(estimates.shape[1::-1])  # (members, epochs)
+  for member in range(len(per_member)):
+    split = cv_data.splits[_split_of(member, seeds, candidates)]
+    truth = train_lib.regression_targets(cv_data.properties,
+                                         cv_data.property_names, split.known,
+                                         split.unknown)
+    fit = split.known & np.all(np.isfinite(estimates[0, member]), axis=1)
+    scored = np.flatnonzero(split.unknown)
+    for e in range(len(estimates)):
+      probe = metrics.fit_probe(estimates[e, member, fit], truth[fit], alpha)
+      guess = probe.predict(estimates[e, member, scored])
+      per_member[member, e] = np.mean([
+          metrics.spearman(guess[:, t], truth[scored, t])
+          for t in range(truth.shape[1])])
+  return _fold_table(per_member, folds, seeds, candidates)
+
+
 def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
                                data: data_lib.VisuoTactileData) -> np.ndarray:
   """(epochs, members, M, T) every cross-validation member's material-mean
-  estimates after each epoch, from the checkpoints the run kept of every
+  estimates (its head's T outputs) after each epoch, from the checkpoints the run kept of every
   epoch; materials no fold holds out are NaN (not computed).
 
   A material's estimate is the mean over the crops of its validation and
@@ -321,7 +354,7 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
   scored_materials = np.flatnonzero(held_out)
   position = np.searchsorted(scored_materials, data.material[trials])
   out = np.full((len(steps), len(run.member_records),
-                 len(data.material_ids), len(defaults.SUPERVISED_TARGETS)),
+                 len(data.material_ids), run.config.model.num_targets),
                 np.nan)
   for e, step in enumerate(steps):
     state = cv_dir.restore_step(run.ensemble, run.members, step)
@@ -360,12 +393,16 @@ def distilled(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   the most the proposed model's decoder can learn from a material's images
   (`vtl.targets`); regressed directly, it says whether the decoder or the
   target keeps the proposed latent from it. Its learning rate, weight decay
-  and epochs are chosen as the ceiling's, by the out-of-fold R^2 of the code
-  (no labels; `regression_baseline`), in ``baselines/distilled_cv`` and
+  and epochs are chosen as the ceiling's (`regression_baseline`), by
+  `evaluation.distilled_criterion`: the out-of-fold R^2 of the code ("r2",
+  no labels at all) or the out-of-fold rho of a probe from it onto the
+  known materials' properties ("rho": labels choose when to stop, as the
+  ceiling's do; none reach the fit); in ``baselines/distilled_cv`` and
   ``baselines/distilled``.
   """
-  return regression_baseline(run_dir, data, run, "distilled",
-                             run.config.model.tactile_target, "r2", progress)
+  return regression_baseline(
+      run_dir, data, run, "distilled", run.config.model.tactile_target,
+      run.config.evaluation.get("distilled_criterion", "r2"), progress)
 
 
 def regression_baseline(run_dir: rundir.RunDir,
@@ -380,17 +417,14 @@ def regression_baseline(run_dir: rundir.RunDir,
   ``evaluation.supervised_*``) are chosen by cross-validation over folds of
   each member's known materials (every candidate on every fold one member
   of a single ensemble, in ``baselines/<name>_cv``; the setting with the
-  best mean fold score by `criterion`: `fold_rank_scores` ("rho": the
-  held-out materials' own score, for `target` "properties") or
-  `fold_scores` ("r2")), then it is refitted on all known materials for the
+  best mean fold score by `criterion`: "rho", the held-out materials' own
+  score, `fold_rank_scores` of the estimates for `target` "properties",
+  else `fold_probe_scores` of a probe on them; or "r2", `fold_scores`), then it is refitted on all known materials for the
   chosen epochs in ``baselines/<name>``, whose ``cross_validation.json``
   holds the table; its parameters after those epochs are the baseline's
   (the cross-validation chose when to stop). Both runs resume and are
   reused when finished.
   """
-  if criterion == "rho" and target != "properties":
-    raise ValueError("the rank criterion scores estimates of the properties; "
-                     f"a regression onto {target!r} is chosen by 'r2'")
   evaluation = run.config.evaluation
   grid = {"learning_rates": tuple(evaluation.supervised_learning_rates),
           "weight_decays": tuple(evaluation.supervised_weight_decays)}
@@ -412,9 +446,10 @@ def regression_baseline(run_dir: rundir.RunDir,
                    cv_config.train.regression_whiten)
   scores = r2
   if criterion == "rho":
-    scores = fold_rank_scores(
-        cv_data, evaluation.supervised_folds, run.config.seeds,
-        len(settings), cross_validation_estimates(cv_dir, cv.run, cv_data))
+    rank = fold_rank_scores if target == "properties" else fold_probe_scores
+    scores = rank(cv_data, evaluation.supervised_folds, run.config.seeds,
+                  len(settings),
+                  cross_validation_estimates(cv_dir, cv.run, cv_data))
   cv_seconds = time.perf_counter() - tick
   mean = scores.mean(axis=(2, 3))  # (C, epochs)
   c, epoch = np.unravel_index(np.argmax(mean), mean.shape)

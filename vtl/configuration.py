@@ -260,6 +260,7 @@ FIELD_CHOICES = (
     ("train.channel_weighting", defaults.CHANNEL_WEIGHTINGS),
     ("train.regression_target", defaults.REGRESSION_TARGETS),
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
+    ("evaluation.distilled_criterion", defaults.SUPERVISED_CRITERIA),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )
 

@@ -256,6 +256,11 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # principal component standardised (True), or all scaled by the
       # first's spread (`train.regression_whiten`).
       distilled_whiten=True,
+      # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
+      # the code (no labels), or "rho", the out-of-fold Spearman rho of a
+      # ridge probe from its estimates onto the properties, fitted on the
+      # fold's training materials (labels of known materials choose).
+      distilled_criterion="r2",
       # Candidate L2 penalties of the ridge probe on standardised latents;
       # each member and property takes the one with the least leave-one-out
       # error on its known materials.
