@@ -12,8 +12,8 @@ from the other 240 (the known sets of one split index nest across points);
 `size` px (same field of view), Adam 1e-3, batch 15, the paper's MSE, for
 about `steps` optimiser steps a member whatever `known` is (epochs =
 steps / steps per epoch), evaluated about 16 times. Scored against the
-untrained encoder, PCA, the texture features and, where the registry has
-it, the supervised ceiling.
+untrained encoder, PCA, the texture features, the supervised ceiling and
+the distilled encoder (the proposed target regressed directly, no labels).
 Arguments: known, steps, size, seeds, splits.
 """
 
@@ -26,7 +26,7 @@ WORLD = "synthetic_vt/world300"
 TRIALS, HELD_OUT = 4, 60
 CATALOGUE_UNKNOWN = tuple(range(16, 26))
 SPLIT_SEED = 0  # the held-out set of docs/scaling/
-BASELINES = ("pca", "texture", "untrained", "supervised")
+BASELINES = ("pca", "texture", "untrained", "supervised", "distilled")
 EVALUATIONS = 16
 SUPERVISED_GRID = ("supervised_learning_rates", "supervised_weight_decays",
                    "supervised_folds")
