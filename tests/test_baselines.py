@@ -322,6 +322,23 @@ def test_the_ceiling_trains_at_a_constant_rate_whatever_the_runs_schedule():
   assert config.train.lr_schedule == "cosine"
 
 
+def test_a_run_older_than_the_distilled_fields_still_gets_its_baselines():
+  """config.json of a run written before the code's fields existed: the
+  ceiling and the distilled encoder train as their defaults say."""
+  config = smoke.get_config()
+  config.train.channel_weighting = "material"
+  for field in ("channel_weighting", "regression_target", "regression_whiten"):
+    del config.train[field]
+  del config.evaluation["distilled_whiten"]
+  for target in ("properties", "envelope"):
+    baseline = defaults.supervised_config(config, target=target)
+    assert (baseline.train.regression_target, baseline.train.regression_whiten,
+            baseline.train.channel_weighting) == (target, True, "uniform")
+  config.train.channel_weighting = "material"
+  assert defaults.supervised_config(
+      config, target="envelope").train.channel_weighting == "material"
+
+
 def test_the_baselines_share_the_proposed_encoders_pooling():
   config = smoke.get_config()
   config.model.encoder_pooling = "mean"

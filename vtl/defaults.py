@@ -383,8 +383,12 @@ def supervised_config(config: ml_collections.ConfigDict,
                       latent_activation=proposed.latent_activation)
   if target != "properties":
     config.model.num_targets = proposed.latent_dim
-    config.train.regression_whiten = bool(parent.get("distilled_whiten", True))
-  config.train.regression_target = target
+  # Every field its targets read, set: a run written before a field existed
+  # trained as its default says.
+  config.train.update(
+      regression_target=target,
+      regression_whiten=bool(parent.get("distilled_whiten", True)),
+      channel_weighting=config.train.get("channel_weighting", "uniform"))
   if learning_rate is not None:
     config.train.learning_rate = learning_rate
   config.train.weight_decay = weight_decay
