@@ -94,8 +94,8 @@ def pca_latents(data: data_lib.VisuoTactileData, split: int, components: int,
   the known materials' training crops of split `split` only."""
   train = data.indices(split, "train")
   flat = lambda e: preprocess.decode_edges(e).reshape(len(e), -1)  # noqa: E731
-  mean, axes = metrics.fit_pca(flat(data.edges[train].reshape(-1, *data.edges.shape[2:])),
-                       components)
+  mean, axes = metrics.fit_pca(
+      flat(data.edges[train].reshape(-1, *data.edges.shape[2:])), components)
   crops = data.edges.reshape(-1, *data.edges.shape[2:])
   out = np.concatenate([(flat(crops[i:i + chunk]) - mean) @ axes.T
                         for i in range(0, len(crops), chunk)])
@@ -330,8 +330,9 @@ def fold_probe_scores(cv_data: data_lib.VisuoTactileData, folds: int,
 def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
                                data: data_lib.VisuoTactileData) -> np.ndarray:
   """(epochs, members, M, T) every cross-validation member's material-mean
-  estimates (its head's T outputs) after each epoch, from the checkpoints the run kept of every
-  epoch; materials no fold holds out are NaN (not computed).
+  estimates (its head's T outputs) after each epoch, from the checkpoints
+  the run kept of every epoch; materials no fold holds out are NaN (not
+  computed).
 
   A material's estimate is the mean over the crops of its validation and
   test trials (2 of PFN-VT's 10), which no fold trains on either way: a
@@ -419,9 +420,9 @@ def regression_baseline(run_dir: rundir.RunDir,
   of a single ensemble, in ``baselines/<name>_cv``; the setting with the
   best mean fold score by `criterion`: "rho", the held-out materials' own
   score, `fold_rank_scores` of the estimates for `target` "properties",
-  else `fold_probe_scores` of a probe on them; or "r2", `fold_scores`), then it is refitted on all known materials for the
-  chosen epochs in ``baselines/<name>``, whose ``cross_validation.json``
-  holds the table; its parameters after those epochs are the baseline's
+  else `fold_probe_scores` of a probe on them; or "r2", `fold_scores`),
+  then it is refitted on all known materials for the chosen epochs in
+  ``baselines/<name>``, whose ``cross_validation.json`` holds the table; its parameters after those epochs are the baseline's
   (the cross-validation chose when to stop). Both runs resume and are
   reused when finished.
   """

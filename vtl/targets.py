@@ -6,10 +6,11 @@
 The proposed model's decoder minimises the MSE of its target given an image,
 so the most it can learn from a material's images is the material's mean
 target; a latent that encodes anything else has nothing in the loss to
-reward it. The **target latents** (`vtl.train.target_latents`) are that bound made
-concrete for each of `preprocess.TACTILE_TARGETS`: every material's mean
-target over its training-role trials (the split's tactile scale), reduced to
-the latent's size by PCA fitted on the known materials. Scored exactly as a
+reward it. The **target latents** (`vtl.train.target_latents`) are that
+bound made concrete for each of `preprocess.TACTILE_TARGETS`: every
+material's mean target over its training-role trials (the split's tactile
+scale), reduced to the latent's size by PCA fitted on the known materials
+(what the distilled baseline regresses from the images). Scored exactly as a
 model's latents (`vtl.evaluate.member_metrics`: probe and unit chosen and
 fitted on the known materials, rho on the held-out ones), they say how well
 a perfect encoder-decoder with that target could order held-out materials:
