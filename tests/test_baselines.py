@@ -402,7 +402,10 @@ def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
   config.evaluation.distilled_whiten = False
   assert not defaults.supervised_config(
       config, target="envelope").train.regression_whiten
+  # The ceiling's config, and so its resumable workdir, does not follow it.
+  unwhitened = defaults.supervised_config(config).to_dict()
   config.evaluation.distilled_whiten = True
+  assert defaults.supervised_config(config).to_dict() == unwhitened
   rng = np.random.default_rng(0)
   relabelled = dataclasses.replace(
       data, properties=rng.permutation(data.properties) * 5.0)

@@ -422,8 +422,9 @@ def regression_baseline(run_dir: rundir.RunDir,
   score, `fold_rank_scores` of the estimates for `target` "properties",
   else `fold_probe_scores` of a probe on them; or "r2", `fold_scores`),
   then it is refitted on all known materials for the chosen epochs in
-  ``baselines/<name>``, whose ``cross_validation.json`` holds the table; its parameters after those epochs are the baseline's
-  (the cross-validation chose when to stop). Both runs resume and are
+  ``baselines/<name>``, whose ``cross_validation.json`` holds the table;
+  its parameters after those epochs are the baseline's (the
+  cross-validation chose when to stop). Both runs resume and are
   reused when finished.
   """
   evaluation = run.config.evaluation

@@ -369,8 +369,8 @@ def supervised_config(config: ml_collections.ConfigDict,
   train.channel_weighting): the tactile code the proposed model's decoder
   can at best reconstruct, regressed directly, no labels. The same seeds,
   splits, crops and batch size as `config`, so an epoch is as many steps as
-  the proposed model's. Optimiser AdamW at `learning_rate` (None: `config`'s) and
-  decoupled `weight_decay`, for `epochs` (None: the largest the
+  the proposed model's. Optimiser AdamW at `learning_rate` (None:
+  `config`'s) and decoupled `weight_decay`, for `epochs` (None: the largest the
   cross-validation tries, `evaluation.supervised_epochs` or the run's,
   whichever is more), at a constant rate: the cross-validation chooses the
   epoch to stop at, which a schedule over the refit's own epochs would
@@ -384,10 +384,12 @@ def supervised_config(config: ml_collections.ConfigDict,
   if target != "properties":
     config.model.num_targets = proposed.latent_dim
   # Every field its targets read, set: a run written before a field existed
-  # trained as its default says.
+  # trained as its default says. The distilled encoder's whitening is its
+  # own; the ceiling's config (and so its resumable workdir) never follows it.
   config.train.update(
       regression_target=target,
-      regression_whiten=bool(parent.get("distilled_whiten", True)),
+      regression_whiten=(target == "properties"
+                         or bool(parent.get("distilled_whiten", True))),
       channel_weighting=config.train.get("channel_weighting", "uniform"))
   if learning_rate is not None:
     config.train.learning_rate = learning_rate
