@@ -393,10 +393,12 @@ def test_the_distilled_targets_are_the_known_materials_standardised_code(
 
 def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
     small_data_dir, tmp_path):
-  config, data = _distilled_config(small_data_dir)
+  # One unit decoded linearly onto 2 components of the code.
+  config, data = _distilled_config(small_data_dir, latent_dim=1)
+  config.evaluation.distilled_components = 2
   data = dataclasses.replace(data, splits=data.splits[:1])
   run_config = defaults.supervised_config(config, 1e-3, 0.0, 1, "envelope")
-  assert run_config.model.num_targets == 2
+  assert (run_config.model.num_targets, run_config.model.latent_dim) == (2, 1)
   assert run_config.train.regression_target == "envelope"
   assert run_config.train.regression_whiten
   config.evaluation.distilled_whiten = False
@@ -404,8 +406,11 @@ def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
       config, target="envelope").train.regression_whiten
   # The ceiling's config, and so its resumable workdir, does not follow it.
   unwhitened = defaults.supervised_config(config).to_dict()
-  config.evaluation.distilled_whiten = True
+  config.evaluation.update(distilled_whiten=True, distilled_components=0)
   assert defaults.supervised_config(config).to_dict() == unwhitened
+  assert defaults.supervised_config(
+      config, target="envelope").model.num_targets == 1  # 0: one per unit
+  config.evaluation.distilled_components = 2
   rng = np.random.default_rng(0)
   relabelled = dataclasses.replace(
       data, properties=rng.permutation(data.properties) * 5.0)
@@ -419,6 +424,15 @@ def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
       train.split_regression_targets(data, data.splits[0], "envelope", 2))
   for a, b in zip(*params):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  # Its latents are the unit, not the head's 2 estimates of the code.
+  latents = baselines.regression_latents(result.run, data)
+  assert latents.material.shape == (len(result.run.member_records),
+                                    len(data.material_ids), 1)
+  z = result.run.ensemble.infer(
+      result.run.state.params, result.run.state.batch_stats,
+      result.run.dataset, result.run.members, np.arange(3), "latent")
+  np.testing.assert_allclose(latents.sample.reshape(len(z), -1, 1)[:, :3], z,
+                             rtol=1e-6)
 
 
 def test_a_distilled_code_wider_than_the_known_materials_is_refused(
@@ -428,6 +442,16 @@ def test_a_distilled_code_wider_than_the_known_materials_is_refused(
                      r"components of 'envelope' need more known materials"):
     train.check_config(defaults.supervised_config(config, target="envelope"),
                        data)
+  config.model.latent_dim = 1
+  config.evaluation.distilled_components = 3
+  with pytest.raises(ValueError, match=r"split .* has 3 .*lower "
+                     r"evaluation.distilled_components"):
+    train.check_config(defaults.supervised_config(config, target="envelope"),
+                       data)
+  config.evaluation.distilled_components = -1
+  with pytest.raises(ValueError, match=r"evaluation.distilled_components=-1"):
+    configuration.validate(config)
+  config.evaluation.distilled_components = 0
   config.train.regression_target = "envelop"
   with pytest.raises(ValueError, match=r"train.regression_target='envelop': "
                      r"must be one of 'properties', 'sequence', 'envelope'"):

@@ -491,12 +491,22 @@ def regression_baseline(run_dir: rundir.RunDir,
           "refit": _steps(trained.config, data)},
       "wall_s": {"cross_validation": cv_seconds,
                  "refit": time.perf_counter() - tick}})
-  # The estimates, not z: each unit is one property (or code component), so
-  # the unit score reads it directly, and the probe's linear map of them
-  # spans the head's.
+  return regression_latents(trained, data)
+
+
+def regression_latents(trained: rundir.FinishedRun,
+                       data: data_lib.VisuoTactileData) -> ModelLatents:
+  """A trained regression baseline's latents: its head's estimates where
+  there are no more of them than units (the ceiling's properties, the
+  distilled encoder's code one component a unit), so the unit score reads
+  each directly and the probe's linear map of them spans the head's; else
+  (a head decoding the units onto a wider code) the units themselves, z, as
+  the proposed model's are."""
+  model = trained.config.model
+  part = "prediction" if model.num_targets <= model.latent_dim else "latent"
   return ensemble_latents(trained.ensemble, trained.state.params,
                           trained.state.batch_stats, trained.dataset,
-                          trained.members, data, "prediction")
+                          trained.members, data, part)
 
 
 def _steps(config, data: data_lib.VisuoTactileData) -> list[int]:

@@ -250,6 +250,7 @@ FIELD_RANGES = (
     ("evaluation.retrieval_k", "int", 1, None),
     ("evaluation.supervised_folds", "int", 2, None),
     ("evaluation.supervised_epochs", "int", 0, None),
+    ("evaluation.distilled_components", "int", 0, None),
 )
 
 # Fields that take one of a few names.

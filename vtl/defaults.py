@@ -256,6 +256,12 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # principal component standardised (True), or all scaled by the
       # first's spread (`train.regression_whiten`).
       distilled_whiten=True,
+      # How many principal components it regresses from its 4 units: 0
+      # takes model.latent_dim, one unit a component; more makes its head
+      # a linear decoder from the 4 units onto that many components, whose
+      # bottleneck keeps what the images predict of them (unwhitened, the
+      # squared error weighs them as the target's reconstruction does).
+      distilled_components=0,
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -364,8 +370,9 @@ def supervised_config(config: ml_collections.ConfigDict,
 
   Model "regression": the proposed model's image encoder (the same sizes)
   with a head onto `SUPERVISED_TARGETS` (`target` "properties"), or onto
-  the first model.latent_dim principal components of the known materials'
-  mean `target` (`train.regression_target`, weighted by `config`'s
+  the first evaluation.distilled_components (0: model.latent_dim)
+  principal components of the known materials' mean `target`
+  (`train.regression_target`, weighted by `config`'s
   train.channel_weighting): the tactile code the proposed model's decoder
   can at best reconstruct, regressed directly, no labels. The same seeds,
   splits, crops and batch size as `config`, so an epoch is as many steps as
@@ -382,7 +389,8 @@ def supervised_config(config: ml_collections.ConfigDict,
   config.model.update(latent_dim=proposed.latent_dim,
                       latent_activation=proposed.latent_activation)
   if target != "properties":
-    config.model.num_targets = proposed.latent_dim
+    config.model.num_targets = (int(parent.get("distilled_components", 0))
+                                or proposed.latent_dim)
   # Every field its targets read, set: a run written before a field existed
   # trained as its default says. The distilled encoder's whitening is its
   # own; the ceiling's config (and so its resumable workdir) never follows it.

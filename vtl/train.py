@@ -312,7 +312,10 @@ def check_config(config: ml_collections.ConfigDict,
         raise ConfigError(
             f"model.num_targets={config.model.num_targets} principal "
             f"components of {target!r} need more known materials than "
-            f"that; split {split.name} has {int(split.known.sum())}")
+            f"that; split {split.name} has {int(split.known.sum())} (the "
+            "distilled encoder's cross-validation fold keeps 1 - "
+            "1/evaluation.supervised_folds of them): lower "
+            "evaluation.distilled_components (0 takes model.latent_dim)")
   elif config.model.name == "regression":
     for split in data.splits:
       targets = regression_targets(data.properties, data.property_names,
