@@ -38,11 +38,8 @@ def main() -> None:
   config = run_dir.read_config()
   data = train.load_data(config)
   distilled = train.load_run(run_dir.baseline("distilled").path, data)
-  code_config = distilled.config
-  target = code_config.train.regression_target
-  components = code_config.model.num_targets
-  weighting = code_config.train.get("channel_weighting", "uniform")
-  whiten = code_config.train.get("regression_whiten", True)
+  code = train.regression_code(distilled.config)
+  target, components = code["target"], code["components"]
   estimates = baselines.ensemble_latents(
       distilled.ensemble, distilled.state.params, distilled.state.batch_stats,
       distilled.dataset, distilled.members, data, "prediction").material
@@ -50,24 +47,24 @@ def main() -> None:
   truth = {p: np.asarray(data.properties[:, names.index(p)], np.float64)
            for p in PROPERTIES}
   truth["hardness"] = np.log(truth["hardness"])
-  out = {"target": target, "channel_weighting": weighting,
+  out = {"target": target, "channel_weighting": code["channel_weighting"],
+         "channels": list(code["channels"]),
          "components": components, "spread": [], "property_rho": {},
          "estimate_rho": []}
   for j, split in enumerate(data.splits):
-    code = train.split_regression_targets(data, split, target, components,
-                                          weighting, whiten)
+    values = train.split_regression_targets(data, split, **code)
     held = split.unknown
     out["spread"].append(train.target_latents(
-        data, split, target, components, weighting)[split.known].std(
-            axis=0).tolist())
-    for p, values in truth.items():
+        data, split, target, components, code["channel_weighting"],
+        code["channels"])[split.known].std(axis=0).tolist())
+    for p, truth_values in truth.items():
       out["property_rho"].setdefault(p, []).append(
-          [metrics.spearman(code[held, c], values[held])
+          [metrics.spearman(values[held, c], truth_values[held])
            for c in range(components)])
     for s in range(config.seeds):
       member = estimates[j * config.seeds + s]
       out["estimate_rho"].append([metrics.spearman(member[held, c],
-                                                   code[held, c])
+                                                   values[held, c])
                                   for c in range(components)])
   print("spread of each component on the known materials:",
         np.round(np.mean(out["spread"], axis=0), 3))

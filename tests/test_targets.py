@@ -71,6 +71,39 @@ def test_weighted_target_latents_code_the_weighted_means(smoke_data):
   assert not np.allclose(np.abs(plain[:, 0]), np.abs(latents[:, 0]))
 
 
+def test_a_code_of_some_channels_reads_none_of_the_others(smoke_data):
+  """Without the stroke's shear (y), the code a distilled encoder fits is
+  blind to its recordings; with it, not. (The target's scale is the whole
+  recording's, so the unscaled code moves by one factor.)"""
+  kept = ("x level", "z level", "x spread", "z spread")
+  split = smoke_data.splits[0]
+  tactile = smoke_data.tactile.copy()
+  tactile[..., 1] = np.random.default_rng(0).permutation(tactile[..., 1])
+  shuffled = dataclasses.replace(smoke_data, tactile=tactile)
+  for weighting, whiten in (("uniform", True), ("material", False)):
+    code, again = (train.split_regression_targets(
+        d, split, "envelope", 2, weighting, whiten, kept)
+                   for d in (smoke_data, shuffled))
+    np.testing.assert_allclose(np.abs(again), np.abs(code), rtol=1e-4,
+                               atol=1e-5)
+  every, moved = (train.split_regression_targets(d, split, "envelope", 2)
+                  for d in (smoke_data, shuffled))
+  rows = split.known | split.unknown
+  assert not np.allclose(np.abs(moved[rows]), np.abs(every[rows]), atol=1e-2)
+  with pytest.raises(ValueError, match=r"'envelope' has no channels "
+                     r"\['y levels'\]; its channels are \['x level'"):
+    train.target_latents(smoke_data, 0, "envelope", 2, "uniform",
+                         ("y levels",))
+  # A config naming one is refused before anything runs.
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  config.model.tactile_target = "envelope"
+  config.evaluation.distilled_channels = ("z level", "z spreads")
+  with pytest.raises(ValueError, match=r"evaluation.distilled_channels=\("
+                     r"'z level', 'z spreads'\): must name channels of the "
+                     r"'envelope' target"):
+    configuration.validate(config)
+
+
 def test_a_random_press_direction_hides_hardness_from_the_sequence_only(
     smoke_data):
   config = configuration.load_config(str(CONFIGS / "smoke.py"))

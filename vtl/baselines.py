@@ -238,13 +238,11 @@ def _split_of(member: int, seeds: int, candidates: int) -> int:
 
 def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
                 candidates: int, metrics: Sequence[dict],
-                target: str = "properties", components: int = 0,
-                channel_weighting: str = "uniform",
-                whiten: bool = True) -> np.ndarray:
+                regression: dict | None = None) -> np.ndarray:
   """(C, epochs, E, folds) out-of-fold R^2 of a cross-validation run
-  (members numbered as `_fold_table` says) whose members fit `target`
-  (`train.split_regression_targets` with `components`, `channel_weighting`
-  and `whiten`).
+  (members numbered as `_fold_table` says) whose members fit
+  `train.split_regression_targets(**regression)` (None: the ground truth;
+  `train.regression_code` of its config).
 
   A member's score at an epoch is 1 - its fold MSE (the "unknown" loss, on
   standardised targets) / the fold's mean squared target: > 0 where it
@@ -256,10 +254,10 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
   loss = np.full((len(cv_data.splits) * seeds * candidates, epochs), np.nan)
   for r in records:
     loss[r["member"], r["epoch"] - 1] = r["unknown_loss"]
+  regression = regression or {"target": "properties", "components": 0}
   scale = np.empty(len(cv_data.splits))
   for i, split in enumerate(cv_data.splits):
-    targets = train_lib.split_regression_targets(
-        cv_data, split, target, components, channel_weighting, whiten)
+    targets = train_lib.split_regression_targets(cv_data, split, **regression)
     trials = cv_data.material[cv_data.indices(split, "unknown")]
     scale[i] = np.mean(targets[trials] ** 2)
   splits = [_split_of(m, seeds, candidates) for m in range(len(loss))]
@@ -442,10 +440,8 @@ def regression_baseline(run_dir: rundir.RunDir,
   tick = time.perf_counter()
   cv = train_lib.train(cv_config, cv_dir.path, cv_data, progress=progress)
   r2 = fold_scores(cv_data, evaluation.supervised_folds, run.config.seeds,
-                   len(settings), cv_dir.read_metrics(), target,
-                   cv_config.model.num_targets,
-                   cv_config.train.channel_weighting,
-                   cv_config.train.regression_whiten)
+                   len(settings), cv_dir.read_metrics(),
+                   train_lib.regression_code(cv_config))
   scores = r2
   if criterion == "rho":
     rank = fold_rank_scores if target == "properties" else fold_probe_scores

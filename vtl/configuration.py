@@ -333,6 +333,15 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
         bad.append(f"model.image_channels={channels!r}: must be "
                    f"{len(operators)}, a channel per operator of "
                    f"data.edges.operator={flat['data.edges.operator']!r}")
+  # Channels of a tactile target the code is built from: its own names.
+  for field, target in (
+      ("evaluation.distilled_channels", flat.get("model.tactile_target")),
+      ("train.regression_channels", flat.get("train.regression_target"))):
+    names = defaults.TARGET_CHANNELS.get(target)
+    values = tuple(flat.get(field, ()))
+    if names and any(v not in names for v in values):
+      bad.append(f"{field}={values!r}: must name channels of the "
+                 f"{target!r} target, of {list(names)}")
   for field in ("model.encoder_channels", "model.decoder_channels",
                 "model.tactile_channels", "model.taxel_layout"):
     values = flat.get(field, (1,))

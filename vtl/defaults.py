@@ -213,6 +213,9 @@ def train_config() -> ml_collections.ConfigDict:
       # or divide all by the first's spread (False: the squared error weighs
       # them as the target's reconstruction error does).
       regression_whiten=True,
+      # And build it from these of the target's channels only
+      # (`TARGET_CHANNELS`' names; empty: all).
+      regression_channels=(),
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.
@@ -262,6 +265,11 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # bottleneck keeps what the images predict of them (unwhitened, the
       # squared error weighs them as the target's reconstruction does).
       distilled_components=0,
+      # The channels of the target its code is built from (names of
+      # `TARGET_CHANNELS`; empty: all), e.g. the pressure's and the lateral
+      # shear's without the stroke's shear, where friction is, which the
+      # images do not show (`train.regression_channels`).
+      distilled_channels=(),
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -398,6 +406,8 @@ def supervised_config(config: ml_collections.ConfigDict,
       regression_target=target,
       regression_whiten=(target == "properties"
                          or bool(parent.get("distilled_whiten", True))),
+      regression_channels=(() if target == "properties"
+                           else tuple(parent.get("distilled_channels", ()))),
       channel_weighting=config.train.get("channel_weighting", "uniform"))
   if learning_rate is not None:
     config.train.learning_rate = learning_rate

@@ -17,6 +17,7 @@ import math
 import pathlib
 import time
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -159,21 +160,29 @@ def split_channel_weights(data: data_lib.VisuoTactileData,
 
 def target_latents(data: data_lib.VisuoTactileData,
                    split: int | splits_lib.MaterialSplit, target: str,
-                   components: int, channel_weighting: str = "uniform"
-                   ) -> np.ndarray:
+                   components: int, channel_weighting: str = "uniform",
+                   channels: Sequence[str] = ()) -> np.ndarray:
   """(M, k) the material mean targets' projections on their first k =
   min(`components`, known materials) principal axes, fitted on split
   `split`'s known materials only: the least-squares k-unit code of the
   means, each channel weighted as the loss weighs it
   (`split_channel_weights` for a `channel_weighting` other than
-  "uniform")."""
+  "uniform"), of the target's `channels` only (names of
+  `defaults.TARGET_CHANNELS`; empty: all)."""
   split = data.splits[split] if isinstance(split, int) else split
+  names = defaults.TARGET_CHANNELS[target]
   means = material_mean_targets(data, split, target)
+  means = means.reshape(len(means), -1, len(names))
   if channel_weighting != "uniform":
-    weights = split_channel_weights(data, split, target, channel_weighting)
-    channels = len(weights)
-    means = (means.reshape(len(means), -1, channels)
-             * np.sqrt(weights)).reshape(len(means), -1)
+    means = means * np.sqrt(split_channel_weights(data, split, target,
+                                                  channel_weighting))
+  if channels:
+    unknown = sorted(set(channels) - set(names))
+    if unknown:
+      raise ValueError(f"{target!r} has no channels {unknown}; its channels "
+                       f"are {list(names)}")
+    means = means[..., [c for c, n in enumerate(names) if n in channels]]
+  means = means.reshape(len(means), -1)
   mean, axes = metrics.fit_pca(means[split.known], components)
   return (means - mean) @ axes.T
 
@@ -182,14 +191,15 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
                              split: splits_lib.MaterialSplit, target: str,
                              components: int,
                              channel_weighting: str = "uniform",
-                             whiten: bool = True) -> np.ndarray:
+                             whiten: bool = True,
+                             channels: Sequence[str] = ()) -> np.ndarray:
   """(M, T) float32 what a regression member of split `split` fits
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
   ceiling). A tactile target's name: no labels, the first `components`
-  principal components of the materials' mean target (`target_latents`,
-  fitted on the known materials), each standardised by its standard
+  principal components of the materials' mean target (`target_latents` of
+  its `channels`, fitted on the known materials), each standardised by its standard
   deviation over the known materials, as the properties are (`whiten`);
   else all divided by the first's, so the squared error weighs them as the
   target's own reconstruction error does.
@@ -197,7 +207,8 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   if target == "properties":
     return regression_targets(data.properties, data.property_names,
                               split.known, split.unknown)
-  code = target_latents(data, split, target, components, channel_weighting)
+  code = target_latents(data, split, target, components, channel_weighting,
+                        channels)
   std = code[split.known].std(axis=0)
   if not whiten:
     std = np.full_like(std, std[0])
@@ -207,20 +218,33 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   return out
 
 
+def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
+  """`split_regression_targets`' arguments after `split` for a run's
+  `config`: what its regression members fit (`train.regression_target`,
+  model.num_targets components, train.channel_weighting,
+  train.regression_whiten, train.regression_channels), defaults for fields
+  a run written before them lacks."""
+  return dict(target=config.train.get("regression_target", "properties"),
+              components=int(config.model.get("num_targets", 0)),
+              channel_weighting=config.train.get("channel_weighting",
+                                                 "uniform"),
+              whiten=bool(config.train.get("regression_whiten", True)),
+              channels=tuple(config.train.get("regression_channels", ())))
+
+
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  eval_chunk: int, channel_weighting: str = "uniform",
                  tactile_target: str = "sequence",
-                 regression_target: str = "properties",
-                 regression_components: int = 0,
-                 code_weighting: str = "uniform", whiten_code: bool = True
+                 regression: dict[str, Any] | None = None
                  ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
   """Members for every (split, seed) pair, their evaluation sets and records.
 
   `channel_weighting` other than "uniform" gives each member the weights of
   its reconstruction target's (`tactile_target`) channels from its known
   materials' mean targets (`ensemble.channel_weights`). Each member's
-  regression targets are `split_regression_targets(regression_target,
-  regression_components, code_weighting, whiten_code)`."""
+  regression targets are `split_regression_targets(**regression)` (None:
+  the ground truth, the ceiling's; `regression_code` of a config)."""
+  regression = regression or {"target": "properties", "components": 0}
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
@@ -232,9 +256,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
     class_of[split.known] = np.arange(split.known.sum())
     # Standardised on the known materials; the unknown ones are scored where
     # the split holds them out of a known set's cross-validation fold.
-    split_targets = split_regression_targets(
-        data, split, regression_target, regression_components, code_weighting,
-        whiten_code)
+    split_targets = split_regression_targets(data, split, **regression)
     split_weights = None  # the paper's uniform MSE
     if channel_weighting != "uniform":
       split_weights = split_channel_weights(data, split, tactile_target,
@@ -541,11 +563,7 @@ def build_ensemble(config: ml_collections.ConfigDict,
       # Only a reconstruction's loss weighs target channels.
       (config.train.get("channel_weighting", "uniform")
        if config.model.name == "visuo_tactile" else "uniform"),
-      config.model.get("tactile_target", "sequence"),
-      config.train.get("regression_target", "properties"),
-      config.model.get("num_targets", 0),
-      config.train.get("channel_weighting", "uniform"),
-      config.train.get("regression_whiten", True))
+      config.model.get("tactile_target", "sequence"), regression_code(config))
   ensemble = ensemble_lib.from_config(
       config, steps_per_epoch(members, config.train.batch_size))
   mesh = ensemble.mesh
