@@ -7,7 +7,7 @@ and carries the format's version; everyone else goes through `RunDir`.
 
 | file | written by | what |
 |---|---|---|
-| ``run.json`` | training, first | the format version and the vtl version that wrote it |
+| ``run.json`` | training, first | the format version, the vtl version that wrote it and the commit of each code that started or resumed it |
 | ``config.json`` | training | the resolved config |
 | ``members.json`` | training | each member's seed, split, known materials, tactile scale |
 | ``metrics.jsonl`` | training | one record per evaluation per member |
@@ -56,6 +56,7 @@ from vtl import errors
 from vtl import metrics
 from vtl import preprocess
 from vtl import properties
+from vtl import provenance
 
 if TYPE_CHECKING:  # the ensemble's types; reading a run's JSON needs no JAX
   import orbax.checkpoint as ocp
@@ -560,11 +561,20 @@ class RunDir:
 
   def start(self, config: ml_collections.ConfigDict) -> None:
     """Writes run.json and config.json (after `check_config`); a run being
-    written is not finished, so an earlier finished marker goes."""
+    written is not finished, so an earlier finished marker goes.
+
+    run.json's "code" lists the `provenance.git_state` of the code that
+    started the run and of each other that resumed it, in order.
+    """
     self.path.mkdir(parents=True, exist_ok=True)
     (self.path / FINISHED_FILE).unlink(missing_ok=True)
-    write_atomic(self.path / RUN_FILE, _dumps(
-        {"format_version": FORMAT_VERSION, "vtl_version": vtl.__version__}))
+    path = self.path / RUN_FILE
+    code = json.loads(path.read_text()).get("code", []) if path.is_file() else []
+    current = provenance.git_state()
+    if not code or code[-1] != current:
+      code.append(current)
+    write_atomic(path, _dumps({"format_version": FORMAT_VERSION,
+                               "vtl_version": vtl.__version__, "code": code}))
     write_atomic(self.path / CONFIG_FILE, configuration.to_json(config) + "\n")
 
   def read_config(self) -> ml_collections.ConfigDict:
