@@ -30,6 +30,19 @@ def test_every_shipped_config_is_in_range():
     configuration.validate(configuration.load_config(spec))
 
 
+def test_a_runs_config_json_loads_and_other_files_are_no_config(
+    smoke_config, tmp_path):
+  path = tmp_path / "config.json"
+  path.write_text(configuration.to_json(smoke_config))
+  assert (configuration.to_dict(configuration.load_config(str(path)))
+          == configuration.to_dict(smoke_config))
+  text = tmp_path / "config.txt"
+  text.write_text("seeds = 2\n")
+  with pytest.raises(errors.ConfigError, match=r"config.txt is not a config "
+                     r"file: a config is a Python file with get_config"):
+    configuration.load_config(str(text))
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("train.epochs", -1, r"train.epochs=-1: must be an integer >= 1"),
     ("train.epochs", 2.5, r"train.epochs=2.5: must be an integer >= 1"),

@@ -117,6 +117,10 @@ def config_module(path: str | os.PathLike) -> types.ModuleType:
   path = pathlib.Path(path)
   if not path.is_file():
     raise FileNotFoundError(f"no config file {path}")
+  if path.suffix != ".py":
+    raise errors.ConfigError(
+        f"{path} is not a config file: a config is a Python file with "
+        "get_config(), e.g. configs/default.py")
   name = f"vtl_config_{path.stem}_{abs(hash(str(path.resolve())))}"
   spec = importlib.util.spec_from_file_location(name, path)
   module = importlib.util.module_from_spec(spec)
@@ -133,9 +137,12 @@ def load_config(spec: str) -> ml_collections.ConfigDict:
   """``"configs/default.py:seeds=3"`` -> that file's ``get_config("seeds=3")``.
 
   The same as ``--config`` of ``python -m vtl.main``, for notebooks and
-  tests.
+  tests; or a run's resolved ``config.json`` (no argument), the config it
+  was trained with.
   """
   path, _, arg = spec.partition(":")
+  if path.endswith(".json") and not arg and pathlib.Path(path).is_file():
+    return ml_collections.ConfigDict(json.loads(pathlib.Path(path).read_text()))
   return config_module(path).get_config(arg or None)
 
 

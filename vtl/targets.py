@@ -10,7 +10,8 @@ reward it. The **target latents** (`vtl.train.target_latents`) are that
 bound made concrete for each of `preprocess.TACTILE_TARGETS`: every
 material's mean target over its training-role trials (the split's tactile
 scale), reduced to the latent's size by PCA fitted on the known materials
-(what the distilled baseline regresses from the images). Scored exactly as a
+(what the distilled baseline regresses from the images; the run's own target
+of its evaluation.distilled_channels only). Scored exactly as a
 model's latents (`vtl.evaluate.member_metrics`: probe and unit chosen and
 fitted on the known materials, rho on the held-out ones), they say how well
 a perfect encoder-decoder with that target could order held-out materials:
@@ -55,12 +56,18 @@ def target_scores(data: data_lib.VisuoTactileData,
   weighting = config.train.get("channel_weighting", "uniform")
   known = np.stack([s.known for s in data.splits])
   held_out = evaluate.split_held_out_parts(data, range(len(data.splits)))
+  # The distilled encoder's channels (evaluation.distilled_channels) name
+  # those of the run's own target.
+  channels = {t: (tuple(config.evaluation.get("distilled_channels", ()))
+                  if t == config.model.get("tactile_target") else ())
+              for t in targets}
   out = {}
   for target in targets:
     per_split = []
     for j in range(len(data.splits)):
       metrics = evaluate.member_metrics(
-          train_lib.target_latents(data, j, target, components, weighting),
+          train_lib.target_latents(data, j, target, components, weighting,
+                                   channels[target]),
           known[j],
           reference,
           config.evaluation.probe_alphas,
@@ -80,6 +87,7 @@ def target_scores(data: data_lib.VisuoTactileData,
                    "target, PCA to the latent's size), fitted on the known "
                    "materials; mean over splits",
           "components": components, "channel_weighting": weighting,
+          "channels": {t: list(c) for t, c in channels.items() if c},
           "splits": [s.name for s in data.splits],
           "targets": out}
 
