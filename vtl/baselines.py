@@ -254,7 +254,7 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
   loss = np.full((len(cv_data.splits) * seeds * candidates, epochs), np.nan)
   for r in records:
     loss[r["member"], r["epoch"] - 1] = r["unknown_loss"]
-  regression = regression or {"target": "properties", "components": 0}
+  regression = regression or train_lib.GROUND_TRUTH_CODE
   scale = np.empty(len(cv_data.splits))
   for i, split in enumerate(cv_data.splits):
     targets = train_lib.split_regression_targets(cv_data, split, **regression)

@@ -199,8 +199,9 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   "properties": `regression_targets`, the ground truth (the supervised
   ceiling). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
-  its `channels`, fitted on the known materials), each standardised by its standard
-  deviation over the known materials, as the properties are (`whiten`);
+  its `channels`, fitted on the known materials), each standardised by its
+  standard deviation over the known materials, as the properties are
+  (`whiten`);
   else all divided by the first's, so the squared error weighs them as the
   target's own reconstruction error does.
   """
@@ -216,6 +217,10 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   rows = split.known | split.unknown
   out[rows] = code[rows] / np.where(std > 0, std, 1.0)
   return out
+
+
+# `split_regression_targets`' arguments of the supervised ceiling's members.
+GROUND_TRUTH_CODE = {"target": "properties", "components": 0}
 
 
 def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
@@ -244,7 +249,7 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
   materials' mean targets (`ensemble.channel_weights`). Each member's
   regression targets are `split_regression_targets(**regression)` (None:
   the ground truth, the ceiling's; `regression_code` of a config)."""
-  regression = regression or {"target": "properties", "components": 0}
+  regression = regression or GROUND_TRUTH_CODE
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
