@@ -424,7 +424,14 @@ def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(
       train.split_regression_targets(data, data.splits[0], "envelope", 2))
   for a, b in zip(*params):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-  # Its latents are the unit, not the head's 2 estimates of the code.
+  # Its latents are the unit, not the head's 2 estimates of the code (and
+  # its cross-validation's probe reads the same). The ceiling's are its 3
+  # estimates even with 1 unit, and a code's of one component a unit its.
+  assert baselines.regression_output(run_config) == "latent"
+  for other in (defaults.supervised_config(config),
+                defaults.supervised_config(_distilled_config(small_data_dir)[0],
+                                           target="envelope")):
+    assert baselines.regression_output(other) == "prediction"
   latents = baselines.regression_latents(result.run, data)
   assert latents.material.shape == (len(result.run.member_records),
                                     len(data.material_ids), 1)

@@ -30,6 +30,7 @@ import dataclasses
 import time
 from collections.abc import Callable, Sequence
 
+import ml_collections
 import numpy as np
 
 from vtl import data as data_lib
@@ -328,7 +329,8 @@ def fold_probe_scores(cv_data: data_lib.VisuoTactileData, folds: int,
 def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
                                data: data_lib.VisuoTactileData) -> np.ndarray:
   """(epochs, members, M, T) every cross-validation member's material-mean
-  estimates (its head's T outputs) after each epoch, from the checkpoints
+  estimates (the T outputs its latents are, `regression_output`: its
+  head's, or its units for a wider head) after each epoch, from the checkpoints
   the run kept of every epoch; materials no fold holds out are NaN (not
   computed).
 
@@ -352,13 +354,15 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
         f"{run.config.train.epochs}; delete it to run it again")
   scored_materials = np.flatnonzero(held_out)
   position = np.searchsorted(scored_materials, data.material[trials])
-  out = np.full((len(steps), len(run.member_records),
-                 len(data.material_ids), run.config.model.num_targets),
-                np.nan)
+  model = run.config.model
+  output = regression_output(run.config)
+  out = np.full((len(steps), len(run.member_records), len(data.material_ids),
+                 model.num_targets if output == "prediction"
+                 else model.latent_dim), np.nan)
   for e, step in enumerate(steps):
     state = cv_dir.restore_step(run.ensemble, run.members, step)
     per_crop = run.ensemble.infer(state.params, state.batch_stats,
-                                  run.dataset, run.members, ids, "prediction")
+                                  run.dataset, run.members, ids, output)
     out[e][:, scored_materials] = material_latents(
         per_crop.reshape(len(run.member_records), len(trials), crops, -1),
         position, len(scored_materials))
@@ -490,19 +494,28 @@ def regression_baseline(run_dir: rundir.RunDir,
   return regression_latents(trained, data)
 
 
+def regression_output(config: ml_collections.ConfigDict) -> str:
+  """What the latents of a regression baseline trained with `config` are
+  (`Ensemble.infer`'s output): its head's estimates ("prediction") for the
+  ceiling (the properties, however many units) and for a code of no more
+  components than units (one a unit), so the unit score reads each
+  directly and the probe's linear map of them spans the head's; else (a
+  head decoding the units onto a wider code) the units themselves, z
+  ("latent"), as the proposed model's are. Its evaluation and its
+  cross-validation's probe read the same."""
+  model = config.model
+  wide = (config.train.get("regression_target", "properties") != "properties"
+          and model.num_targets > model.latent_dim)
+  return "latent" if wide else "prediction"
+
+
 def regression_latents(trained: rundir.FinishedRun,
                        data: data_lib.VisuoTactileData) -> ModelLatents:
-  """A trained regression baseline's latents: its head's estimates where
-  there are no more of them than units (the ceiling's properties, the
-  distilled encoder's code one component a unit), so the unit score reads
-  each directly and the probe's linear map of them spans the head's; else
-  (a head decoding the units onto a wider code) the units themselves, z, as
-  the proposed model's are."""
-  model = trained.config.model
-  part = "prediction" if model.num_targets <= model.latent_dim else "latent"
+  """A trained regression baseline's latents (`regression_output`)."""
   return ensemble_latents(trained.ensemble, trained.state.params,
                           trained.state.batch_stats, trained.dataset,
-                          trained.members, data, part)
+                          trained.members, data,
+                          regression_output(trained.config))
 
 
 def _steps(config, data: data_lib.VisuoTactileData) -> list[int]:
