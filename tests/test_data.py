@@ -75,6 +75,23 @@ def test_split_parts_never_mix_known_and_unknown(small_data):
   assert not np.array_equal(data.splits[0].known, data.splits[1].known)
 
 
+def test_resplit_makes_the_splits_load_would(small_data_dir, small_data):
+  other = data_lib.load(small_config(small_data_dir, **{"split.seed": 3}))
+  again = data_lib.resplit(small_data, seed=3)
+  assert again.edges is small_data.edges  # shared, not copied
+  assert [s.name for s in again.splits] == [s.name for s in other.splits]
+  for a, b in zip(again.splits, other.splits):
+    np.testing.assert_array_equal(a.known, b.known)
+    np.testing.assert_array_equal(a.unknown, b.unknown)
+    np.testing.assert_array_equal(a.scale.half_range, b.scale.half_range)
+  assert not all(np.array_equal(a.known, b.known)
+                 for a, b in zip(again.splits, small_data.splits))
+  # Unchanged fields keep the loaded config's (kind, count, num_known).
+  assert [int(s.known.sum()) for s in again.splits] == [4, 4]
+  with pytest.raises(ValueError, match=r"unknown split fields \['sed'\]"):
+    data_lib.resplit(small_data, sed=3)
+
+
 def test_unknown_materials_are_not_fitted(tmp_path):
   # Two folders that differ only in the unknown materials' recordings.
   config = defaults.data_config()

@@ -12,7 +12,7 @@ or the package itself does not import TFDS.
 import importlib
 
 __all__ = ["DATASETS", "Split", "VisuoTactileData", "build", "default_data_dir",
-           "load", "material_images"]
+           "load", "material_images", "resplit"]
 
 
 def __getattr__(name: str):

@@ -235,6 +235,42 @@ def _prepare_trial(example: Mapping, kind: str, config: Mapping,
   return preprocess.encode_edges(edge_crops), sequence, noise.astype(np.float32)
 
 
+def make_splits(material_ids: np.ndarray, material: np.ndarray,
+                role: np.ndarray, tactile: np.ndarray,
+                split_config: Mapping) -> tuple[Split, ...]:
+  """The splits a data config's `split` fields define over M materials
+  (`material_ids`, each trial's `material` index and `role`), each with its
+  tactile scale fitted on its known materials' training trials only."""
+  material_splits = splits_lib.material_splits(
+      material_ids, split_config["kind"], split_config["count"],
+      split_config["num_known"], split_config["seed"],
+      split_config["num_unknown"], split_config["unknown_ids"])
+  splits = []
+  for s in material_splits:
+    known = np.isin(material_ids, s.known)
+    train = known[material] & (role == splits_lib.TRAIN)
+    splits.append(Split(s.name, known,
+                        preprocess.fit_tactile_scale(tactile[train]),
+                        np.isin(material_ids, s.unknown)))
+  return tuple(splits)
+
+
+def resplit(data: VisuoTactileData, **split_fields) -> VisuoTactileData:
+  """`data` with the splits of its data config's `split` fields changed by
+  `split_fields` (e.g. seed=1: another fixed held-out set and known sets),
+  exactly as `load` would make them; the arrays are shared, not copied."""
+  split_config = defaults.data_config().split.to_dict()
+  unknown = sorted(set(split_fields) - set(split_config))
+  if unknown:
+    raise ValueError(f"unknown split fields {unknown}; the fields are "
+                     f"{sorted(split_config)}")
+  split_config.update(data.info.get("split", {}), **split_fields)
+  return dataclasses.replace(
+      data, splits=make_splits(data.material_ids, data.material, data.role,
+                               data.tactile, split_config),
+      info={**data.info, "split": split_config})
+
+
 def load(config: Mapping | None = None, num_taxels: int = 16,
          overwrite: bool = False) -> VisuoTactileData:
   """Builds (if needed), reads and preprocesses a dataset, and defines its splits.
@@ -282,23 +318,13 @@ def load(config: Mapping | None = None, num_taxels: int = 16,
     for e, m in zip(examples, material):
       values[m] = np.asarray(e["properties"], np.float32)
 
-  split_config = config["split"]
-  material_splits = splits_lib.material_splits(
-      material_ids, split_config["kind"], split_config["count"],
-      split_config["num_known"], split_config["seed"],
-      split_config["num_unknown"], split_config["unknown_ids"])
-  splits = []
-  for s in material_splits:
-    known = np.isin(material_ids, s.known)
-    train = known[material] & (role == splits_lib.TRAIN)
-    splits.append(Split(s.name, known,
-                        preprocess.fit_tactile_scale(tactile[train]),
-                        np.isin(material_ids, s.unknown)))
+  splits = make_splits(material_ids, material, role, tactile, config["split"])
   info = dict(dataset=dataset.name, config=dataset.builder_config.name
               if dataset.builder_config else None,
               version=str(dataset.version), data_dir=str(dataset.data_dir),
               tactile_kind=kind,
-              property_units=metadata.get("property_units", {}))
+              property_units=metadata.get("property_units", {}),
+              split=dict(config["split"]))
   return VisuoTactileData(
       edges=edges, tactile=tactile, noise=noise,
       material=material.astype(np.int32), trial=trial, role=role,
