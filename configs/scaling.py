@@ -14,7 +14,11 @@ about `steps` optimiser steps a member whatever `known` is (epochs =
 steps / steps per epoch), evaluated about 16 times. Scored against the
 untrained encoder, PCA, the texture features, the supervised ceiling and
 the distilled encoder (the proposed target regressed directly, no labels).
-Arguments: known, steps, size, seeds, splits.
+Arguments: known, steps, size, seeds, splits, held_out_sets (1: the one
+fixed set above; more: split k holds out set k mod held_out_sets, that of
+split seed 0 + k mod held_out_sets, so the members' interval covers held-out
+materials too; by `launch/held_out_sets.py`, the images of split seed 0's
+60 show hardness the least of 21 such sets).
 """
 
 from vtl import configuration
@@ -47,12 +51,13 @@ def eval_every_for(epochs: int) -> int:
 
 def get_config(arg=None):
   arg = configuration.parse_arg(arg, known=60, steps=4096, size=64, seeds=2,
-                                splits=4)
+                                splits=4, held_out_sets=1)
   config = default.get_config(f"seeds={arg.seeds},splits={arg.splits},"
                               f"epochs={epochs_for(arg.known, arg.steps)}")
   config.data.name = WORLD
   config.data.split.update(num_known=arg.known, num_unknown=HELD_OUT,
-                           unknown_ids=CATALOGUE_UNKNOWN, seed=SPLIT_SEED)
+                           unknown_ids=CATALOGUE_UNKNOWN, seed=SPLIT_SEED,
+                           held_out_sets=arg.held_out_sets)
   config.data.crops.resize = arg.size
   config.model.image_size = arg.size
   config.train.checkpoint_every = 5

@@ -358,6 +358,30 @@ def test_a_fixed_held_out_set_is_shared_by_every_split_and_size():
     splits.material_splits(range(1, 26), num_unknown=5)
 
 
+def test_held_out_sets_are_shared_out_over_the_splits():
+  ids, catalogue_unknown = range(1, 301), range(16, 26)
+  draw = lambda count, n, sets, seed=4: splits.material_splits(  # noqa: E731
+      ids, "random", count, n, seed, 60, catalogue_unknown, sets)
+  spread = draw(4, 120, 2)
+  # Set h is the one split seed 4 + h draws alone; split k holds out set k % 2.
+  for k, s in enumerate(spread):
+    assert s.unknown == draw(1, 120, 1, seed=4 + k % 2)[0].unknown
+    assert len(s.known) == 120 and not set(s.known) & set(s.unknown)
+    assert set(catalogue_unknown) <= set(s.unknown)
+  assert spread[0].unknown != spread[1].unknown
+  # One set is the shared set of before; the known sets nest across sizes.
+  assert draw(4, 120, 1) == splits.material_splits(ids, "random", 4, 120, 4,
+                                                   60, catalogue_unknown)
+  assert spread[0].known == draw(4, 120, 1)[0].known
+  for k, s in enumerate(draw(4, 15, 2)):
+    assert s.unknown == spread[k].unknown and set(s.known) <= set(spread[k].known)
+  with pytest.raises(ValueError, match=r"held_out_sets=5: must be between 1 "
+                     r"and data.split.count \(4\)"):
+    draw(4, 120, 5)
+  with pytest.raises(ValueError, match=r"above 1 only with a fixed held-out"):
+    splits.material_splits(ids, "random", 4, 120, 4, held_out_sets=2)
+
+
 def test_materials_outside_a_fixed_held_out_set_are_neither_part(small_data_dir):
   config = defaults.data_config()
   config.update(name="synthetic_vt/small", data_dir=str(small_data_dir))

@@ -63,6 +63,8 @@ def test_a_runs_config_json_loads_and_other_files_are_no_config(
     ("data.crops.max_rotation", 270.0,
      r"data.crops.max_rotation=270.0: must be a finite number in \[0.0, 180.0\]"),
     ("data.split.count", 0, r"data.split.count=0: must be an integer >= 1"),
+    ("data.split.held_out_sets", 0,
+     r"data.split.held_out_sets=0: must be an integer >= 1"),
     ("data.validation_trials", -1, r"data.validation_trials=-1: must be"),
     ("evaluation.retrieval_k", 0, r"evaluation.retrieval_k=0: must be"),
     ("evaluation.probe_alphas", (1.0, -1.0), r"evaluation.probe_alphas=.*"

@@ -228,6 +228,7 @@ FIELD_RANGES = (
     ("data.split.num_known", "int", 1, None),
     ("data.split.seed", "int", 0, None),
     ("data.split.num_unknown", "int", 0, None),
+    ("data.split.held_out_sets", "int", 1, None),
     ("data.crops.num_crops", "int", 1, None),
     ("data.crops.size", "int", 8, None),
     ("data.crops.max_rotation", "float", 0.0, 180.0),

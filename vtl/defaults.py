@@ -127,9 +127,12 @@ def data_config() -> ml_collections.ConfigDict:
       # Held-out materials: "paper" (1-15 known) or "random" (count seeded
       # partitions with num_known known materials). num_unknown > 0: random
       # splits score one fixed held-out set of that many (unknown_ids and a
-      # seeded draw), the known drawn from the rest (`vtl.data.splits`).
+      # seeded draw), the known drawn from the rest (`vtl.data.splits`);
+      # held_out_sets > 1 shares that many such sets out over the splits
+      # (split k holds out set k mod held_out_sets, seeds seed, seed + 1,
+      # ...), so the members' interval covers held-out materials too.
       split=dict(kind="paper", count=1, num_known=15, seed=0, num_unknown=0,
-                 unknown_ids=()),
+                 unknown_ids=(), held_out_sets=1),
       # Image augmentation: rotated crops per trial (paper: 8 of 200x200),
       # area-resampled to `resize` pixels if not 0 (a smaller network input
       # with the same field of view).

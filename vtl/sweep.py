@@ -43,7 +43,7 @@ log = logging.getLogger("vtl")
 # property of every member alike, and may be swept (the scaling study).
 ENSEMBLE_FIELDS = ("seed", "seeds", "data.split.kind", "data.split.count",
                    "data.split.seed", "data.split.num_unknown",
-                   "data.split.unknown_ids")
+                   "data.split.unknown_ids", "data.split.held_out_sets")
 
 
 @dataclasses.dataclass(frozen=True)

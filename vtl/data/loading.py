@@ -55,7 +55,8 @@ class Split:
     known: (M,) bool, the materials trained on.
     scale: the tactile scale fitted on the known materials' training trials.
     unknown: (M,) bool, the held-out materials scored as unknown: every
-      material not known, or a fixed held-out set (`split.num_unknown`).
+      material not known, or a fixed held-out set (`split.num_unknown`;
+      one of `split.held_out_sets`).
   """
   name: str
   known: np.ndarray
@@ -244,7 +245,8 @@ def make_splits(material_ids: np.ndarray, material: np.ndarray,
   material_splits = splits_lib.material_splits(
       material_ids, split_config["kind"], split_config["count"],
       split_config["num_known"], split_config["seed"],
-      split_config["num_unknown"], split_config["unknown_ids"])
+      split_config["num_unknown"], split_config["unknown_ids"],
+      split_config.get("held_out_sets", 1))
   splits = []
   for s in material_splits:
     known = np.isin(material_ids, s.known)

@@ -77,8 +77,8 @@ class MaterialSplit:
 
 def material_splits(material_ids: Sequence[int], kind: str = "paper",
                     count: int = 1, num_known: int = 15, seed: int = 0,
-                    num_unknown: int = 0, unknown_ids: Sequence[int] = ()
-                    ) -> tuple[MaterialSplit, ...]:
+                    num_unknown: int = 0, unknown_ids: Sequence[int] = (),
+                    held_out_sets: int = 1) -> tuple[MaterialSplit, ...]:
   """The held-out-material splits of a dataset.
 
   Args:
@@ -91,6 +91,11 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
       else the size of the fixed held-out set, drawn with `seed` alone.
     unknown_ids: with `num_unknown`, materials always in the held-out set
       (counted in `num_unknown`).
+    held_out_sets: with `num_unknown`, how many fixed held-out sets the
+      splits share out: split k holds out set k mod `held_out_sets`, set h
+      being the one split seed `seed` + h draws (1: every split the same,
+      the one of `seed`). The same split index holds out the same set, and
+      its known sets nest, whatever `num_known` is.
   """
   ids = sorted(int(i) for i in material_ids)
   if kind == "paper":
@@ -124,19 +129,26 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
     raise errors.ConfigError(
         f"data.split.num_unknown={num_unknown} must count the {len(listed)} "
         f"unknown_ids; set it to at least {len(listed)}")
-  held_out = ()
-  pool = ids
+  if not 1 <= held_out_sets <= count or (held_out_sets > 1
+                                         and not num_unknown):
+    raise errors.ConfigError(
+        f"data.split.held_out_sets={held_out_sets}: must be between 1 and "
+        f"data.split.count ({count})"
+        + ("" if num_unknown else ", and above 1 only with a fixed held-out "
+           "set (data.split.num_unknown > 0)"))
+  held_out = [()]
   if num_unknown:
     if num_unknown > len(ids) - 1:
       raise errors.ConfigError(
           f"data.split.num_unknown={num_unknown}: must be at most "
           f"{len(ids) - 1} for the {len(ids)} materials of this dataset")
     others = [i for i in ids if i not in listed]
-    drawn = np.random.default_rng(seed).permutation(others)
-    held_out = tuple(sorted(listed + [int(i) for i in
-                                      drawn[:num_unknown - len(listed)]]))
-    pool = [i for i in ids if i not in held_out]
-  most = len(pool) - (0 if num_unknown else 1)
+    held_out = []
+    for h in range(held_out_sets):
+      drawn = np.random.default_rng(seed + h).permutation(others)
+      held_out.append(tuple(sorted(
+          listed + [int(i) for i in drawn[:num_unknown - len(listed)]])))
+  most = len(ids) - (num_unknown if num_unknown else 1)
   if not 1 <= num_known <= most:
     raise errors.ConfigError(
         f"data.split.num_known={num_known}: must be between 1 and {most} for "
@@ -144,8 +156,10 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
         + (f" with {num_unknown} held out" if num_unknown else ""))
   splits = []
   for k in range(count):
+    unknown = held_out[k % len(held_out)]
+    pool = [i for i in ids if i not in unknown]
     order = np.random.default_rng((seed, k)).permutation(pool)
     known = tuple(sorted(int(i) for i in order[:num_known]))
-    unknown = held_out or tuple(sorted(int(i) for i in order[num_known:]))
+    unknown = unknown or tuple(sorted(int(i) for i in order[num_known:]))
     splits.append(MaterialSplit(f"random-{k}", known, unknown))
   return tuple(splits)
