@@ -165,6 +165,9 @@ def test_the_report_leads_with_the_headline_table(main_job):
   assert "## Does the proposed model beat the baselines?" in text
   # Random splits of 6 materials, 3 known: each member its own 3 unknown.
   assert "scored each on its own unknown materials (3 per member)" in text
+  sets = len({tuple(m["unknown"]) for m in summary["run"]["members"]})
+  assert sets > 1
+  assert f"covers the members' seeds, known sets and {sets} held-out sets." in text
 
 
 def test_the_report_says_when_every_member_scores_one_held_out_set(main_job):
@@ -172,8 +175,10 @@ def test_the_report_says_when_every_member_scores_one_held_out_set(main_job):
   members = summary["run"]["members"]
   assert members[0]["unknown"] != members[1]["unknown"]
   members[1]["unknown"] = members[0]["unknown"]
-  assert "scored all on the same 3 unknown materials" in report.markdown(
-      summary)
+  text = report.markdown(summary)
+  assert "scored all on the same 3 unknown materials" in text
+  assert ("covers the members' seeds and known sets, not other held-out "
+          "materials.") in text
 
 
 def test_evaluate_cli_reproduces_the_main_jobs_summary(main_job, tmp_path,

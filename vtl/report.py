@@ -278,8 +278,8 @@ def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
   """The proposed model minus each baseline on the unknown materials, member
   by member, for each headline property and score (`SCORES`). Ahead (behind)
   where the difference's 95% interval over the members lies above (below)
-  0: the interval covers the members' seeds and known sets, not other
-  held-out materials."""
+  0: the interval covers the members' seeds and known sets, and other
+  held-out materials only as far as the members hold out different ones."""
   out = []
   if proposed not in models:
     return out
@@ -391,9 +391,11 @@ def markdown(summary: Mapping) -> str:
   held_out = {tuple(m["unknown"]) for m in members}
   if len(held_out) == 1:
     scored = f"all on the same {len(members[0]['unknown'])} unknown materials"
+    covers = "seeds and known sets, not other held-out materials"
   else:
     scored = (f"each on its own unknown materials "
               f"({len(members[0]['unknown'])} per member)")
+    covers = f"seeds, known sets and {len(held_out)} held-out sets"
   out = [f"# Evaluation of `{run['workdir']}`", "",
          f"{run['model']} trained on {run['dataset']} for {run['epochs_done']} "
          f"of {run['epochs']} epochs; {len(members)} members "
@@ -429,7 +431,7 @@ def markdown(summary: Mapping) -> str:
             "Proposed minus baseline, member by member: the mean difference "
             "and its 95% interval over the members (Student's t). Ahead or "
             "behind only where the interval excludes 0; it covers the "
-            "members' seeds and known sets, not other held-out materials.", "",
+            f"members' {covers}.", "",
             "| baseline | property | Δ probe ρ | Δ probe R² | Δ unit ρ |",
             "|---|---|---|---|---|"]
     rows = {}
