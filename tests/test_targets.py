@@ -1,6 +1,7 @@
 """What a decoder target's material means tell: `vtl.targets`."""
 
 import dataclasses
+import importlib.util
 
 import numpy as np
 import pytest
@@ -139,3 +140,38 @@ def test_overrides_set_fields_and_say_what_is_wrong():
     configuration.apply_overrides(config, ["data.split.sed=1"])
   with pytest.raises(errors.ConfigError, match="cannot set data.split.seed=x"):
     configuration.apply_overrides(config, ["data.split.seed=x"])
+
+
+def _launch_module(name):
+  spec = importlib.util.spec_from_file_location(
+      name, CONFIGS.parent / "launch" / f"{name}.py")
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module
+
+
+def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
+  held_out_sets = _launch_module("held_out_sets")
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  config.model.tactile_target = "envelope"
+  signs = np.where(smoke_data.trial % 2 == 0, 1.0, -1.0)
+  data = _pressing(smoke_data, signs)
+  log_hardness = np.log(data.properties[:, [data.property_names.index(
+      "hardness")]])
+  rng = np.random.default_rng(0)
+  for features, expected in ((log_hardness, 1.0),
+                             (rng.normal(size=(len(log_hardness), 3)), None)):
+    per_split = held_out_sets.seed_scores(data, config, features)
+    bound = targets.target_scores(data, config)["targets"]["envelope"]
+    for j, scores in enumerate(per_split):
+      assert set(scores) == set(held_out_sets.SCORES)
+      # The code's own score (hardness second of the headline's) is the
+      # bound vtl.targets gives that split.
+      assert scores["code"]["unknown"][1] == pytest.approx(
+          bound["unknown"]["hardness"]["per_split"][j])
+      if expected is not None:
+        # Features that are the log hardness show it, and so does the code
+        # they predict (it is linear in the press level).
+        assert scores["texture"]["unknown"][1] == pytest.approx(expected)
+        assert scores["texture_code"]["unknown"][1] == pytest.approx(expected)
+  assert held_out_sets.rank_of(np.array([0.3, 0.1, 0.5]), 0) == 2
