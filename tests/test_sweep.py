@@ -194,6 +194,11 @@ def test_the_scaling_study_trains_every_point_about_the_same_steps(tmp_path):
     # As many evaluations of every held-out crop at every point.
     assert run.train.epochs // run.train.eval_every == 16
   assert min(steps) >= 4096 and max(steps) < 4096 * 1.1
+  assert run.data.split.held_out_sets == 1
+  # held_out_sets=4: every point's split k holds out the set of split seed k.
+  spread = configuration.load_config(
+      str(CONFIGS / "sweep_scaling.py:held_out_sets=4"))
+  assert configuration.load_config(spread.base).data.split.held_out_sets == 4
 
 
 def _summary(rho_by_model, catalogue=None):
