@@ -158,11 +158,11 @@ def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
   data = _pressing(smoke_data, signs)
   log_hardness = np.log(data.properties[:, [data.property_names.index(
       "hardness")]])
+  bound = targets.target_scores(data, config)["targets"]["envelope"]
   rng = np.random.default_rng(0)
   for features, expected in ((log_hardness, 1.0),
                              (rng.normal(size=(len(log_hardness), 3)), None)):
     per_split = held_out_sets.seed_scores(data, config, features)
-    bound = targets.target_scores(data, config)["targets"]["envelope"]
     for j, scores in enumerate(per_split):
       assert set(scores) == set(held_out_sets.SCORES)
       # The code's own score (hardness second of the headline's) is the

@@ -148,7 +148,7 @@ def material_splits(material_ids: Sequence[int], kind: str = "paper",
       drawn = np.random.default_rng(seed + h).permutation(others)
       held_out.append(tuple(sorted(
           listed + [int(i) for i in drawn[:num_unknown - len(listed)]])))
-  most = len(ids) - (num_unknown if num_unknown else 1)
+  most = len(ids) - (num_unknown or 1)
   if not 1 <= num_known <= most:
     raise errors.ConfigError(
         f"data.split.num_known={num_known}: must be between 1 and {most} for "
