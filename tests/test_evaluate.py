@@ -164,10 +164,36 @@ def test_the_report_leads_with_the_headline_table(main_job):
     assert f"| {report.MODEL_TITLES[model]} |" in text
   assert "## Does the proposed model beat the baselines?" in text
   # Random splits of 6 materials, 3 known: each member its own 3 unknown.
-  assert "scored each on its own unknown materials (3 per member)" in text
   sets = len({tuple(m["unknown"]) for m in summary["run"]["members"]})
   assert sets > 1
-  assert f"covers the members' seeds, known sets and {sets} held-out sets." in text
+  assert (f"scored each on its own unknown materials (3 per member, {sets} "
+          "sets)") in text
+  assert f"covers their seeds, known sets and {sets} held-out sets." in text
+
+
+def test_the_report_judges_members_that_share_held_out_sets_by_the_sets(
+    main_job):
+  summary = json.loads((main_job[0] / "summary.json").read_text())
+  # Four members, two to each of the run's two held-out sets.
+  summary["run"]["members"] *= 2
+
+  def doubled(node):
+    if isinstance(node, dict):
+      return {k: (v * 2 if k == "per_member" else doubled(v))
+              for k, v in node.items()}
+    return [doubled(v) for v in node] if isinstance(node, list) else node
+
+  summary["models"] = doubled(summary["models"])
+  sets = report.held_out_sets(summary["run"]["members"])
+  assert sets == [0, 1, 0, 1]
+  summary["comparisons"] = report.comparisons(summary["models"], "proposed",
+                                              "ground_truth", sets)
+  first = summary["comparisons"][0]
+  assert first["over_held_out_sets"]["n"] == 2
+  text = report.markdown(summary)
+  assert "over the 2 held-out sets" in text
+  low, high = first["over_held_out_sets"]["ci95"]
+  assert f", sets [{low:+.2f}, {high:+.2f}]" in text
 
 
 def test_the_report_says_when_every_member_scores_one_held_out_set(main_job):
@@ -369,6 +395,38 @@ def test_comparisons_subtract_member_by_member_with_an_interval():
                            "proposed", "ground_truth")
   assert out[0]["difference"]["mean"] == pytest.approx(0.7)
   assert out[0]["ahead"] is False and out[0]["behind"] is False
+
+
+def test_members_that_share_held_out_sets_are_judged_over_the_sets():
+  def model(values):
+    stat = report.over_members(values)
+    return {"properties": {"unknown": {"ground_truth": {
+        p: {s: stat for s in report.SCORES} for p in report.HEADLINE}}}}
+  # Differences 0.20, 0.21, 0.22 on one held-out set and 0.02, 0.03, 0.04
+  # on another: over the 6 members [0.016, 0.224] excludes 0, over the 2
+  # sets' means (0.21, 0.03; t, 1 degree of freedom) it does not.
+  models = {"proposed": model([0.70, 0.52, 0.71, 0.53, 0.72, 0.54]),
+            "pca": model([0.5] * 6)}
+  sets = [0, 1, 0, 1, 0, 1]
+  alone = report.comparisons(models, "proposed", "ground_truth")[0]
+  assert "over_held_out_sets" not in alone
+  np.testing.assert_allclose(alone["difference"]["ci95"], [0.0161, 0.2239],
+                             atol=1e-4)
+  assert alone["ahead"] is True
+  grouped = report.comparisons(models, "proposed", "ground_truth", sets)[0]
+  over = grouped["over_held_out_sets"]
+  np.testing.assert_allclose(over["per_set"], [0.21, 0.03])
+  assert over["n"] == 2 and over["ci95"][0] < 0 < over["ci95"][1]
+  assert grouped["difference"] == alone["difference"]
+  assert grouped["ahead"] is False and grouped["behind"] is False
+  # One set, or a set per member: the members' interval is the sets'.
+  for same in ([0] * 6, list(range(6))):
+    out = report.comparisons(models, "proposed", "ground_truth", same)[0]
+    assert "over_held_out_sets" not in out and out["ahead"] is True
+  assert report.held_out_sets([{"unknown": [3, 4]}, {"unknown": [5, 6]},
+                               {"unknown": [3, 4]}]) == [0, 1, 0]
+  with pytest.raises(ValueError, match="3 values for 2 members' sets"):
+    report.over_sets([0.1, 0.2, 0.3], [0, 1])
 
 
 

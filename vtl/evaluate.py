@@ -549,6 +549,11 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
                 reconstruction: Mapping | None, deceptive: list) -> dict:
   """summary.json's content (`vtl.report.SUMMARY_SCHEMA`)."""
   config = run.config
+  members = [{"index": m.index, "seed": m.seed, "split": m.split,
+              "known": list(m.known),
+              "unknown": data.material_ids[data.splits[
+                  baselines_lib.split_index(data, m.split)].unknown].tolist()}
+             for m in run.member_records]
   return {
       "schema_version": report.SCHEMA_VERSION,
       "run": {"workdir": str(workdir), "dataset": data.info["dataset"],
@@ -556,12 +561,7 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
               "epochs_done": run.epochs_done,
               "permutations": int(config.evaluation.permutations),
               "retrieval_k": int(config.evaluation.retrieval_k),
-              "members": [{"index": m.index, "seed": m.seed, "split": m.split,
-                           "known": list(m.known),
-                           "unknown": data.material_ids[data.splits[
-                               baselines_lib.split_index(data, m.split)]
-                               .unknown].tolist()}
-                          for m in run.member_records]},
+              "members": members},
       "headline": {"part": "unknown", "reference": headline_ref,
                    "properties": list(HEADLINE), "model": model_key},
       "references": {name: {"properties": list(ref.property_names),
@@ -573,8 +573,9 @@ def run_summary(workdir: pathlib.Path, data: data_lib.VisuoTactileData,
       "reconstruction": ({part: {loss: report.over_members(v) for loss, v in values.items()}
                           for part, values in reconstruction.items()}
                          if reconstruction is not None else {}),
-      "comparisons": report.comparisons(models_summary, model_key,
-                                        headline_ref),
+      "comparisons": report.comparisons(
+          models_summary, model_key, headline_ref,
+          report.held_out_sets(members)),
       "deceptive": deceptive,
   }
 

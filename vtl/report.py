@@ -20,9 +20,11 @@ version 3::
     reconstruction  {part: {loss, mse_x, mse_y, mse_z: STAT}} (the proposed
                  model's best parameters; normalised units)
     comparisons  [{baseline, reference, property, metric, difference: STAT,
-                   ahead, behind}]: the proposed model minus a baseline,
-                 member by member; ahead (behind) when the difference's 95%
-                 interval lies above (below) 0
+                   over_held_out_sets: SETS (where members share held-out
+                   sets in groups), ahead, behind}]: the proposed model minus
+                 a baseline, member by member; ahead (behind) when the 95%
+                 interval that treats each held-out set as one draw (SETS
+                 where there, else the members') lies above (below) 0
     deceptive    [{material_id, name, why, property, reference,
                    members_unknown, abs_error_std, median_other_abs_error_std:
                    STAT or null}]: the paper's failure cases, the probe's
@@ -33,7 +35,9 @@ per_member: [values]} over the ensemble's members, and CHANCE {mean, p95,
 p_value} the member mean's null distribution with the unknown materials'
 values permuted (the same permutation for every member; units and probes
 stay as fitted on the known materials) and the observed mean's one-sided
-p-value. Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
+p-value. SETS is a STAT over held-out sets instead of members (per_set:
+each set's mean over the members that hold it out, `held_out_sets`).
+Scores (`SCORES`): probe_rho and probe_r2, of a ridge probe fitted
 on the known materials (its penalty by leave-one-out on them), and unit_rho,
 the rho of the unit chosen (with its sign) on the known materials. Models: "proposed", and the
 baselines of `vtl.baselines.BASELINES` ("classification", "pca",
@@ -81,6 +85,11 @@ _STAT = {"type": "object", "required": ["mean", "std", "ci95", "n", "per_member"
                         "per_member": {"type": "array", "items": _NUMBER,
                                        "minItems": 1}}}
 _STAT_REF = {"$ref": "#/$defs/stat"}
+_SETS = {"type": "object", "required": ["mean", "std", "ci95", "n", "per_set"],
+         "additionalProperties": False,
+         "properties": {**{k: v for k, v in _STAT["properties"].items()
+                           if k != "per_member"},
+                        "per_set": _STAT["properties"]["per_member"]}}
 _STAT_OR_NULL = {"type": ["object", "null"], "$ref": "#/$defs/stat"}
 _STRINGS = {"type": "array", "items": {"type": "string"}}
 _INTEGERS = {"type": "array", "items": {"type": "integer"}}
@@ -176,6 +185,7 @@ SUMMARY_SCHEMA = {
                            "property": {"type": "string"},
                            "metric": {"enum": list(SCORES)},
                            "difference": _STAT_REF,
+                           "over_held_out_sets": _SETS,
                            "ahead": {"type": "boolean"},
                            "behind": {"type": "boolean"}}}},
         "deceptive": {"type": "array", "items": {
@@ -274,15 +284,43 @@ def over_members(values: Sequence[float]) -> dict:
           "per_member": [float(v) for v in values]}
 
 
-def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
+def held_out_sets(members: Sequence[Mapping]) -> list[int]:
+  """Each member's held-out set, numbered 0, 1, ... in order of first
+  appearance: members that hold out the same unknown materials share one."""
+  index: dict[tuple, int] = {}
+  return [index.setdefault(tuple(m["unknown"]), len(index)) for m in members]
+
+
+def over_sets(values: Sequence[float], sets: Sequence[int]) -> dict:
+  """A per-member metric over held-out sets (SETS): each set's mean over its
+  members, then their mean, std and 95% interval. Members that share a set
+  are scored on the same materials, so they are not independent draws of
+  what a held-out material does; the sets are."""
+  values, sets = np.asarray(values, np.float64), np.asarray(sets)
+  if values.shape != sets.shape:
+    raise ValueError(f"{values.size} values for {sets.size} members' sets")
+  per_set = [float(values[sets == s].mean()) for s in np.unique(sets)]
+  i = metrics.interval(np.asarray(per_set))
+  return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n,
+          "per_set": per_set}
+
+
+def comparisons(models: Mapping, proposed: str, reference: str,
+                sets: Sequence[int] | None = None) -> list[dict]:
   """The proposed model minus each baseline on the unknown materials, member
-  by member, for each headline property and score (`SCORES`). Ahead (behind)
-  where the difference's 95% interval over the members lies above (below)
-  0: the interval covers the members' seeds and known sets, and other
-  held-out materials only as far as the members hold out different ones."""
+  by member, for each headline property and score (`SCORES`).
+
+  `sets`: each member's held-out set (`held_out_sets`). Where the members
+  share several sets in groups (more than one set, fewer than members), the
+  difference is also given over the sets (`over_held_out_sets`), and the
+  verdict comes from that interval: ahead (behind) where it lies above
+  (below) 0. Otherwise from the members' interval, which covers their seeds
+  and known sets, and other held-out materials only as far as each member
+  holds out its own."""
   out = []
   if proposed not in models:
     return out
+  grouped = sets is not None and 1 < len(set(sets)) < len(sets)
   mine = models[proposed]["properties"]["unknown"][reference]
   for baseline, summary in models.items():
     if baseline == proposed:
@@ -290,16 +328,18 @@ def comparisons(models: Mapping, proposed: str, reference: str) -> list[dict]:
     theirs = summary["properties"]["unknown"][reference]
     for prop in HEADLINE:
       for metric in SCORES:
-        difference = over_members(np.subtract(
-            mine[prop][metric]["per_member"], theirs[prop][metric]["per_member"]))
-        out.append({"baseline": baseline, "reference": reference,
-                    "property": prop, "metric": metric,
-                    "difference": difference,
-                    # One member has no interval: no verdict.
-                    "ahead": bool(difference["n"] > 1
-                                  and difference["ci95"][0] > 0),
-                    "behind": bool(difference["n"] > 1
-                                   and difference["ci95"][1] < 0)})
+        per_member = np.subtract(mine[prop][metric]["per_member"],
+                                 theirs[prop][metric]["per_member"])
+        entry = {"baseline": baseline, "reference": reference,
+                 "property": prop, "metric": metric,
+                 "difference": over_members(per_member)}
+        if grouped:
+          entry["over_held_out_sets"] = over_sets(per_member, sets)
+        verdict = entry.get("over_held_out_sets", entry["difference"])
+        # One member (or set) has no interval: no verdict.
+        entry["ahead"] = bool(verdict["n"] > 1 and verdict["ci95"][0] > 0)
+        entry["behind"] = bool(verdict["n"] > 1 and verdict["ci95"][1] < 0)
+        out.append(entry)
   return out
 
 
@@ -314,8 +354,11 @@ def _difference(comparison: Mapping) -> str:
   low, high = comparison["difference"]["ci95"]
   verdict = (" ahead" if comparison["ahead"] else
              " behind" if comparison["behind"] else "")
-  return (f"{comparison['difference']['mean']:+.2f} [{low:+.2f}, "
-          f"{high:+.2f}]{verdict}")
+  text = f"{comparison['difference']['mean']:+.2f} [{low:+.2f}, {high:+.2f}]"
+  if "over_held_out_sets" in comparison:
+    low, high = comparison["over_held_out_sets"]["ci95"]
+    text += f", sets [{low:+.2f}, {high:+.2f}]"
+  return text + verdict
 
 
 def _title(model: str) -> str:
@@ -388,14 +431,26 @@ def markdown(summary: Mapping) -> str:
   members = run["members"]
   splits = sorted({m["split"] for m in members})
   ref = headline["reference"]
-  held_out = {tuple(m["unknown"]) for m in members}
-  if len(held_out) == 1:
+  sets = held_out_sets(members)
+  count = len(set(sets))
+  if count == 1:
     scored = f"all on the same {len(members[0]['unknown'])} unknown materials"
-    covers = "seeds and known sets, not other held-out materials"
+    interval = ("its 95% interval over the members (Student's t). Ahead or "
+                "behind only where the interval excludes 0; it covers the "
+                "members' seeds and known sets, not other held-out materials.")
   else:
     scored = (f"each on its own unknown materials "
-              f"({len(members[0]['unknown'])} per member)")
-    covers = f"seeds, known sets and {len(held_out)} held-out sets"
+              f"({len(members[0]['unknown'])} per member, {count} sets)")
+    interval = ("its 95% interval over the members (Student's t), which "
+                f"covers their seeds, known sets and {count} held-out sets. "
+                "Ahead or behind only where the interval excludes 0.")
+  if 1 < count < len(members):
+    interval = ("its 95% interval over the members (Student's t), then "
+                f"(\"sets\") over the {count} held-out sets: each set's mean "
+                "over the members that hold it out, as one draw of held-out "
+                "materials. Members that share a set are scored on the same "
+                "materials, so ahead or behind only where the interval over "
+                "the sets excludes 0.")
   out = [f"# Evaluation of `{run['workdir']}`", "",
          f"{run['model']} trained on {run['dataset']} for {run['epochs_done']} "
          f"of {run['epochs']} epochs; {len(members)} members "
@@ -429,9 +484,7 @@ def markdown(summary: Mapping) -> str:
   if summary["comparisons"]:
     out += ["## Does the proposed model beat the baselines?", "",
             "Proposed minus baseline, member by member: the mean difference "
-            "and its 95% interval over the members (Student's t). Ahead or "
-            "behind only where the interval excludes 0; it covers the "
-            f"members' {covers}.", "",
+            f"and {interval}", "",
             "| baseline | property | Δ probe ρ | Δ probe R² | Δ unit ρ |",
             "|---|---|---|---|---|"]
     rows = {}
