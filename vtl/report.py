@@ -277,11 +277,14 @@ def validate(summary: Mapping) -> None:
 # Comparisons and tables.
 
 
+def _interval(values: Sequence[float]) -> dict:
+  i = metrics.interval(np.asarray(values, np.float64))
+  return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n}
+
+
 def over_members(values: Sequence[float]) -> dict:
   """A metric over members: mean, std, 95% interval and the values (STAT)."""
-  i = metrics.interval(np.asarray(values, np.float64))
-  return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n,
-          "per_member": [float(v) for v in values]}
+  return {**_interval(values), "per_member": [float(v) for v in values]}
 
 
 def held_out_sets(members: Sequence[Mapping]) -> list[int]:
@@ -289,6 +292,13 @@ def held_out_sets(members: Sequence[Mapping]) -> list[int]:
   appearance: members that hold out the same unknown materials share one."""
   index: dict[tuple, int] = {}
   return [index.setdefault(tuple(m["unknown"]), len(index)) for m in members]
+
+
+def shared_in_groups(sets: Sequence[int]) -> bool:
+  """Whether members holding out `sets` share several sets in groups: more
+  than one set, fewer than members. Comparisons are then judged over the
+  sets."""
+  return 1 < len(set(sets)) < len(sets)
 
 
 def over_sets(values: Sequence[float], sets: Sequence[int]) -> dict:
@@ -300,9 +310,7 @@ def over_sets(values: Sequence[float], sets: Sequence[int]) -> dict:
   if values.shape != sets.shape:
     raise ValueError(f"{values.size} values for {sets.size} members' sets")
   per_set = [float(values[sets == s].mean()) for s in np.unique(sets)]
-  i = metrics.interval(np.asarray(per_set))
-  return {"mean": i.mean, "std": i.std, "ci95": [i.low, i.high], "n": i.n,
-          "per_set": per_set}
+  return {**_interval(per_set), "per_set": per_set}
 
 
 def comparisons(models: Mapping, proposed: str, reference: str,
@@ -311,7 +319,7 @@ def comparisons(models: Mapping, proposed: str, reference: str,
   by member, for each headline property and score (`SCORES`).
 
   `sets`: each member's held-out set (`held_out_sets`). Where the members
-  share several sets in groups (more than one set, fewer than members), the
+  share several sets in groups (`shared_in_groups`), the
   difference is also given over the sets (`over_held_out_sets`), and the
   verdict comes from that interval: ahead (behind) where it lies above
   (below) 0. Otherwise from the members' interval, which covers their seeds
@@ -320,7 +328,7 @@ def comparisons(models: Mapping, proposed: str, reference: str,
   out = []
   if proposed not in models:
     return out
-  grouped = sets is not None and 1 < len(set(sets)) < len(sets)
+  grouped = sets is not None and shared_in_groups(sets)
   mine = models[proposed]["properties"]["unknown"][reference]
   for baseline, summary in models.items():
     if baseline == proposed:
@@ -444,7 +452,7 @@ def markdown(summary: Mapping) -> str:
     interval = ("its 95% interval over the members (Student's t), which "
                 f"covers their seeds, known sets and {count} held-out sets. "
                 "Ahead or behind only where the interval excludes 0.")
-  if 1 < count < len(members):
+  if shared_in_groups(sets):
     interval = ("its 95% interval over the members (Student's t), then "
                 f"(\"sets\") over the {count} held-out sets: each set's mean "
                 "over the members that hold it out, as one draw of held-out "
