@@ -443,22 +443,24 @@ def markdown(summary: Mapping) -> str:
   count = len(set(sets))
   if count == 1:
     scored = f"all on the same {len(members[0]['unknown'])} unknown materials"
-    interval = ("its 95% interval over the members (Student's t). Ahead or "
-                "behind only where the interval excludes 0; it covers the "
-                "members' seeds and known sets, not other held-out materials.")
   else:
     scored = (f"each on its own unknown materials "
               f"({len(members[0]['unknown'])} per member, {count} sets)")
-    interval = ("its 95% interval over the members (Student's t), which "
-                f"covers their seeds, known sets and {count} held-out sets. "
-                "Ahead or behind only where the interval excludes 0.")
-  if shared_in_groups(sets):
+  if count == 1:
+    interval = ("its 95% interval over the members (Student's t). Ahead or "
+                "behind only where the interval excludes 0; it covers the "
+                "members' seeds and known sets, not other held-out materials.")
+  elif shared_in_groups(sets):
     interval = ("its 95% interval over the members (Student's t), then "
                 f"(\"sets\") over the {count} held-out sets: each set's mean "
                 "over the members that hold it out, as one draw of held-out "
                 "materials. Members that share a set are scored on the same "
                 "materials, so ahead or behind only where the interval over "
                 "the sets excludes 0.")
+  else:
+    interval = ("its 95% interval over the members (Student's t), which "
+                f"covers their seeds, known sets and {count} held-out sets. "
+                "Ahead or behind only where the interval excludes 0.")
   out = [f"# Evaluation of `{run['workdir']}`", "",
          f"{run['model']} trained on {run['dataset']} for {run['epochs_done']} "
          f"of {run['epochs']} epochs; {len(members)} members "
