@@ -322,6 +322,23 @@ def test_the_ceiling_trains_at_a_constant_rate_whatever_the_runs_schedule():
   assert config.train.lr_schedule == "cosine"
 
 
+def test_the_ceiling_and_the_distilled_encoder_share_their_own_augmentation():
+  config = smoke.get_config()
+  config.train.augment = "dihedral"  # the proposed model's: not theirs
+  for target in ("properties", "envelope"):
+    assert defaults.supervised_config(
+        config, target=target).train.augment == "none"
+  config.evaluation.supervised_augment = "dihedral"
+  config.train.augment = "none"
+  for target in ("properties", "envelope"):
+    for epochs in (None, 2):  # the cross-validation and the refit
+      assert defaults.supervised_config(
+          config, 1e-3, 0.0, epochs, target).train.augment == "dihedral"
+  # A run written before the field existed: neither augmented.
+  del config.evaluation["supervised_augment"]
+  assert defaults.supervised_config(config).train.augment == "none"
+
+
 def test_a_run_older_than_the_distilled_fields_still_gets_its_baselines():
   """config.json of a run written before the code's fields existed: the
   ceiling and the distilled encoder train as their defaults say."""

@@ -101,6 +101,64 @@ def test_vmapped_step_matches_each_member_alone(ensemble_parts):
       np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
+def test_the_dihedral_moves_are_the_squares_8_symmetries():
+  image = np.random.default_rng(0).normal(size=(5, 5, 2)).astype(np.float32)
+  moves = np.array([[(k >> b) & 1 for b in range(3)] for k in range(8)], bool)
+  moved = np.asarray(ensemble_lib.dihedral(
+      jnp.broadcast_to(image, (8, *image.shape)), jnp.asarray(moves)))
+  np.testing.assert_array_equal(moved[0], image)  # no move: the identity
+  symmetries = [np.rot90(x, k, axes=(0, 1)) for x in (image, image[::-1])
+                for k in range(4)]
+  # Each of the 8 moves is one symmetry, and every symmetry is one move.
+  match = [[np.array_equal(m, s) for s in symmetries] for m in moved]
+  assert np.array_equal(np.sum(match, axis=0), np.ones(8))
+  assert np.array_equal(np.sum(match, axis=1), np.ones(8))
+
+
+def test_augmentation_draws_each_images_move_from_its_key():
+  images = jnp.asarray(np.random.default_rng(1).normal(size=(64, 6, 6, 1)),
+                       jnp.float32)
+  key = jax.random.key(3)
+  first = np.asarray(ensemble_lib.augment_images(images, key, "dihedral"))
+  np.testing.assert_array_equal(
+      first, ensemble_lib.augment_images(images, key, "dihedral"))
+  np.testing.assert_array_equal(
+      ensemble_lib.augment_images(images, key, "none"), images)
+  # Per image, not per batch: some images moved and some not, and another
+  # key moves them otherwise.
+  kept = np.all(first == np.asarray(images), axis=(1, 2, 3))
+  assert 0 < kept.sum() < len(kept)
+  other = ensemble_lib.augment_images(images, jax.random.key(4), "dihedral")
+  assert not np.array_equal(first, other)
+  with pytest.raises(ValueError, match=r"unknown augmentation 'flip'; choose "
+                     r"one of \['none', 'dihedral'\]"):
+    ensemble_lib.augment_images(images, key, "flip")
+
+
+def test_an_augmented_step_is_seeded_by_its_member_epoch_and_step(
+    ensemble_parts):
+  ensemble, members, _, _, dataset, _ = ensemble_parts
+  member = _member(members, 0)
+  tx = optax.sgd(0.1)
+  state = jax.jit(functools.partial(ensemble_lib.init_state,
+                                    model=ensemble.model, tx=tx))(member)
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  step = jax.jit(functools.partial(ensemble_lib.train_step,
+                                   model=ensemble.model, task=ensemble.task,
+                                   tx=tx), static_argnames="augment")
+  loss = lambda s, **kw: float(step(state, ids, dataset, member,  # noqa: E731
+                                    step=s, **kw)[1])
+  plain = loss(0)
+  assert loss(0, augment="dihedral") == loss(0, augment="dihedral")
+  assert loss(0, augment="dihedral") != plain
+  assert loss(1, augment="dihedral") != loss(0, augment="dihedral")
+  assert loss(1) == plain  # without augmentation the step index is unused
+  # Another member (its own data key) draws other moves of the same batch.
+  other = _member(members, 1).replace(train=member.train)
+  assert float(step(state, ids, dataset, other, augment="dihedral")[1]) != (
+      loss(0, augment="dihedral"))
+
+
 def test_decorrelation_is_zero_for_independent_units_and_one_for_copies():
   z = np.random.default_rng(0).normal(size=(4000, 4))
   assert float(ensemble_lib.decorrelation(jnp.asarray(z))) < 1e-3
@@ -736,6 +794,11 @@ def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,
      r"train.target_average='materials': must be one of 'trial', 'material'"),
     ("train.latent_decorrelation", float("nan"),
      r"train.latent_decorrelation=nan: .*finite"),
+    ("train.augment", "flips",
+     r"train.augment='flips': must be one of 'none', 'dihedral'"),
+    ("evaluation.supervised_augment", "rot90",
+     r"evaluation.supervised_augment='rot90': must be one of 'none', "
+     r"'dihedral'"),
 ])
 def test_check_config_says_which_field_is_wrong(smoke_config, smoke_data,
                                                  field, value, message):

@@ -264,6 +264,8 @@ FIELD_RANGES = (
 # Fields that take one of a few names.
 FIELD_CHOICES = (
     ("train.lr_schedule", ("constant", "cosine")),
+    ("train.augment", defaults.AUGMENTATIONS),
+    ("evaluation.supervised_augment", defaults.AUGMENTATIONS),
     ("model.tactile_target", defaults.TACTILE_TARGETS),
     ("train.target_average", defaults.TARGET_AVERAGES),
     ("train.channel_weighting", defaults.CHANNEL_WEIGHTINGS),

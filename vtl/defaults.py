@@ -87,6 +87,10 @@ SUPERVISED_TARGETS = ("roughness", "hardness", "friction")
 SUPERVISED_LOG_TARGETS = ("hardness",)
 # What its cross-validation can choose by (`evaluation.supervised_criterion`).
 SUPERVISED_CRITERIA = ("rho", "r2")
+# What a training batch's images go through (`train.augment`,
+# `vtl.ensemble.augment_images`): nothing, or each moved by one of the
+# square's 8 symmetries (rotations by 90 degrees and mirror images).
+AUGMENTATIONS = ("none", "dihedral")
 # What a regression model can fit (`train.regression_target`): the ground
 # truth, or a tactile target's principal components (label-free).
 REGRESSION_TARGETS = ("properties",) + TACTILE_TARGETS
@@ -219,6 +223,11 @@ def train_config() -> ml_collections.ConfigDict:
       # And build it from these of the target's channels only
       # (`TARGET_CHANNELS`' names; empty: all).
       regression_channels=(),
+      # What each training batch's images go through first (`AUGMENTATIONS`):
+      # "none" (the paper's) or "dihedral", each crop turned by a multiple
+      # of 90 degrees and mirrored or not, at random (seeded per member,
+      # epoch and step). Evaluation and inference see the crops as they are.
+      augment="none",
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.
@@ -258,6 +267,10 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # the ceiling is scored by on the held-out materials; its folds keep a
       # checkpoint of every epoch for it), or "r2", the out-of-fold R^2.
       supervised_criterion="rho",
+      # What the ceiling's and the distilled encoder's training batches go
+      # through (`train.augment`), the same for both so their gap stays fair;
+      # their own, whatever the proposed model's train.augment is.
+      supervised_augment="none",
       # The distilled encoder's code (`vtl.baselines.distilled`): each
       # principal component standardised (True), or all scaled by the
       # first's spread (`train.regression_whiten`).
@@ -411,7 +424,8 @@ def supervised_config(config: ml_collections.ConfigDict,
                          or bool(parent.get("distilled_whiten", True))),
       regression_channels=(() if target == "properties"
                            else tuple(parent.get("distilled_channels", ()))),
-      channel_weighting=config.train.get("channel_weighting", "uniform"))
+      channel_weighting=config.train.get("channel_weighting", "uniform"),
+      augment=parent.get("supervised_augment", "none"))
   if learning_rate is not None:
     config.train.learning_rate = learning_rate
   config.train.weight_decay = weight_decay

@@ -4,7 +4,8 @@
   training samples from the resident dataset, normalise its tactile targets
   with the member's own scale, one optimiser step;
 - `train_epoch`: the member's seeded permutation of its training samples,
-  `lax.scan` over the steps;
+  `lax.scan` over the steps (each batch's images moved by the square's
+  symmetries first where the run augments them, `augment_images`);
 - `evaluate`: mean losses over a set of samples, in eval mode, chunk by chunk.
 
 `Ensemble` applies each once through `jax.vmap` over the member axis (in
@@ -44,6 +45,11 @@ EVALUATED_PARTS = ("validation", "test", "unknown")
 TARGET_AVERAGES = defaults.TARGET_AVERAGES
 # How a reconstruction loss weighs its target's channels (`channel_weights`).
 CHANNEL_WEIGHTINGS = defaults.CHANNEL_WEIGHTINGS
+# What a training batch's images go through first (`augment_images`).
+AUGMENTATIONS = defaults.AUGMENTATIONS
+# The fold-in of a member's data key that its augmentation keys come from;
+# its epoch permutations fold in the epoch, which never reaches this.
+_AUGMENT_STREAM = 2**31 - 1
 
 
 # ----------------------------------------------------------------------------
@@ -348,6 +354,47 @@ class Regression:
     return {"loss": ((estimates - targets)**2).mean(axis=-1)}
 
 
+def dihedral(images: jax.Array, moves: jax.Array) -> jax.Array:
+  """(B, S, S, C) square images, each moved by one of the square's 8
+  symmetries: `moves` (B, 3) bool says, per image, whether to flip its rows,
+  then its columns, then transpose it (every rotation by 90 degrees and
+  every mirror image is one of these 8, the identity all False)."""
+  def where(flag, moved, kept):
+    return jnp.where(flag[:, None, None, None], moved, kept)
+
+  images = where(moves[:, 0], images[:, ::-1], images)
+  images = where(moves[:, 1], images[:, :, ::-1], images)
+  return where(moves[:, 2], jnp.swapaxes(images, 1, 2), images)
+
+
+def check_augment(augment: str) -> None:
+  """Raises ValueError naming the choices if `augment` is none of them."""
+  if augment not in AUGMENTATIONS:
+    raise ValueError(f"unknown augmentation {augment!r}; choose one of "
+                     f"{list(AUGMENTATIONS)}")
+
+
+def augment_images(images: jax.Array, key: jax.Array,
+                   augment: str = "none") -> jax.Array:
+  """A training batch's (B, S, S, C) images as `augment` says: "none",
+  unchanged; "dihedral", each moved by one of the square's 8 symmetries
+  drawn uniformly from `key` (`dihedral`). A material's feel does not
+  change when its image turns by 90 degrees or is mirrored, and its crops
+  are already rotated at random: this multiplies their views by 8."""
+  check_augment(augment)
+  if augment == "none":
+    return images
+  return dihedral(images, jax.random.bernoulli(key, 0.5,
+                                               (images.shape[0], 3)))
+
+
+def augment_key(member: Member, epoch: jax.Array, step: jax.Array) -> jax.Array:
+  """The key of the member's augmentation at `step` of `epoch`: its own
+  stream of its data key, apart from the epochs' permutations."""
+  stream = jax.random.fold_in(member.data_key, _AUGMENT_STREAM)
+  return jax.random.fold_in(jax.random.fold_in(stream, epoch), step)
+
+
 def task_for(model: nn.Module, decorrelation: float = 0.0,
              spectral: float = 0.0, average: str = "trial"):
   """The task `model` trains on; `decorrelation`, `spectral`: the
@@ -384,9 +431,15 @@ def init_state(member: Member, *, model: nn.Module,
 
 def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
                member: Member, *, model: nn.Module, task,
-               tx: optax.GradientTransformation) -> tuple[TrainState, jax.Array]:
-  """One optimiser step of one member on the samples `ids` (B,)."""
+               tx: optax.GradientTransformation, step: jax.Array | int = 0,
+               augment: str = "none") -> tuple[TrainState, jax.Array]:
+  """One optimiser step of one member on the samples `ids` (B,), the
+  `step`-th of its epoch (what its images' `augment_images` draws from)."""
   inputs, targets = task.batch(dataset, member, ids, train=True)
+  if augment != "none":
+    images = augment_images(inputs[0], augment_key(member, state.epoch, step),
+                            augment)
+    inputs = (images, *inputs[1:])
 
   def loss_fn(params):
     outputs, updates = model.apply(
@@ -414,12 +467,17 @@ def epoch_batches(member: Member, epoch: jax.Array, batch_size: int) -> jax.Arra
 
 def train_epoch(state: TrainState, dataset: Dataset, member: Member, *,
                 model: nn.Module, task, tx: optax.GradientTransformation,
-                batch_size: int) -> tuple[TrainState, jax.Array]:
+                batch_size: int, augment: str = "none"
+                ) -> tuple[TrainState, jax.Array]:
   """One epoch of one member: returns the new state and the mean step loss."""
-  step = functools.partial(train_step, dataset=dataset, member=member,
-                           model=model, task=task, tx=tx)
-  state, losses = jax.lax.scan(step, state,
-                               epoch_batches(member, state.epoch, batch_size))
+  def step(state, batch):
+    ids, index = batch
+    return train_step(state, ids, dataset, member, model=model, task=task,
+                      tx=tx, step=index, augment=augment)
+
+  batches = epoch_batches(member, state.epoch, batch_size)
+  state, losses = jax.lax.scan(
+      step, state, (batches, jnp.arange(len(batches), dtype=jnp.int32)))
   return state.replace(epoch=state.epoch + 1), losses.mean()
 
 
@@ -530,7 +588,8 @@ class Ensemble:
                batch_size: int, eval_chunk: int, member_group: int = 0,
                mesh: jax.sharding.Mesh | None = None,
                decorrelation: float = 0.0, spectral: float = 0.0,
-               average: str = "trial"):
+               average: str = "trial", augment: str = "none"):
+    check_augment(augment)
     self.model, self.tx = model, tx
     self.task = task_for(model, decorrelation, spectral, average)
     self.eval_chunk, self.mesh = eval_chunk, mesh
@@ -545,7 +604,8 @@ class Ensemble:
     self.init = jax.jit(over_members(
         functools.partial(init_state, model=model, tx=tx), (0,), member_group))
     self.epoch = jax.jit(over_members(
-        functools.partial(train_epoch, tx=tx, batch_size=batch_size, **kwargs),
+        functools.partial(train_epoch, tx=tx, batch_size=batch_size,
+                          augment=augment, **kwargs),
         (0, None, 0), member_group), donate_argnums=0)
     self._evaluate = jax.jit(over_members(
         functools.partial(evaluate, chunk=eval_chunk, **kwargs),
@@ -702,4 +762,5 @@ def from_config(config, steps_per_epoch: int | None = None) -> Ensemble:
                   config.train.member_group, distributed.ensemble_mesh(),
                   config.train.latent_decorrelation,
                   config.train.spectral_loss,
-                  config.train.get("target_average", "trial"))
+                  config.train.get("target_average", "trial"),
+                  config.train.get("augment", "none"))
