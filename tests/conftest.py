@@ -30,9 +30,10 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 CACHE_MAX_BYTES = 8 << 30
 
 # Fixture -> the xdist group of every test that uses it: the tests of one run
-# share a worker, so its fixture is made once a session, not once a worker.
+# share a worker, so its fixture is made once a session, not once a worker
+# (a module's fixture too: tests/test_train.py's three loss-curve runs).
 SHARED_RUNS = {"main_job": "main_job", "world_job": "world_job",
-               "default_build": "world_job"}
+               "default_build": "world_job", "loss_curves": "loss_curves"}
 
 
 def pytest_collection_modifyitems(items):

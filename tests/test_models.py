@@ -31,6 +31,12 @@ def init(net):
   return jax.jit(net.init)(jax.random.key(0), *models.example_inputs(net))
 
 
+def shapes(net):
+  """`init`'s variables as shapes only, computing (and compiling) nothing:
+  for tests that read no values."""
+  return jax.eval_shape(net.init, jax.random.key(0), *models.example_inputs(net))
+
+
 def apply(net, variables, *args, **kwargs):
   """`net.apply` under jit, as training and prediction run it."""
   fn = jax.jit(net.apply, static_argnames=("train", "method", "mutable"))
@@ -100,7 +106,7 @@ def test_mean_pooling_feeds_each_channels_mean_to_the_latent(name):
                 encoder_pooling="mean")
   net = models.model_from_config(config)
   flat = models.model_from_config(dict(config, encoder_pooling="flatten"))
-  pooled, paper = init(net), init(flat)
+  pooled, paper = shapes(net), shapes(flat)
   # 100 px leave a 3x3 map of 6 channels: 6 inputs instead of 54.
   first = "image_features" if name == "classification" else "latent"
   assert pooled["params"][first]["dense"]["kernel"].shape[0] == 6
@@ -123,9 +129,9 @@ def test_mean_pooling_feeds_each_channels_mean_to_the_latent(name):
 def test_image_channels_widen_only_the_first_convolution(name):
   config = defaults.model_config(name)
   config.update(image_size=64, encoder_channels=(4, 4, 4, 6))
-  one = init(models.model_from_config(config))
+  one = shapes(models.model_from_config(config))
   two_net = models.model_from_config(dict(config, image_channels=2))
-  two = init(two_net)
+  two = shapes(two_net)
   conv = "image_encoder" if name == "classification" else "encoder"
   assert one["params"][conv]["conv1"]["kernel"].shape[-2] == 1
   assert two["params"][conv]["conv1"]["kernel"].shape[-2] == 2
