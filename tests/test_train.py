@@ -135,8 +135,30 @@ def test_augmentation_draws_each_images_move_from_its_key():
     ensemble_lib.augment_images(images, key, "flip")
 
 
-def test_an_augmented_step_is_seeded_by_its_member_epoch_and_step(
+def test_a_training_batch_is_augmented_per_member_epoch_and_step(
     ensemble_parts):
+  ensemble, members, _, _, dataset, _ = ensemble_parts
+  member, other = _member(members, 0), _member(members, 1)
+  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  batch = jax.jit(functools.partial(ensemble_lib.training_batch, ensemble.task),
+                  static_argnames="augment")
+  (plain,), targets = batch(dataset, member, ids, 0, 0)
+  (images,), augmented_targets = batch(dataset, member, ids, 0, 0,
+                                       augment="dihedral")
+  np.testing.assert_array_equal(augmented_targets, targets)
+  # Each image is one of the 8 symmetries of its own crop, and some moved.
+  for image, crop in zip(np.asarray(images), np.asarray(plain)):
+    assert any(np.array_equal(image, np.rot90(c, k, axes=(0, 1)))
+               for c in (crop, crop[::-1]) for k in range(4))
+  assert not np.array_equal(images, plain)
+  again = lambda m, epoch, step: np.asarray(batch(  # noqa: E731
+      dataset, m, ids, epoch, step, augment="dihedral")[0][0])
+  np.testing.assert_array_equal(again(member, 0, 0), images)
+  for moved in (again(member, 0, 1), again(member, 1, 0), again(other, 0, 0)):
+    assert not np.array_equal(moved, images)
+
+
+def test_an_augmented_step_trains_on_its_steps_moves(ensemble_parts):
   ensemble, members, _, _, dataset, _ = ensemble_parts
   member = _member(members, 0)
   tx = optax.sgd(0.1)
@@ -145,18 +167,11 @@ def test_an_augmented_step_is_seeded_by_its_member_epoch_and_step(
   ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
   step = jax.jit(functools.partial(ensemble_lib.train_step,
                                    model=ensemble.model, task=ensemble.task,
-                                   tx=tx), static_argnames="augment")
-  loss = lambda s, **kw: float(step(state, ids, dataset, member,  # noqa: E731
-                                    step=s, **kw)[1])
-  plain = loss(0)
-  assert loss(0, augment="dihedral") == loss(0, augment="dihedral")
-  assert loss(0, augment="dihedral") != plain
-  assert loss(1, augment="dihedral") != loss(0, augment="dihedral")
-  assert loss(1) == plain  # without augmentation the step index is unused
-  # Another member (its own data key) draws other moves of the same batch.
-  other = _member(members, 1).replace(train=member.train)
-  assert float(step(state, ids, dataset, other, augment="dihedral")[1]) != (
-      loss(0, augment="dihedral"))
+                                   tx=tx, augment="dihedral"))
+  loss = lambda s: float(step(state, ids, dataset, member, step=s)[1])  # noqa: E731
+  # The same batch at another step is other views of it (without
+  # augmentation the step index is unused).
+  assert loss(0) == loss(0) != loss(1)
 
 
 def test_decorrelation_is_zero_for_independent_units_and_one_for_copies():

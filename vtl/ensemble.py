@@ -429,17 +429,27 @@ def init_state(member: Member, *, model: nn.Module,
                     best_loss=jnp.float32(jnp.inf), best_epoch=jnp.int32(0))
 
 
+def training_batch(task, dataset: Dataset, member: Member, ids: jax.Array,
+                   epoch: jax.Array | int, step: jax.Array | int,
+                   augment: str = "none"):
+  """The inputs and targets a training step of `epoch` sees at its `step`:
+  the task's batch of `ids`, its images moved as `augment` says
+  (`augment_images`, drawn from `augment_key`)."""
+  inputs, targets = task.batch(dataset, member, ids, train=True)
+  if augment == "none":
+    return inputs, targets
+  images = augment_images(inputs[0], augment_key(member, epoch, step), augment)
+  return (images, *inputs[1:]), targets
+
+
 def train_step(state: TrainState, ids: jax.Array, dataset: Dataset,
                member: Member, *, model: nn.Module, task,
                tx: optax.GradientTransformation, step: jax.Array | int = 0,
                augment: str = "none") -> tuple[TrainState, jax.Array]:
   """One optimiser step of one member on the samples `ids` (B,), the
-  `step`-th of its epoch (what its images' `augment_images` draws from)."""
-  inputs, targets = task.batch(dataset, member, ids, train=True)
-  if augment != "none":
-    images = augment_images(inputs[0], augment_key(member, state.epoch, step),
-                            augment)
-    inputs = (images, *inputs[1:])
+  `step`-th of its epoch (`training_batch`)."""
+  inputs, targets = training_batch(task, dataset, member, ids, state.epoch,
+                                   step, augment)
 
   def loss_fn(params):
     outputs, updates = model.apply(
