@@ -42,7 +42,4 @@ def get_config(arg=None):
   config.train.update(batch_size=8, eval_every=1, checkpoint_every=1,
                       eval_chunk=16)
   config.evaluation.update(run=arg.evaluate, classification_batch_size=8)
-  # The ceiling's cross-validation chooses between two weight decays at one
-  # learning rate: 2 candidates x 3 folds per member, half the default grid.
-  config.evaluation.supervised_learning_rates = (1e-3,)
   return config
