@@ -158,13 +158,20 @@ def test_a_training_batch_is_augmented_per_member_epoch_and_step(
     assert not np.array_equal(moved, images)
 
 
-def test_an_augmented_step_trains_on_its_steps_moves(ensemble_parts):
+def _first_step(ensemble_parts):
+  """The ensemble, its dataset, member 0, plain SGD, the member's initial
+  state under it and its first batch of the first epoch."""
   ensemble, members, _, _, dataset, _ = ensemble_parts
   member = _member(members, 0)
   tx = optax.sgd(0.1)
   state = jax.jit(functools.partial(ensemble_lib.init_state,
                                     model=ensemble.model, tx=tx))(member)
   ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  return ensemble, dataset, member, tx, state, ids
+
+
+def test_an_augmented_step_trains_on_its_steps_moves(ensemble_parts):
+  ensemble, dataset, member, tx, state, ids = _first_step(ensemble_parts)
   step = jax.jit(functools.partial(ensemble_lib.train_step,
                                    model=ensemble.model, task=ensemble.task,
                                    tx=tx, augment="dihedral"))
@@ -279,12 +286,7 @@ def test_a_warm_up_as_long_as_the_run_is_refused_before_writing(
 
 
 def test_the_loss_terms_add_to_the_training_loss_only(ensemble_parts):
-  ensemble, members, _, _, dataset, _ = ensemble_parts
-  member = _member(members, 0)
-  tx = optax.sgd(0.1)
-  state = jax.jit(functools.partial(ensemble_lib.init_state,
-                                    model=ensemble.model, tx=tx))(member)
-  ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
+  ensemble, dataset, member, tx, state, ids = _first_step(ensemble_parts)
   task = ensemble_lib.task_for(ensemble.model, decorrelation=2.0, spectral=3.0)
   assert task.loss_names == ("loss", "mse_x", "mse_y", "mse_z")
   step = jax.jit(functools.partial(ensemble_lib.train_step,
