@@ -101,14 +101,20 @@ def test_vmapped_step_matches_each_member_alone(ensemble_parts):
       np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
+def _symmetries(image):
+  """The square's 8 symmetries of an (S, S, C) image, by numpy: its 4
+  rotations and those of its mirror image."""
+  return [np.rot90(x, k, axes=(0, 1)) for x in (image, image[::-1])
+          for k in range(4)]
+
+
 def test_the_dihedral_moves_are_the_squares_8_symmetries():
   image = np.random.default_rng(0).normal(size=(5, 5, 2)).astype(np.float32)
   moves = np.array([[(k >> b) & 1 for b in range(3)] for k in range(8)], bool)
   moved = np.asarray(ensemble_lib.dihedral(
       jnp.broadcast_to(image, (8, *image.shape)), jnp.asarray(moves)))
   np.testing.assert_array_equal(moved[0], image)  # no move: the identity
-  symmetries = [np.rot90(x, k, axes=(0, 1)) for x in (image, image[::-1])
-                for k in range(4)]
+  symmetries = _symmetries(image)
   # Each of the 8 moves is one symmetry, and every symmetry is one move.
   match = [[np.array_equal(m, s) for s in symmetries] for m in moved]
   assert np.array_equal(np.sum(match, axis=0), np.ones(8))
@@ -148,8 +154,7 @@ def test_a_training_batch_is_augmented_per_member_epoch_and_step(
   np.testing.assert_array_equal(augmented_targets, targets)
   # Each image is one of the 8 symmetries of its own crop, and some moved.
   for image, crop in zip(np.asarray(images), np.asarray(plain)):
-    assert any(np.array_equal(image, np.rot90(c, k, axes=(0, 1)))
-               for c in (crop, crop[::-1]) for k in range(4))
+    assert any(np.array_equal(image, s) for s in _symmetries(crop))
   assert not np.array_equal(images, plain)
   again = lambda m, epoch, step: np.asarray(batch(  # noqa: E731
       dataset, m, ids, epoch, step, augment="dihedral")[0][0])
