@@ -585,6 +585,12 @@ def member_vmap(fn, in_axes: Sequence[int | None], group: int = 0):
   return grouped
 
 
+# The initial state's program is mostly threefry (Flax's initialisers),
+# which XLA's CPU backend compiles 4-7x faster at optimisation level 1 than
+# at its default 2, to the same bits (level 0 changes them); it runs once.
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+
+
 class Ensemble:
   """Jitted, vmapped init, epoch and evaluation for a model and optimiser.
 
@@ -606,13 +612,18 @@ class Ensemble:
     kwargs = dict(model=model, task=self.task)
 
     def over_members(fn, in_axes, group):
+      name = fn.func.__name__
       fn = member_vmap(fn, in_axes, group)
-      return fn if mesh is None else distributed.shard_members(fn, mesh, in_axes)
+      fn = fn if mesh is None else distributed.shard_members(fn, mesh, in_axes)
+      # Compile logs and profiles name the function, not the wrapper.
+      fn.__name__ = fn.__qualname__ = name
+      return fn
 
     # In groups too: the same parameters as one vmap, and with one member at
     # a time its compile (Flax's initialisers, threefry fusions) halves.
     self.init = jax.jit(over_members(
-        functools.partial(init_state, model=model, tx=tx), (0,), member_group))
+        functools.partial(init_state, model=model, tx=tx), (0,), member_group),
+        compiler_options=INIT_COMPILER_OPTIONS)
     self.epoch = jax.jit(over_members(
         functools.partial(train_epoch, tx=tx, batch_size=batch_size,
                           augment=augment, **kwargs),
