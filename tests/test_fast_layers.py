@@ -14,6 +14,7 @@ import pytest
 
 import oracle_layers as oracle
 from vtl import defaults
+from vtl import ensemble as ensemble_lib
 from vtl import layers
 from vtl import models
 
@@ -174,7 +175,8 @@ def test_networks_agree_with_their_definition(net):
   model = models.model_from_config(config)
   inputs = [jnp.tanh(_normal(i, x.shape))
             for i, x in enumerate(models.example_inputs(model, 4))]
-  variables = jax.jit(model.init)(jax.random.key(3), *inputs)
+  variables = jax.jit(model.init, compiler_options=(
+      ensemble_lib.INIT_COMPILER_OPTIONS))(jax.random.key(3), *inputs)
 
   def value_and_grad():
     # A fresh function each call: a trace made outside `definition_layers`

@@ -84,7 +84,8 @@ def test_vmapped_step_matches_each_member_alone(ensemble_parts):
   # rounding in near-zero gradients into +-learning-rate flips.
   tx = optax.sgd(0.1)
   state = jax.jit(jax.vmap(functools.partial(
-      ensemble_lib.init_state, model=ensemble.model, tx=tx)))(members)
+      ensemble_lib.init_state, model=ensemble.model, tx=tx)),
+      compiler_options=ensemble_lib.INIT_COMPILER_OPTIONS)(members)
   ids = jnp.stack([ensemble_lib.epoch_batches(_member(members, i), 0, 15)[0]
                    for i in range(len(records))])
 
@@ -170,7 +171,8 @@ def _first_step(ensemble_parts):
   member = _member(members, 0)
   tx = optax.sgd(0.1)
   state = jax.jit(functools.partial(ensemble_lib.init_state,
-                                    model=ensemble.model, tx=tx))(member)
+                                    model=ensemble.model, tx=tx),
+                  compiler_options=ensemble_lib.INIT_COMPILER_OPTIONS)(member)
   ids = ensemble_lib.epoch_batches(member, 0, 15)[0]
   return ensemble, dataset, member, tx, state, ids
 
