@@ -133,7 +133,7 @@ def test_a_record_set_names_its_commit_command_and_machine(tmp_path):
   assert result["date"] == "2025-12-16T09:30:05+01:00"
   assert (result["commit"], result["uncommitted_changes"]) == ("0" * 40, False)
   assert result["command"] == "python -m vtl.bench --impl vtl --main 'a b.py'"
-  assert result["cpus"] == bench.usable_cpus()
+  assert result["cpus"] == provenance.usable_cpus()
   assert result["versions"]["jax"] == jax.__version__
   assert result["records"] == records
 
@@ -183,6 +183,34 @@ def test_git_state_is_the_checked_out_commit_or_none(tmp_path):
   (tmp_path / "f.txt").write_text("two\n")
   assert provenance.git_state(tmp_path) == {"commit": head,
                                        "uncommitted_changes": True}
+
+
+X86_CPUINFO = """processor\t: 0
+vendor_id\t: GenuineIntel
+model name\t: Intel(R) Xeon(R) Platinum 8480C
+flags\t\t: fpu sse4_2 avx avx2 fma avx512f avx512bw amx_bf16 ht
+
+processor\t: 1
+model name\t: another core, not read
+flags\t\t: fpu
+"""
+ARM_CPUINFO = """processor\t: 0
+BogoMIPS\t: 50.00
+Features\t: fp asimd evtstrm aes sve sve2
+CPU part\t: 0xd4f
+"""
+
+
+def test_the_machine_is_the_cpus_model_and_vector_features():
+  assert provenance._cpuinfo(X86_CPUINFO) == (
+      "Intel(R) Xeon(R) Platinum 8480C",
+      ["sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "amx_bf16"])
+  assert provenance._cpuinfo(ARM_CPUINFO) == (None, ["asimd", "sve", "sve2"])
+  here = provenance.machine_state()
+  assert set(here) == {"cpu", "cpu_features", "cpus", "system", "versions",
+                       "xla_flags"}
+  assert here["cpus"] == provenance.usable_cpus() >= 1
+  assert set(here["versions"]) == set(provenance.VERSIONED)
 
 
 def test_main_writes_its_records_to_the_dated_file(tmp_path, monkeypatch,

@@ -774,24 +774,28 @@ def test_a_new_run_directory_records_its_format_and_version(main_job):
   workdir = main_job[0]
   assert json.loads((workdir / "run.json").read_text()) == {
       "format_version": rundir.FORMAT_VERSION, "vtl_version": vtl.__version__,
-      "code": [provenance.git_state()]}
+      "code": [provenance.run_state()]}
   assert rundir.RunDir(workdir).read_config().seeds == 1
   assert rundir.RunDir(workdir).is_finished()  # the main job marks it
 
 
-def test_run_json_keeps_the_commit_of_each_code_that_ran_it(smoke_config,
-                                                           tmp_path):
+def test_run_json_keeps_the_commit_and_machine_of_each_code_that_ran_it(
+    smoke_config, tmp_path):
   run_dir = rundir.RunDir(tmp_path)
   run_dir.start(smoke_config)
   run_dir.start(smoke_config)  # resumed by the same code: listed once
   path = tmp_path / "run.json"
-  assert json.loads(path.read_text())["code"] == [provenance.git_state()]
+  here = provenance.run_state()
+  assert json.loads(path.read_text())["code"] == [here]
+  assert here["commit"] == provenance.git_state()["commit"]
+  assert here["machine"]["versions"]["jaxlib"] == jax.lib.__version__
   other = {"commit": "0" * 40, "uncommitted_changes": True}
-  path.write_text(json.dumps(dict(json.loads(path.read_text()),
-                                  code=[other])))
-  run_dir.start(smoke_config)  # resumed by another
-  assert json.loads(path.read_text())["code"] == [other,
-                                                  provenance.git_state()]
+  elsewhere = {**here, "machine": {**here["machine"], "cpu": "another CPU"}}
+  for earlier in (other, elsewhere):  # another code, the same on another CPU
+    path.write_text(json.dumps(dict(json.loads(path.read_text()),
+                                    code=[earlier])))
+    run_dir.start(smoke_config)  # resumed here
+    assert json.loads(path.read_text())["code"] == [earlier, here]
 
 
 def test_a_run_being_written_again_is_not_finished(smoke_config, smoke_data,

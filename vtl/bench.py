@@ -51,7 +51,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
-from importlib import metadata
 
 import numpy as np
 
@@ -66,7 +65,7 @@ MEMBER_GROUP = 1
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 # Distributions whose versions every record names (torch's too, in its own).
-VERSIONED = ("jax", "jaxlib", "flax", "optax", "numpy")
+VERSIONED = provenance.VERSIONED
 # The record set's layout (`record_set`); a change of its keys bumps it.
 FORMAT_VERSION = 1
 # Where record sets go without --json, relative to the current directory.
@@ -118,24 +117,6 @@ def _peak_rss_mb() -> float:
   return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def library_versions(names: Sequence[str] = VERSIONED) -> dict[str, str]:
-  """Installed versions of the distributions `names` (those not installed
-  are left out)."""
-  out = {}
-  for name in names:
-    try:
-      out[name] = metadata.version(name)
-    except metadata.PackageNotFoundError:
-      pass
-  return out
-
-
-def usable_cpus() -> int:
-  """CPU cores this process may run on."""
-  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-      else os.cpu_count()
-
-
 def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict:
   rates = [members * steps * BATCH_SIZE / t for t in times]
   return {"impl": impl, "members": members,
@@ -143,8 +124,8 @@ def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict
           "samples_per_s_min": min(rates), "samples_per_s_max": max(rates),
           "samples_per_s_per_member": statistics.median(rates) / members,
           "repeats": len(times), "steps": steps, "batch_size": BATCH_SIZE,
-          "peak_rss_mb": _peak_rss_mb(), "cpus": usable_cpus(),
-          "versions": library_versions(
+          "peak_rss_mb": _peak_rss_mb(), "cpus": provenance.usable_cpus(),
+          "versions": provenance.library_versions(
               VERSIONED + (("torch",) if impl == "torch" else ()))}
 
 
@@ -329,8 +310,8 @@ def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
           "uncommitted_changes": git["uncommitted_changes"],
           "command": shlex.join(["python", "-m", "vtl.bench", *argv]),
           "hostname": socket.gethostname(),
-          "cpus": usable_cpus(),
-          "versions": library_versions(VERSIONED + ("torch",)),
+          "cpus": provenance.usable_cpus(),
+          "versions": provenance.library_versions(VERSIONED + ("torch",)),
           "records": list(records)}
 
 

@@ -563,14 +563,16 @@ class RunDir:
     """Writes run.json and config.json (after `check_config`); a run being
     written is not finished, so an earlier finished marker goes.
 
-    run.json's "code" lists the `provenance.git_state` of the code that
-    started the run and of each other that resumed it, in order.
+    run.json's "code" lists the `provenance.run_state` (the commit and the
+    machine) of the code that started the run and of each other code or
+    machine that resumed it, in order: the same config gives the same
+    numbers only with the same code on the same CPU.
     """
     self.path.mkdir(parents=True, exist_ok=True)
     (self.path / FINISHED_FILE).unlink(missing_ok=True)
     path = self.path / RUN_FILE
     code = json.loads(path.read_text()).get("code", []) if path.is_file() else []
-    current = provenance.git_state()
+    current = provenance.run_state()
     if not code or code[-1] != current:
       code.append(current)
     write_atomic(path, _dumps({"format_version": FORMAT_VERSION,
