@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from vtl import defaults
+from vtl import ensemble as ensemble_lib
 from vtl import models
 
 # Output shape of every layer with paper defaults, from the arithmetic of
@@ -28,7 +29,8 @@ PAPER_SHAPES = {
 
 
 def init(net):
-  return jax.jit(net.init)(jax.random.key(0), *models.example_inputs(net))
+  return jax.jit(net.init, compiler_options=ensemble_lib.INIT_COMPILER_OPTIONS)(
+      jax.random.key(0), *models.example_inputs(net))
 
 
 def shapes(net):
