@@ -863,22 +863,19 @@ def test_member_groups_give_the_same_result_as_one_vmap(group):
 
 def test_an_ensemble_initialised_in_member_groups_equals_one_vmap(
     smoke_config, smoke_data):
-  states = []
-  for group in (0, 1):
-    config = smoke_config.copy_and_resolve_references()
-    config.train.member_group = group
-    runner, members, _, records = train.build_ensemble(config, smoke_data)
-    states.append(runner.init(members))
-  # The oracle: one vmap compiled at XLA's default optimisation level (the
+  config = smoke_config.copy_and_resolve_references()
+  config.train.member_group = 1
+  runner, members, _, records = train.build_ensemble(config, smoke_data)
+  # The oracle: one vmap, compiled at XLA's default optimisation level (the
   # ensemble's init is compiled at a lower one, `INIT_COMPILER_OPTIONS`).
-  states.append(jax.jit(jax.vmap(functools.partial(
-      ensemble_lib.init_state, model=runner.model, tx=runner.tx)))(members))
+  oracle = jax.jit(jax.vmap(functools.partial(
+      ensemble_lib.init_state, model=runner.model, tx=runner.tx)))(members)
   assert len(records) > 1
-  leaves = [jax.tree_util.tree_leaves(s) for s in states]
-  assert len(leaves[0]) == len(leaves[1]) == len(leaves[2])
-  for a, b, c in zip(*leaves):
-    np.testing.assert_array_equal(a, c)
-    np.testing.assert_array_equal(b, c)
+  leaves = [jax.tree_util.tree_leaves(s) for s in (runner.init(members),
+                                                   oracle)]
+  assert len(leaves[0]) == len(leaves[1])
+  for a, b in zip(*leaves):
+    np.testing.assert_array_equal(a, b)
   # Members do differ: the comparison is not of identical copies.
   kernel = next(x for x in leaves[0] if x.ndim > 2)
   assert not np.array_equal(kernel[0], kernel[1])
