@@ -64,8 +64,6 @@ JAX_DTYPES = {"vtl": "float32", "vtl_bf16": "bfloat16"}
 MEMBER_GROUP = 1
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
-# Distributions whose versions every record names (torch's too, in its own).
-VERSIONED = provenance.VERSIONED
 # The record set's layout (`record_set`); a change of its keys bumps it.
 FORMAT_VERSION = 1
 # Where record sets go without --json, relative to the current directory.
@@ -126,7 +124,7 @@ def _record(impl: str, members: int, steps: int, times: Sequence[float]) -> dict
           "repeats": len(times), "steps": steps, "batch_size": BATCH_SIZE,
           "peak_rss_mb": _peak_rss_mb(), "cpus": provenance.usable_cpus(),
           "versions": provenance.library_versions(
-              VERSIONED + (("torch",) if impl == "torch" else ()))}
+              provenance.VERSIONED + (("torch",) if impl == "torch" else ()))}
 
 
 def bench_jax(impl: str, members: int, steps: int, repeats: int,
@@ -311,7 +309,8 @@ def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
           "command": shlex.join(["python", "-m", "vtl.bench", *argv]),
           "hostname": socket.gethostname(),
           "cpus": provenance.usable_cpus(),
-          "versions": provenance.library_versions(VERSIONED + ("torch",)),
+          "versions": provenance.library_versions(
+              provenance.VERSIONED + ("torch",)),
           "records": list(records)}
 
 
