@@ -487,6 +487,57 @@ def test_a_distilled_code_wider_than_the_known_materials_is_refused(
     configuration.validate(config)
 
 
+def test_refits_train_on_their_own_keys_and_average_their_estimates(
+    small_data_dir, tmp_path):
+  config, data = _small_data(small_data_dir)
+  data = dataclasses.replace(data, splits=data.splits[:1])
+  run_dir = rundir.RunDir(tmp_path)
+  chosen = {"learning_rate": 1e-3, "weight_decay": 0.0, "epochs": 1}
+  latents, first = baselines.refit(run_dir, data, config,
+                                   "supervised", "properties", chosen,
+                                   refits=2, progress=False)
+  assert [p.name for p in sorted((tmp_path / "baselines").iterdir())] == [
+      "supervised", "supervised_refit1"]
+  runs = [train.load_run(run_dir.baseline(n).path, data)
+          for n in ("supervised", "supervised_refit1")]
+  assert [r.config.train.key_stream for r in runs] == [0, 1]
+  assert first.config.train.key_stream == 0
+  # Both at the chosen setting, from another start: other parameters.
+  assert all((r.config.train.learning_rate, r.config.train.epochs) == (1e-3, 1)
+             for r in runs)
+  leaves = [jax.tree_util.tree_leaves(r.state.params) for r in runs]
+  assert not np.allclose(leaves[0][0], leaves[1][0])
+  each = [baselines.regression_latents(r, data) for r in runs]
+  np.testing.assert_allclose(latents.sample,
+                             (each[0].sample + each[1].sample) / 2, rtol=1e-6)
+  np.testing.assert_allclose(latents.material,
+                             (each[0].material + each[1].material) / 2,
+                             rtol=1e-6)
+  # Finished refits are reused, not trained again.
+  again, _ = baselines.refit(run_dir, data, config, "supervised",
+                             "properties", chosen, refits=2, progress=False)
+  np.testing.assert_array_equal(again.material, latents.material)
+
+
+def test_refits_of_a_code_wider_than_its_units_are_refused(small_data_dir):
+  config, _ = _distilled_config(small_data_dir, latent_dim=1)
+  config.evaluation.update(distilled_components=2, supervised_refits=2,
+                           baselines=("distilled",))
+  with pytest.raises(ValueError, match=r"evaluation.supervised_refits=2: the "
+                     r"distilled encoder of evaluation.distilled_components=2 "
+                     r"> model.latent_dim=1 has its units as latents"):
+    configuration.validate(config)
+  config.evaluation.supervised_refits = 0
+  with pytest.raises(ValueError, match=r"evaluation.supervised_refits=0: "
+                     r"must be an integer >= 1"):
+    configuration.validate(config)
+  # One refit of it, or refits of a code of one component a unit: fine.
+  for components, refits in ((2, 1), (1, 2)):
+    config.evaluation.update(distilled_components=components,
+                             supervised_refits=refits)
+    configuration.validate(config)
+
+
 def test_fold_probe_scores_fit_on_each_members_training_materials():
   """A member whose code is a linear map of its materials' standardised
   ground truth ranks its fold's held-out materials perfectly through the

@@ -78,6 +78,23 @@ def _member(tree, i):
   return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
+def test_another_key_stream_starts_the_same_members_elsewhere(data_96):
+  members, _, records = train.make_members(data_96, 2, 0, 16)
+  again, _, _ = train.make_members(data_96, 2, 0, 16)
+  other, _, other_records = train.make_members(data_96, 2, 0, 16,
+                                               key_stream=1)
+  keys = [jax.random.key_data(k) for k in (members.init_key, members.data_key)]
+  np.testing.assert_array_equal(
+      keys[0], jax.random.key_data(again.init_key))  # deterministic
+  for mine, theirs in zip(keys, (other.init_key, other.data_key)):
+    theirs = np.asarray(jax.random.key_data(theirs))
+    # Every member's key differs, and none is another member's.
+    assert not {tuple(k) for k in np.asarray(mine)} & {tuple(k) for k in theirs}
+  np.testing.assert_array_equal(members.train, other.train)
+  np.testing.assert_array_equal(members.targets, other.targets)
+  assert records == other_records
+
+
 def test_vmapped_step_matches_each_member_alone(ensemble_parts):
   ensemble, members, _, records, dataset, _ = ensemble_parts
   # Plain SGD: Adam's first step divides by |gradient|, which turns float

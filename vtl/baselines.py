@@ -458,13 +458,10 @@ def regression_baseline(run_dir: rundir.RunDir,
   chosen = dict(settings[c], epochs=int(epoch) + 1)
   del cv
   tick = time.perf_counter()
+  latents, trained = refit(run_dir, data, run.config, name, target, chosen,
+                           int(evaluation.get("supervised_refits", 1)),
+                           progress)
   refit_dir = run_dir.baseline(name)
-  result = train_lib.train(
-      defaults.supervised_config(run.config, chosen["learning_rate"],
-                                 chosen["weight_decay"], chosen["epochs"],
-                                 target),
-      refit_dir.path, data, progress=progress)
-  trained = result.run
   refit_dir.write_cross_validation({
       "criterion": criterion,
       "score": SUPERVISED_CRITERIA[criterion],
@@ -489,9 +486,50 @@ def regression_baseline(run_dir: rundir.RunDir,
       "steps_per_epoch": {
           "cross_validation": _steps(cv_config, cv_data),
           "refit": _steps(trained.config, data)},
+      "refits": int(evaluation.get("supervised_refits", 1)),
       "wall_s": {"cross_validation": cv_seconds,
                  "refit": time.perf_counter() - tick}})
-  return regression_latents(trained, data)
+  return latents
+
+
+def refit_dir_name(name: str, refit: int) -> str:
+  """The baseline directory of regression baseline `name`'s refit `refit`
+  (0: ``<name>``, whose ``cross_validation.json`` holds the table)."""
+  return name if refit == 0 else f"{name}_refit{refit}"
+
+
+def refit(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
+          config: ml_collections.ConfigDict, name: str, target: str,
+          chosen: dict, refits: int = 1, progress: bool = True
+          ) -> tuple[ModelLatents, rundir.FinishedRun]:
+  """Regression baseline `name` of the run of `config` trained on all known
+  materials at the `chosen` setting (learning_rate, weight_decay, epochs),
+  `refits` times (`evaluation.supervised_refits`), refit r on its own keys
+  (`train.key_stream` r: another initialisation and batch order, all else
+  the same) in ``baselines/`` `refit_dir_name` (name, r); each resumes and
+  is reused when finished.
+
+  Returns the latents, the mean over the refits of their estimates (each
+  output is the same property or code component in every refit, so the
+  mean is a seed ensemble's estimate, which varies less with where
+  training started than one refit's), and refit 0's run. A distilled
+  code wider than its units, whose latents are the units, has no such
+  mean (`configuration.validate` refuses more than one refit of it).
+  """
+  sample, material, first = [], [], None
+  for r in range(refits):
+    refit_config = defaults.supervised_config(
+        config, chosen["learning_rate"], chosen["weight_decay"],
+        chosen["epochs"], target)
+    refit_config.train.key_stream = r
+    result = train_lib.train(refit_config, run_dir.baseline(
+        refit_dir_name(name, r)).path, data, progress=progress)
+    latents = regression_latents(result.run, data)
+    sample.append(latents.sample)
+    material.append(latents.material)
+    first = first or result.run
+    del result
+  return ModelLatents(np.mean(sample, axis=0), np.mean(material, axis=0)), first
 
 
 def regression_output(config: ml_collections.ConfigDict) -> str:

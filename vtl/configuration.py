@@ -259,6 +259,8 @@ FIELD_RANGES = (
     ("evaluation.supervised_folds", "int", 2, None),
     ("evaluation.supervised_epochs", "int", 0, None),
     ("evaluation.distilled_components", "int", 0, None),
+    ("evaluation.supervised_refits", "int", 1, None),
+    ("train.key_stream", "int", 0, None),
 )
 
 # Fields that take one of a few names.
@@ -352,6 +354,19 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
     if names and any(v not in names for v in values):
       bad.append(f"{field}={values!r}: must name channels of the "
                  f"{target!r} target, of {list(names)}")
+  # Refits are averaged output by output; a distilled code wider than its
+  # units has the units as its latents, which refits do not share.
+  refits = flat.get("evaluation.supervised_refits", 1)
+  units = flat.get("model.latent_dim", 1)
+  components = flat.get("evaluation.distilled_components", 0) or units
+  if (all(isinstance(v, int) for v in (refits, units, components))
+      and refits > 1 and components > units
+      and "distilled" in tuple(flat.get("evaluation.baselines", ()))):
+    bad.append(f"evaluation.supervised_refits={refits!r}: the distilled "
+               f"encoder of evaluation.distilled_components={components} > "
+               f"model.latent_dim={units} has its units as latents, which "
+               "refits do not share, so they cannot be averaged: set "
+               "supervised_refits=1, or distilled_components <= latent_dim")
   for field in ("model.encoder_channels", "model.decoder_channels",
                 "model.tactile_channels", "model.taxel_layout"):
     values = flat.get(field, (1,))

@@ -228,6 +228,11 @@ def train_config() -> ml_collections.ConfigDict:
       # of 90 degrees and mirrored or not, at random (seeded per member,
       # epoch and step). Evaluation and inference see the crops as they are.
       augment="none",
+      # Another stream of every member's keys (initialisation, batch order,
+      # augmentation; `train.make_members`): 0, the run's own; k > 0 folds k
+      # into the base key, so the same members train again from elsewhere
+      # (the regression baselines' refits, evaluation.supervised_refits).
+      key_stream=0,
       # Evaluate (and keep each member's best) every this many epochs.
       eval_every=1,
       # Save the whole ensemble every this many epochs, and at the end.
@@ -271,6 +276,12 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # through (`train.augment`), the same for both so their gap stays fair;
       # their own, whatever the proposed model's train.augment is.
       supervised_augment="none",
+      # How many times each is refitted on all known materials at the
+      # setting its cross-validation chose, each refit on its own keys
+      # (`train.key_stream`), their estimates averaged (`baselines.refit`):
+      # 1, one model; more, a seed ensemble, whose estimates vary less with
+      # where training started. The same for both, so their gap stays fair.
+      supervised_refits=1,
       # The distilled encoder's code (`vtl.baselines.distilled`): each
       # principal component standardised (True), or all scaled by the
       # first's spread (`train.regression_whiten`).

@@ -17,6 +17,7 @@ and carries the format's version; everyone else goes through `RunDir`.
 | ``summary.json``, ``report.md``, ``plots/`` | evaluation | the latent space's scores |
 | ``predictor.json`` | evaluation | each member's property probes, for `vtl.predict` |
 | ``baselines/NAME/`` | evaluation | a baseline's own run (a run directory itself) |
+| ``baselines/NAME_refitR/`` | the supervised and distilled baselines | refit R of ``evaluation.supervised_refits``, on its own keys (`vtl.baselines.refit`) |
 | ``cross_validation.json`` | the supervised and distilled baselines | its hyperparameters' cross-validation table, in ``baselines/supervised/`` (``distilled/``) |
 | ``evaluation_timings.json`` | evaluation | its wall seconds per baseline |
 | ``timings.json`` | main job | wall seconds of each phase |

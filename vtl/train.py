@@ -240,9 +240,14 @@ def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
                  eval_chunk: int, channel_weighting: str = "uniform",
                  tactile_target: str = "sequence",
-                 regression: dict[str, Any] | None = None
+                 regression: dict[str, Any] | None = None,
+                 key_stream: int = 0
                  ) -> tuple[Member, dict[str, EvalSet], list[MemberRecord]]:
   """Members for every (split, seed) pair, their evaluation sets and records.
+
+  Member (seed s, split k) draws its initialisation and batch order from
+  ``key(seed)`` with s and k folded in; `key_stream` > 0 folds it in first
+  (`train.key_stream`): the same members, started and shuffled elsewhere.
 
   `channel_weighting` other than "uniform" gives each member the weights of
   its reconstruction target's (`tactile_target`) channels from its known
@@ -252,6 +257,8 @@ def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
   regression = regression or GROUND_TRUTH_CODE
   crops = data.edges.shape[1]
   base = jax.random.key(seed)
+  if key_stream:
+    base = jax.random.fold_in(base, key_stream)
   keys, train, scales, classes, targets, records = [], [], [], [], [], []
   weights = []
   parts = {p: [] for p in ensemble_lib.EVALUATED_PARTS}
@@ -568,7 +575,8 @@ def build_ensemble(config: ml_collections.ConfigDict,
       # Only a reconstruction's loss weighs target channels.
       (config.train.get("channel_weighting", "uniform")
        if config.model.name == "visuo_tactile" else "uniform"),
-      config.model.get("tactile_target", "sequence"), regression_code(config))
+      config.model.get("tactile_target", "sequence"), regression_code(config),
+      config.train.get("key_stream", 0))
   ensemble = ensemble_lib.from_config(
       config, steps_per_epoch(members, config.train.batch_size))
   mesh = ensemble.mesh
