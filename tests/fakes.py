@@ -1,5 +1,7 @@
-"""Small fake inputs shared by the tests: recordings, textures, folders of data."""
+"""Small fake inputs shared by the tests: recordings, textures, folders of data,
+and the launch/ scripts as modules."""
 
+import importlib.util
 import pathlib
 
 import cv2
@@ -70,3 +72,12 @@ def write_vt_folder(root, num_materials=4, num_trials=4, steps=950, taxels=16,
       np.save(root / str(m) / f"{t:02d}.npy", raw)
   (root / "materials.csv").write_text("\n".join(lines) + "\n")
   return root
+
+
+def launch_module(name):
+  """launch/`name`.py imported as a module (launch/ is not a package)."""
+  path = pathlib.Path(__file__).resolve().parents[1] / "launch" / f"{name}.py"
+  spec = importlib.util.spec_from_file_location(name, path)
+  module = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(module)
+  return module

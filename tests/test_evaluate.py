@@ -22,6 +22,8 @@ from vtl import report
 from vtl import rundir
 from vtl import train
 
+import fakes
+
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
 smoke = configuration.config_module(CONFIGS / "smoke.py")
 
@@ -395,6 +397,84 @@ def test_comparisons_subtract_member_by_member_with_an_interval():
                            "proposed", "ground_truth")
   assert out[0]["difference"]["mean"] == pytest.approx(0.7)
   assert out[0]["ahead"] is False and out[0]["behind"] is False
+
+
+def _pooled_summary(unknown, values, chance=(0.1, 0.01)):
+  """A summary of members holding out `unknown`, whose every model's
+  scores are `values[model]`."""
+  def part(v):
+    stat = report.over_members(v)
+    return {p: {**{s: stat for s in report.SCORES},
+                "chance": {s: {"mean": 0.0, "p95": chance[0],
+                               "p_value": chance[1]} for s in report.SCORES}}
+            for p in report.HEADLINE}
+  return {"run": {"members": [{"unknown": u} for u in unknown]},
+          "models": {m: {"properties": {"unknown": {"ground_truth": part(v)},
+                                        "known": {"ground_truth": part(v)}}}
+                     for m, v in values.items()}}
+
+
+def test_runs_pool_member_by_member_and_variants_pair():
+  sets = [[1, 2], [1, 2], [3, 4]]
+  one = {"a": _pooled_summary(sets[:2], {"ceiling": [0.5, 0.6],
+                                         "encoder": [0.3, 0.5]}),
+         "b": _pooled_summary(sets[2:], {"ceiling": [0.7],
+                                         "encoder": [0.4]})}
+  four = {"a": _pooled_summary(sets[:2], {"ceiling": [0.6, 0.6],
+                                          "encoder": [0.5, 0.6]}),
+          "b": _pooled_summary(sets[2:], {"ceiling": [0.7], "encoder": [0.7],
+                                          "pca": [0.0]})}
+  out = report.pooled({"one": [one["a"], one["b"]],
+                       "four": [four["a"], four["b"]]},
+                      [("encoder", "four", "ceiling", "four"),
+                       ("encoder", "four", "encoder", "one")])
+  assert (out["members"], out["sets"]) == (3, [0, 0, 1])
+  # A model only some runs of a variant score is not pooled.
+  assert sorted(out["models"]["four"]) == ["ceiling", "encoder"]
+  encoder = out["models"]["one"]["encoder"]["unknown"]["hardness"]
+  assert encoder["members"]["per_member"] == [0.3, 0.5, 0.4]
+  assert encoder["sets"]["per_set"] == pytest.approx([0.4, 0.4])
+  gap = out["differences"]["encoder (four) - ceiling (four)"]
+  np.testing.assert_allclose(gap["unknown"]["roughness"]["members"][
+      "per_member"], [-0.1, 0.0, 0.0], atol=1e-12)
+  gain = out["differences"]["encoder (four) - encoder (one)"]["unknown"]
+  np.testing.assert_allclose(gain["friction"]["sets"]["per_set"], [0.15, 0.3])
+  assert out["chance"]["one"]["ceiling"][1]["hardness"] == {
+      "p95": 0.1, "p_value": 0.01}
+  with pytest.raises(ValueError, match=r"variant 'other' holds out other "
+                     r"materials than 'one' member by member"):
+    report.pooled({"one": [one["a"], one["b"]], "other": [four["b"],
+                                                           four["a"]]}, [])
+  with pytest.raises(ValueError, match=r"variant 'one' has no model 'pca'"):
+    report.pooled({"one": [one["a"], one["b"]]},
+                  [("pca", "one", "ceiling", "one")])
+
+
+def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
+    tmp_path, capsys):
+  compare_runs = fakes.launch_module("compare_runs")
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  for name, values in (("a", [0.5, 0.6]), ("b", [0.6, 0.9])):
+    workdir = tmp_path / name
+    rundir.RunDir(workdir).start(config)
+    (workdir / "summary.json").write_text(json.dumps(_pooled_summary(
+        [[1, 2], [3, 4]], {"ceiling": values})))
+  out = tmp_path / "out.json"
+  argv = ["--runs", "one refit", str(tmp_path / "a"), "--runs", "four",
+          str(tmp_path / "b"), "--difference", "ceiling", "four", "ceiling",
+          "one refit", "--json", str(out)]
+  compare_runs.main(argv)
+  assert "ceiling (four) - ceiling (one refit): +0.200" in capsys.readouterr().out
+  record = json.loads(out.read_text())
+  assert record["command"].startswith(
+      "python launch/compare_runs.py --runs 'one refit' ")
+  assert [r["path"] for r in record["runs"]["four"]] == [str(tmp_path / "b")]
+  assert record["runs"]["four"][0]["config"]["seeds"] == config.seeds
+  assert record["runs"]["four"][0]["code"][0]["machine"]["cpus"] >= 1
+  with pytest.raises(SystemExit):
+    compare_runs.main(["--runs", "x", str(tmp_path / "missing")])
+  assert "has no summary.json: it is not a finished, evaluated run" in (
+      capsys.readouterr().err)
 
 
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():

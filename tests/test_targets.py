@@ -1,7 +1,6 @@
 """What a decoder target's material means tell: `vtl.targets`."""
 
 import dataclasses
-import importlib.util
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ from vtl import targets
 from vtl import train
 from vtl.data import splits
 
+import fakes
 from conftest import CONFIGS
 
 
@@ -142,16 +142,8 @@ def test_overrides_set_fields_and_say_what_is_wrong():
     configuration.apply_overrides(config, ["data.split.seed=x"])
 
 
-def _launch_module(name):
-  spec = importlib.util.spec_from_file_location(
-      name, CONFIGS.parent / "launch" / f"{name}.py")
-  module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  return module
-
-
 def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
-  held_out_sets = _launch_module("held_out_sets")
+  held_out_sets = fakes.launch_module("held_out_sets")
   config = configuration.load_config(str(CONFIGS / "smoke.py"))
   config.model.tactile_target = "envelope"
   signs = np.where(smoke_data.trial % 2 == 0, 1.0, -1.0)

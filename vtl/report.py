@@ -351,6 +351,79 @@ def comparisons(models: Mapping, proposed: str, reference: str,
   return out
 
 
+def pooled(variants: Mapping[str, Sequence[Mapping]],
+           differences: Sequence[tuple[str, str, str, str]],
+           score: str = "probe_rho", reference: str = "ground_truth"
+           ) -> dict:
+  """Runs pooled member by member and compared across variants.
+
+  `variants` maps a name to the summaries (summary.json) of its runs, in
+  order; each variant's members are its runs' members in that order, and
+  every variant must hold out the same materials member by member (the same
+  members, trained another way), so variants pair. `differences` are
+  (model, variant, model, variant): the first minus the second, member by
+  member. Every model, held-out part and headline property is given over
+  the members and over their held-out sets (`over_sets`), with each run's
+  chance level (p95 and p-value of its member mean) beside it.
+
+  Raises:
+    ValueError: variants whose members hold out other materials, or a
+      difference naming a model or variant that is not there.
+  """
+  def members(summaries):
+    return [list(m["unknown"]) for s in summaries for m in s["run"]["members"]]
+  names = list(variants)
+  first = members(variants[names[0]])
+  for name in names[1:]:
+    if members(variants[name]) != first:
+      raise ValueError(
+          f"variant {name!r} holds out other materials than {names[0]!r} "
+          "member by member; pooled variants must be the same members "
+          "(the same seeds and splits, in the same order of runs)")
+  sets = held_out_sets([{"unknown": u} for u in first])
+
+  def per_member(name, model, part, prop):
+    out = []
+    for summary in variants[name]:
+      if model not in summary["models"]:
+        raise ValueError(f"variant {name!r}: a run of it has no model "
+                         f"{model!r}, only {sorted(summary['models'])}")
+      entry = summary["models"][model]["properties"][part][reference][prop]
+      out += entry[score]["per_member"]
+    return out
+
+  def stat(values):
+    return {"members": over_members(values), "sets": over_sets(values, sets)}
+
+  models, chance = {}, {}
+  for name in names:
+    common = set.intersection(*(set(s["models"]) for s in variants[name]))
+    for model in sorted(common):
+      parts = variants[name][0]["models"][model]["properties"]
+      models.setdefault(name, {})[model] = {
+          part: {prop: stat(per_member(name, model, part, prop))
+                 for prop in HEADLINE}
+          for part in parts if part.startswith("unknown")}
+      chance.setdefault(name, {})[model] = [
+          {prop: {k: s["models"][model]["properties"]["unknown"][reference]
+                  [prop]["chance"][score][k] for k in ("p95", "p_value")}
+           for prop in HEADLINE} for s in variants[name]]
+  out = {}
+  for a, va, b, vb in differences:
+    for model, name in ((a, va), (b, vb)):
+      if name not in models or model not in models[name]:
+        raise ValueError(f"difference {a}@{va} - {b}@{vb}: variant {name!r} "
+                         f"has no model {model!r}")
+    parts = set(models[va][a]) & set(models[vb][b])
+    out[f"{a} ({va}) - {b} ({vb})"] = {
+        part: {prop: stat(np.subtract(per_member(va, a, part, prop),
+                                      per_member(vb, b, part, prop)))
+               for prop in HEADLINE} for part in sorted(parts)}
+  return {"score": score, "reference": reference, "members": len(first),
+          "sets": sets, "models": models, "chance": chance,
+          "differences": out}
+
+
 def _mean_std(stat: Mapping | None, digits: int = 2) -> str:
   """A STAT as "mean ± std"; "-" for None."""
   if stat is None:

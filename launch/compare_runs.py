@@ -1,0 +1,114 @@
+"""Finished runs pooled member by member and compared across variants.
+
+    python launch/compare_runs.py \\
+        --runs "1 refit" runs/k120_s0 runs/k120_s1 \\
+        --runs "4 refits" runs/k120_s0_r4 runs/k120_s1_r4 \\
+        --difference distilled "4 refits" supervised "4 refits" \\
+        --difference distilled "4 refits" distilled "1 refit" \\
+        --json docs/ablations/refits_k120.json
+
+A variant is one way of training the same members: its runs' members, in
+the order given, must hold out the same materials as every other
+variant's, so each difference pairs a member with itself. Runs of one
+variant pool their members (e.g. the seed-0 and seed-1 runs of a study
+point: 16 members). Every model the variant's runs all score is given
+for each held-out part and headline property, over the members and over
+their held-out sets (`vtl.report.pooled`); each difference (model,
+variant, model, variant) is the first minus the second, member by member.
+
+Printed: each model's member means and the differences with their
+intervals. The JSON holds every member's scores, each run's chance level,
+config and code (its run.json), and this command with its commit.
+"""
+
+import argparse
+import json
+import pathlib
+import shlex
+import sys
+
+from vtl import configuration
+from vtl import errors
+from vtl import provenance
+from vtl import report
+from vtl import rundir
+
+
+def load(path: str) -> dict:
+  """A finished run's summary, config and code.
+
+  Raises:
+    vtl.errors.UserError: where the run has not been evaluated.
+  """
+  run_dir = rundir.RunDir(pathlib.Path(path))
+  summary = run_dir.path / "summary.json"
+  if not summary.is_file():
+    raise errors.UserError(
+        f"{path} has no summary.json: it is not a finished, evaluated run. "
+        f"Finish it (python -m vtl.main --workdir {path} ...) or evaluate it "
+        f"(python -m vtl.evaluate --workdir {path})")
+  run_json = run_dir.path / rundir.RUN_FILE
+  return {"path": str(path), "summary": json.loads(summary.read_text()),
+          "config": configuration.to_dict(run_dir.read_config()),
+          "code": (json.loads(run_json.read_text()).get("code", [])
+                   if run_json.is_file() else [])}
+
+
+def _interval(stat: dict) -> str:
+  low, high = stat["ci95"]
+  return f"{stat['mean']:+.3f} [{low:+.3f}, {high:+.3f}]"
+
+
+def main(argv=None) -> None:
+  parser = argparse.ArgumentParser(
+      prog="python launch/compare_runs.py",
+      description="Pool finished runs member by member; compare variants.")
+  parser.add_argument("--runs", nargs="+", action="append", required=True,
+                      metavar=("NAME", "WORKDIR"),
+                      help="a variant's name and its runs' workdirs, in order")
+  parser.add_argument("--difference", nargs=4, action="append", default=[],
+                      metavar=("MODEL", "VARIANT", "MODEL", "VARIANT"),
+                      help="the first model of its variant minus the second")
+  parser.add_argument("--score", default="probe_rho", choices=report.SCORES)
+  parser.add_argument("--reference", default="ground_truth")
+  parser.add_argument("--json", help="write every number here")
+  parser.add_argument("--debug", action="store_true",
+                      help="show the traceback of a user error too")
+  args = parser.parse_args(argv)
+  with errors.reported("compare_runs", args.debug):
+    if any(len(r) < 2 for r in args.runs):
+      raise errors.UserError("--runs takes a variant's name and at least "
+                             "one workdir")
+    runs = {r[0]: [load(p) for p in r[1:]] for r in args.runs}
+    try:
+      out = report.pooled({k: [r["summary"] for r in v]
+                           for k, v in runs.items()},
+                          [tuple(d) for d in args.difference], args.score,
+                          args.reference)
+    except ValueError as e:
+      raise errors.UserError(str(e)) from e
+    print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
+          f"{args.score}, {' / '.join(report.HEADLINE)}")
+    for name, models in out["models"].items():
+      for model, parts in models.items():
+        print(f"  {model} ({name}):", " | ".join(
+            _interval(parts["unknown"][p]["members"]) for p in report.HEADLINE))
+    for key, parts in out["differences"].items():
+      print(f"  {key}:", " | ".join(
+          f"{_interval(parts['unknown'][p]['members'])}, sets "
+          f"{_interval(parts['unknown'][p]['sets'])}"
+          for p in report.HEADLINE))
+    if args.json:
+      record = {"command": shlex.join(
+                    ["python", "launch/compare_runs.py",
+                     *(sys.argv[1:] if argv is None else argv)]),
+                "code": provenance.git_state(),
+                "runs": {k: [{key: r[key] for key in ("path", "config", "code")}
+                             for r in v] for k, v in runs.items()},
+                **out}
+      pathlib.Path(args.json).write_text(json.dumps(record, indent=1))
+      print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+  main()
