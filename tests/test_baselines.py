@@ -245,28 +245,6 @@ def test_fold_scores_lay_members_out_by_candidate_epoch_member_and_fold():
   np.testing.assert_allclose(scores, expected)
 
 
-def test_the_supervised_training_uses_only_the_known_labels(small_data_dir,
-                                                           tmp_path):
-  config, data = _small_data(small_data_dir)
-  data = dataclasses.replace(data, splits=data.splits[:1])
-  unknown = data.splits[0].unknown
-  properties = data.properties.copy()
-  properties[unknown] = properties[unknown] * 3.0 + 1.0
-  perturbed = dataclasses.replace(data, properties=properties)
-  run_config = defaults.supervised_config(config, 1e-3, 0.1, 1)
-  params = []
-  for name, d in (("original", data), ("perturbed", perturbed)):
-    result = train.train(run_config, tmp_path / name, d, progress=False)
-    params.append(jax.tree_util.tree_leaves(
-        (result.run.state.params, result.run.state.batch_stats)))
-    # The held-out MSE does read them: an evaluation, not a fit.
-    losses = result.metrics[0]["unknown_loss"], result.metrics[0]["train_loss"]
-    assert np.isfinite(losses).all()
-  assert len(params[0]) > 10
-  for a, b in zip(*params):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
-
 def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
   workdir, config, _ = main_job
   supervised_dir = rundir.RunDir(workdir).baseline("supervised")
@@ -487,26 +465,34 @@ def test_a_distilled_code_wider_than_the_known_materials_is_refused(
     configuration.validate(config)
 
 
-def test_refits_train_on_their_own_keys_and_average_their_estimates(
+def test_the_ceilings_refits_read_only_known_labels_and_average(
     small_data_dir, tmp_path):
+  """Refit r trains on its own keys (`train.key_stream`) in its own
+  directory, the latents are the refits' mean, and perturbing the held-out
+  materials' labels changes no parameter."""
   config, data = _small_data(small_data_dir)
   data = dataclasses.replace(data, splits=data.splits[:1])
-  run_dir = rundir.RunDir(tmp_path)
-  chosen = {"learning_rate": 1e-3, "weight_decay": 0.0, "epochs": 1}
-  latents, first = baselines.refit(run_dir, data, config,
-                                   "supervised", "properties", chosen,
-                                   refits=2, progress=False)
-  assert [p.name for p in sorted((tmp_path / "baselines").iterdir())] == [
+  unknown = data.splits[0].unknown
+  properties = data.properties.copy()
+  properties[unknown] = properties[unknown] * 3.0 + 1.0
+  perturbed = dataclasses.replace(data, properties=properties)
+  chosen = {"learning_rate": 1e-3, "weight_decay": 0.1, "epochs": 1}
+  run_dir = rundir.RunDir(tmp_path / "original")
+  latents, first = baselines.refit(run_dir, data, config, "supervised",
+                                   "properties", chosen, refits=2,
+                                   progress=False)
+  assert [p.name for p in sorted((run_dir.path / "baselines").iterdir())] == [
       "supervised", "supervised_refit1"]
   runs = [train.load_run(run_dir.baseline(n).path, data)
           for n in ("supervised", "supervised_refit1")]
   assert [r.config.train.key_stream for r in runs] == [0, 1]
   assert first.config.train.key_stream == 0
-  # Both at the chosen setting, from another start: other parameters.
-  assert all((r.config.train.learning_rate, r.config.train.epochs) == (1e-3, 1)
-             for r in runs)
-  leaves = [jax.tree_util.tree_leaves(r.state.params) for r in runs]
-  assert not np.allclose(leaves[0][0], leaves[1][0])
+  assert all((r.config.train.learning_rate, r.config.train.weight_decay,
+              r.config.train.epochs) == (1e-3, 0.1, 1) for r in runs)
+  leaves = [jax.tree_util.tree_leaves((r.state.params, r.state.batch_stats))
+            for r in runs]
+  assert len(leaves[0]) > 10
+  assert not np.allclose(leaves[0][0], leaves[1][0])  # another start
   each = [baselines.regression_latents(r, data) for r in runs]
   np.testing.assert_allclose(latents.sample,
                              (each[0].sample + each[1].sample) / 2, rtol=1e-6)
@@ -517,6 +503,17 @@ def test_refits_train_on_their_own_keys_and_average_their_estimates(
   again, _ = baselines.refit(run_dir, data, config, "supervised",
                              "properties", chosen, refits=2, progress=False)
   np.testing.assert_array_equal(again.material, latents.material)
+  # The held-out labels perturbed: refit 0's parameters bit for bit. Its
+  # held-out MSE does read them: an evaluation, not a fit.
+  other = rundir.RunDir(tmp_path / "perturbed")
+  baselines.refit(other, perturbed, config, "supervised", "properties",
+                  chosen, progress=False)
+  record = other.baseline("supervised").read_metrics()[0]
+  assert np.isfinite([record["unknown_loss"], record["train_loss"]]).all()
+  trained = train.load_run(other.baseline("supervised").path, perturbed)
+  for a, b in zip(leaves[0], jax.tree_util.tree_leaves(
+      (trained.state.params, trained.state.batch_stats))):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_refits_of_a_code_wider_than_its_units_are_refused(small_data_dir):
