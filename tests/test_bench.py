@@ -127,14 +127,16 @@ def test_a_record_set_names_its_commit_command_and_machine(tmp_path):
   result = bench.record_set(records, ["--impl", "vtl", "--main", "a b.py"],
                             git, now=when)
   assert set(result) == {"format_version", "date", "commit",
-                         "uncommitted_changes", "command", "hostname", "cpus",
-                         "versions", "records"}
+                         "uncommitted_changes", "command", "hostname",
+                         "machine", "records"}
   assert result["format_version"] == bench.FORMAT_VERSION
   assert result["date"] == "2025-12-16T09:30:05+01:00"
   assert (result["commit"], result["uncommitted_changes"]) == ("0" * 40, False)
   assert result["command"] == "python -m vtl.bench --impl vtl --main 'a b.py'"
-  assert result["cpus"] == provenance.usable_cpus()
-  assert result["versions"]["jax"] == jax.__version__
+  machine = result["machine"]
+  assert machine == dict(provenance.machine_state(), versions=machine["versions"])
+  assert machine["cpus"] == provenance.usable_cpus()
+  assert machine["versions"]["jax"] == jax.__version__
   assert result["records"] == records
 
   path = tmp_path / "new" / "bench.json"
@@ -142,6 +144,16 @@ def test_a_record_set_names_its_commit_command_and_machine(tmp_path):
   assert bench.read_record_set(path) == result
   assert json.loads(path.read_text())["records"][1] == {"impl": "main_job",
                                                         "wall_s": 600.0}
+  # Format 1 kept the cores and versions at the top and no CPU: read as a
+  # machine whose CPU is unknown.
+  first = {k: v for k, v in result.items() if k != "machine"}
+  first.update(format_version=1, cpus=2, versions={"jax": "0.4.0"})
+  bench.write_record_set(tmp_path / "first.json", first)
+  read = bench.read_record_set(tmp_path / "first.json")
+  assert read["format_version"] == bench.FORMAT_VERSION == 2
+  assert (read["machine"]["cpu"], read["machine"]["cpus"],
+          read["machine"]["versions"]) == (None, 2, {"jax": "0.4.0"})
+  assert "cpus" not in read and read["records"] == records
   # The bare list of records earlier versions wrote is refused, not misread.
   old = tmp_path / "old.json"
   old.write_text(json.dumps(records))

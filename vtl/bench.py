@@ -65,7 +65,7 @@ MEMBER_GROUP = 1
 BATCH_SIZE = 15
 LEARNING_RATE = 1e-3
 # The record set's layout (`record_set`); a change of its keys bumps it.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 # Where record sets go without --json, relative to the current directory.
 BENCHMARKS_DIR = pathlib.Path("docs", "benchmarks")
 
@@ -308,8 +308,7 @@ def record_set(records: Sequence[dict], argv: Sequence[str], git: dict,
           "uncommitted_changes": git["uncommitted_changes"],
           "command": shlex.join(["python", "-m", "vtl.bench", *argv]),
           "hostname": socket.gethostname(),
-          "cpus": provenance.usable_cpus(),
-          "versions": provenance.library_versions(
+          "machine": provenance.machine_state(
               provenance.VERSIONED + ("torch",)),
           "records": list(records)}
 
@@ -334,7 +333,9 @@ def write_record_set(path: str | os.PathLike, records: dict) -> None:
 
 
 def read_record_set(path: str | os.PathLike) -> dict:
-  """A record set `write_record_set` wrote.
+  """A record set `write_record_set` wrote, in this format: one of format 1
+  (its core count and versions at the top, no CPU model) gets a "machine"
+  of those, its CPU unknown (None).
 
   Raises:
     ValueError: for a file of another format version (or none: the bare
@@ -342,8 +343,13 @@ def read_record_set(path: str | os.PathLike) -> dict:
   """
   loaded = json.loads(pathlib.Path(path).read_text())
   version = loaded.get("format_version") if isinstance(loaded, dict) else None
-  if version != FORMAT_VERSION:
-    raise ValueError(f"{path} is not a vtl.bench record set of format "
+  if version == 1:
+    loaded = dict(loaded, format_version=FORMAT_VERSION, machine={
+        "cpu": None, "cpu_features": None, "cpus": loaded.pop("cpus", None),
+        "system": None, "versions": loaded.pop("versions", {}),
+        "xla_flags": None})
+  elif version != FORMAT_VERSION:
+    raise ValueError(f"{path} is not a vtl.bench record set of format 1 or "
                      f"{FORMAT_VERSION} (found {version!r}); rerun "
                      "python -m vtl.bench to measure again")
   return loaded

@@ -84,10 +84,11 @@ def _cpuinfo(text: str) -> tuple[str | None, list[str]]:
   return model, [f for f in VECTOR_FEATURES if f in features]
 
 
-def machine_state() -> dict:
+def machine_state(versioned: Sequence[str] = VERSIONED) -> dict:
   """``{"cpu", "cpu_features", "cpus", "system", "versions", "xla_flags"}``
   of this process: what, beside the code, decides a run's numbers bit for
-  bit. `cpu` and `cpu_features` come from /proc/cpuinfo where there is one
+  bit; "versions" those of the distributions `versioned`. `cpu` and
+  `cpu_features` come from /proc/cpuinfo where there is one
   (`platform.processor()` and no features elsewhere)."""
   try:
     model, features = _cpuinfo(
@@ -97,7 +98,7 @@ def machine_state() -> dict:
   return {"cpu": model or platform.processor() or None,
           "cpu_features": features, "cpus": usable_cpus(),
           "system": f"{platform.system()} {platform.machine()}",
-          "versions": library_versions(),
+          "versions": library_versions(versioned),
           "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
