@@ -16,8 +16,10 @@ from vtl import configuration
 from vtl import defaults
 from vtl import models
 from vtl import preprocess as P
+from vtl import properties
 from vtl import rundir
 from vtl import train
+from vtl.data import splits
 
 smoke = configuration.config_module(
     pathlib.Path(__file__).resolve().parents[1] / "configs" / "smoke.py")
@@ -384,6 +386,57 @@ def test_the_distilled_targets_are_the_known_materials_standardised_code(
       train.regression_targets(smoke_data.properties,
                                smoke_data.property_names, split.known,
                                split.unknown))
+
+
+def test_the_proxy_code_is_the_known_materials_standardised_log_proxies(
+    smoke_data):
+  split = smoke_data.splits[0]
+  out = train.split_regression_targets(smoke_data, split, "proxies", 0)
+  assert defaults.PROXY_CODE_SIZE == len(properties.PROXY_NAMES) == 4
+  assert out.shape == (len(smoke_data.material_ids), 4)
+  # Each material's training trials' proxies, by the paper's definition.
+  train_trials = smoke_data.role == splits.TRAIN
+  expected = np.log1p([np.mean([properties.paper_proxies(
+      smoke_data.tactile[i], smoke_data.noise[i])
+      for i in np.flatnonzero(train_trials & (smoke_data.material == m))],
+      axis=0) for m in range(len(smoke_data.material_ids))])
+  known, rows = split.known, split.known | split.unknown
+  expected = (expected - expected[known].mean(axis=0)) / expected[known].std(
+      axis=0)
+  np.testing.assert_allclose(out[rows], expected[rows], rtol=1e-5, atol=1e-5)
+  np.testing.assert_allclose(out[known].std(axis=0), 1, rtol=1e-5)
+  assert np.isnan(out[~rows]).all()
+  # No labels, and no trial of another role, reach it.
+  blind = dataclasses.replace(
+      smoke_data, properties=np.full_like(smoke_data.properties, np.nan))
+  np.testing.assert_array_equal(
+      train.split_regression_targets(blind, split, "proxies", 0), out)
+  tactile = smoke_data.tactile.copy()
+  tactile[~train_trials] = 0.0
+  np.testing.assert_array_equal(train.split_regression_targets(
+      dataclasses.replace(smoke_data, tactile=tactile), split, "proxies", 0),
+      out)
+
+
+def test_the_distilled_encoder_can_regress_the_proxies_instead():
+  config = smoke.get_config()
+  assert baselines.distilled_target(config) == config.model.tactile_target
+  config.evaluation.update(distilled_target="proxies", distilled_components=2,
+                           distilled_whiten=False,
+                           distilled_channels=("x_level",))
+  assert baselines.distilled_target(config) == "proxies"
+  run_config = defaults.supervised_config(config, target="proxies")
+  assert (run_config.train.regression_target, run_config.model.num_targets,
+          run_config.train.regression_whiten,
+          tuple(run_config.train.regression_channels)) == (
+              "proxies", 4, True, ())
+  assert baselines.regression_output(run_config) == "prediction"
+  del config.evaluation["distilled_target"]  # a run written before it
+  assert baselines.distilled_target(config) == config.model.tactile_target
+  config.evaluation.distilled_target = "proxy"
+  with pytest.raises(ValueError, match=r"evaluation.distilled_target='proxy'"
+                     r": must be one of '', 'proxies'"):
+    configuration.validate(config)
 
 
 def test_the_distilled_encoder_fits_the_tactile_code_and_reads_no_labels(

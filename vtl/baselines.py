@@ -37,6 +37,7 @@ from vtl import data as data_lib
 from vtl import defaults
 from vtl import metrics
 from vtl import preprocess
+from vtl import properties as properties_lib
 from vtl import rundir
 from vtl import train as train_lib
 from vtl.data import splits as splits_lib
@@ -404,8 +405,17 @@ def distilled(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   ``baselines/distilled``.
   """
   return regression_baseline(
-      run_dir, data, run, "distilled", run.config.model.tactile_target,
+      run_dir, data, run, "distilled", distilled_target(run.config),
       run.config.evaluation.get("distilled_criterion", "r2"), progress)
+
+
+def distilled_target(config: ml_collections.ConfigDict) -> str:
+  """What the distilled encoder of a run of `config` regresses
+  (`train.regression_target`): evaluation.distilled_target, or where that
+  is empty (or a run written before it) the principal components of the
+  run's model.tactile_target."""
+  return (config.evaluation.get("distilled_target", "")
+          or config.model.tactile_target)
 
 
 def regression_baseline(run_dir: rundir.RunDir,
@@ -466,6 +476,8 @@ def regression_baseline(run_dir: rundir.RunDir,
       "criterion": criterion,
       "score": SUPERVISED_CRITERIA[criterion],
       "targets": (list(defaults.SUPERVISED_TARGETS) if target == "properties"
+                  else [f"log1p proxy {n}" for n in properties_lib.PROXY_NAMES]
+                  if target == train_lib.PROXIES
                   else [f"{target} principal component {i + 1}"
                         for i in range(cv_config.model.num_targets)]),
       "log_targets": (list(defaults.SUPERVISED_LOG_TARGETS)

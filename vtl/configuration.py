@@ -274,6 +274,7 @@ FIELD_CHOICES = (
     ("train.regression_target", defaults.REGRESSION_TARGETS),
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
     ("evaluation.distilled_criterion", defaults.SUPERVISED_CRITERIA),
+    ("evaluation.distilled_target", defaults.DISTILLED_TARGETS),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )
 
@@ -358,7 +359,9 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
   # units has the units as its latents, which refits do not share.
   refits = flat.get("evaluation.supervised_refits", 1)
   units = flat.get("model.latent_dim", 1)
-  components = flat.get("evaluation.distilled_components", 0) or units
+  components = (defaults.PROXY_CODE_SIZE
+                if flat.get("evaluation.distilled_target") == "proxies"
+                else flat.get("evaluation.distilled_components", 0) or units)
   if (all(isinstance(v, int) for v in (refits, units, components))
       and refits > 1 and components > units
       and "distilled" in tuple(flat.get("evaluation.baselines", ()))):

@@ -93,7 +93,15 @@ SUPERVISED_CRITERIA = ("rho", "r2")
 AUGMENTATIONS = ("none", "dihedral")
 # What a regression model can fit (`train.regression_target`): the ground
 # truth, or a tactile target's principal components (label-free).
-REGRESSION_TARGETS = ("properties",) + TACTILE_TARGETS
+# ... or the paper's tactile proxies of the recordings ("proxies",
+# `vtl.train.proxy_code`: label-free too), PROXY_CODE_SIZE of them
+# (`vtl.properties.PROXY_NAMES`).
+REGRESSION_TARGETS = ("properties", "proxies") + TACTILE_TARGETS
+PROXY_CODE_SIZE = 4
+# What the distilled encoder regresses (`evaluation.distilled_target`): ""
+# the principal components of the run's own model.tactile_target, or the
+# tactile proxies.
+DISTILLED_TARGETS = ("", "proxies")
 
 
 def epochs_for_steps(steps: int, num_known: int, train_trials: int,
@@ -297,6 +305,14 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # shear's without the stroke's shear, where friction is, which the
       # images do not show (`train.regression_channels`).
       distilled_channels=(),
+      # What its code is (`DISTILLED_TARGETS`): "" (the principal components
+      # above) or "proxies", the paper's four tactile proxies of each known
+      # material's recordings (z oscillations, largest |z|, largest |y| and
+      # their product; log1p, standardised; `vtl.train.proxy_code`),
+      # magnitudes of the signal where the components are its directions.
+      # Label-free either way; distilled_components, distilled_whiten and
+      # distilled_channels shape the components only.
+      distilled_target="",
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -401,7 +417,7 @@ def supervised_config(config: ml_collections.ConfigDict,
                       target: str = "properties"
                       ) -> ml_collections.ConfigDict:
   """The supervised ceiling trained on `config`'s data and members, or
-  (`target` a tactile target's name) the distilled encoder.
+  (`target` a tactile target's name, or "proxies") the distilled encoder.
 
   Model "regression": the proposed model's image encoder (the same sizes)
   with a head onto `SUPERVISED_TARGETS` (`target` "properties"), or onto
@@ -409,7 +425,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   principal components of the known materials' mean `target`
   (`train.regression_target`, weighted by `config`'s
   train.channel_weighting): the tactile code the proposed model's decoder
-  can at best reconstruct, regressed directly, no labels. The same seeds,
+  can at best reconstruct, regressed directly, no labels; or ("proxies")
+  onto the PROXY_CODE_SIZE tactile proxies of the known materials'
+  recordings (`vtl.train.proxy_code`), also no labels. The same seeds,
   splits, crops and batch size as `config`, so an epoch is as many steps as
   the proposed model's. Optimiser AdamW at `learning_rate` (None:
   `config`'s) and decoupled `weight_decay`, for `epochs` (None: the largest the
@@ -423,7 +441,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   parent = config.evaluation
   config.model.update(latent_dim=proposed.latent_dim,
                       latent_activation=proposed.latent_activation)
-  if target != "properties":
+  if target == "proxies":
+    config.model.num_targets = PROXY_CODE_SIZE
+  elif target != "properties":
     config.model.num_targets = (int(parent.get("distilled_components", 0))
                                 or proposed.latent_dim)
   # Every field its targets read, set: a run written before a field existed
@@ -431,9 +451,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   # own; the ceiling's config (and so its resumable workdir) never follows it.
   config.train.update(
       regression_target=target,
-      regression_whiten=(target == "properties"
+      regression_whiten=(target in ("properties", "proxies")
                          or bool(parent.get("distilled_whiten", True))),
-      regression_channels=(() if target == "properties"
+      regression_channels=(() if target in ("properties", "proxies")
                            else tuple(parent.get("distilled_channels", ()))),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))

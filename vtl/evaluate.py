@@ -145,10 +145,8 @@ class Reference:
 
 def proxy_values(data: data_lib.VisuoTactileData) -> np.ndarray:
   """(M, 4) the paper's proxies (`vtl.properties`), mean over each material's trials."""
-  per_trial = np.stack([properties_lib.paper_proxies(s, n)
-                        for s, n in zip(data.tactile, data.noise)])
-  return np.stack([per_trial[data.material == m].mean(axis=0)
-                   for m in range(len(data.material_ids))])
+  return properties_lib.material_proxies(data.tactile, data.noise,
+                                         data.material, len(data.material_ids))
 
 
 def references(data: data_lib.VisuoTactileData) -> dict[str, Reference]:

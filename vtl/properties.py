@@ -108,6 +108,28 @@ def paper_proxies(sequence, noise) -> np.ndarray:
   return np.array([roughness, hardness, friction, roughness * hardness])
 
 
+def material_proxies(tactile, noise, material: np.ndarray, materials: int,
+                     trials: np.ndarray | None = None) -> np.ndarray:
+  """(materials, 4) each material's `paper_proxies`, the mean over its
+  trials (those of `trials`, (N,) bool, where given) of each trial's.
+
+  Args:
+    tactile: (N, T, taxels, 3) prepared recordings; noise: (N, taxels, 3).
+    material: (N,) each trial's material, 0..materials-1.
+  """
+  trials = (np.ones(len(material), bool) if trials is None
+            else np.asarray(trials, bool))
+  per_trial = np.stack([paper_proxies(tactile[i], noise[i])
+                        for i in np.flatnonzero(trials)])
+  chosen = np.asarray(material)[trials]
+  missing = sorted(set(range(materials)) - set(chosen.tolist()))
+  if missing:
+    raise ValueError(f"materials {missing} have no trials to take the "
+                     "proxies of")
+  return np.stack([per_trial[chosen == m].mean(axis=0)
+                   for m in range(materials)])
+
+
 def recording_proxies(raw, calibration_steps: int = preprocess.CALIBRATION_STEPS,
                       length: int = preprocess.SEQUENCE_LENGTH,
                       num_taxels: int | None = preprocess.NUM_TAXELS) -> np.ndarray:

@@ -32,6 +32,7 @@ from vtl import distributed
 from vtl import ensemble as ensemble_lib
 from vtl import metrics
 from vtl import preprocess
+from vtl import properties as properties_lib
 from vtl import rundir
 from vtl.data import splits as splits_lib
 from vtl.ensemble import Dataset
@@ -187,6 +188,21 @@ def target_latents(data: data_lib.VisuoTactileData,
   return (means - mean) @ axes.T
 
 
+# The regression target of the tactile proxies (`proxy_code`).
+PROXIES = "proxies"
+
+
+def proxy_code(data: data_lib.VisuoTactileData) -> np.ndarray:
+  """(M, 4) the paper's tactile proxies of each material's recordings
+  (`vtl.properties.PROXY_NAMES`: z oscillations, largest |z|, largest |y|
+  and their product), the mean over its training-role trials, log1p: each
+  is a count or a magnitude >= 0, spread over orders of magnitude. No
+  labels: computed from the recordings, as a tactile target's code is."""
+  train = data.role == splits_lib.TRAIN
+  return np.log1p(properties_lib.material_proxies(
+      data.tactile, data.noise, data.material, len(data.material_ids), train))
+
+
 def split_regression_targets(data: data_lib.VisuoTactileData,
                              split: splits_lib.MaterialSplit, target: str,
                              components: int,
@@ -197,7 +213,9 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
-  ceiling). A tactile target's name: no labels, the first `components`
+  ceiling). "proxies" (`PROXIES`): no labels, `proxy_code`, each
+  standardised on the known materials (`components`, `channel_weighting`
+  and `channels` do not apply). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
   its `channels`, fitted on the known materials), each standardised by its
   standard deviation over the known materials, as the properties are
@@ -208,8 +226,12 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   if target == "properties":
     return regression_targets(data.properties, data.property_names,
                               split.known, split.unknown)
-  code = target_latents(data, split, target, components, channel_weighting,
-                        channels)
+  if target == PROXIES:
+    code = proxy_code(data)
+    code = code - code[split.known].mean(axis=0)
+  else:  # principal components, centred on the known materials
+    code = target_latents(data, split, target, components,
+                          channel_weighting, channels)
   std = code[split.known].std(axis=0)
   if not whiten:
     std = np.full_like(std, std[0])
@@ -340,7 +362,12 @@ def check_config(config: ml_collections.ConfigDict,
       raise ConfigError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
   target = config.train.get("regression_target", "properties")
-  if config.model.name == "regression" and target != "properties":
+  if config.model.name == "regression" and target == PROXIES:
+    if config.model.num_targets != defaults.PROXY_CODE_SIZE:
+      raise ConfigError(
+          f"model.num_targets={config.model.num_targets}: the {PROXIES!r} "
+          f"code has {defaults.PROXY_CODE_SIZE} components")
+  elif config.model.name == "regression" and target != "properties":
     for split in data.splits:
       if split.known.sum() <= config.model.num_targets:
         raise ConfigError(
