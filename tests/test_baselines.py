@@ -509,7 +509,8 @@ def test_a_distilled_code_wider_than_the_known_materials_is_refused(
   config.evaluation.distilled_components = 0
   config.train.regression_target = "envelop"
   with pytest.raises(ValueError, match=r"train.regression_target='envelop': "
-                     r"must be one of 'properties', 'sequence', 'envelope'"):
+                     r"must be one of 'properties', 'proxies', 'sequence', "
+                     r"'envelope'"):
     configuration.validate(config)
   config.train.regression_target = "envelope"
   config.evaluation.distilled_criterion = "rank"
