@@ -540,7 +540,7 @@ def test_the_ceilings_refits_read_only_known_labels_and_average(
   runs = [train.load_run(run_dir.baseline(n).path, data)
           for n in ("supervised", "supervised_refit1")]
   assert [r.config.train.key_stream for r in runs] == [0, 1]
-  assert first.config.train.key_stream == 0
+  assert first.train.key_stream == 0
   assert all((r.config.train.learning_rate, r.config.train.weight_decay,
               r.config.train.epochs) == (1e-3, 0.1, 1) for r in runs)
   leaves = [jax.tree_util.tree_leaves((r.state.params, r.state.batch_stats))

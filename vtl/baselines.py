@@ -468,16 +468,17 @@ def regression_baseline(run_dir: rundir.RunDir,
   chosen = dict(settings[c], epochs=int(epoch) + 1)
   del cv
   tick = time.perf_counter()
-  latents, trained = refit(run_dir, data, run.config, name, target, chosen,
-                           int(evaluation.get("supervised_refits", 1)),
-                           progress)
+  latents, refit_config = refit(run_dir, data, run.config, name, target,
+                                chosen,
+                                int(evaluation.get("supervised_refits", 1)),
+                                progress)
   refit_dir = run_dir.baseline(name)
   refit_dir.write_cross_validation({
       "criterion": criterion,
       "score": SUPERVISED_CRITERIA[criterion],
       "targets": (list(defaults.SUPERVISED_TARGETS) if target == "properties"
                   else [f"log1p proxy {n}" for n in properties_lib.PROXY_NAMES]
-                  if target == train_lib.PROXIES
+                  if target == defaults.PROXIES
                   else [f"{target} principal component {i + 1}"
                         for i in range(cv_config.model.num_targets)]),
       "log_targets": (list(defaults.SUPERVISED_LOG_TARGETS)
@@ -497,7 +498,7 @@ def regression_baseline(run_dir: rundir.RunDir,
                  "tried": int(cv_config.train.epochs)},
       "steps_per_epoch": {
           "cross_validation": _steps(cv_config, cv_data),
-          "refit": _steps(trained.config, data)},
+          "refit": _steps(refit_config, data)},
       "refits": int(evaluation.get("supervised_refits", 1)),
       "wall_s": {"cross_validation": cv_seconds,
                  "refit": time.perf_counter() - tick}})
@@ -513,7 +514,7 @@ def refit_dir_name(name: str, refit: int) -> str:
 def refit(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
           config: ml_collections.ConfigDict, name: str, target: str,
           chosen: dict, refits: int = 1, progress: bool = True
-          ) -> tuple[ModelLatents, rundir.FinishedRun]:
+          ) -> tuple[ModelLatents, ml_collections.ConfigDict]:
   """Regression baseline `name` of the run of `config` trained on all known
   materials at the `chosen` setting (learning_rate, weight_decay, epochs),
   `refits` times (`evaluation.supervised_refits`), refit r on its own keys
@@ -524,11 +525,11 @@ def refit(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
   Returns the latents, the mean over the refits of their estimates (each
   output is the same property or code component in every refit, so the
   mean is a seed ensemble's estimate, which varies less with where
-  training started than one refit's), and refit 0's run. A distilled
+  training started than one refit's), and refit 0's config. A distilled
   code wider than its units, whose latents are the units, has no such
   mean (`configuration.validate` refuses more than one refit of it).
   """
-  sample, material, first = [], [], None
+  sample, material, configs = [], [], []
   for r in range(refits):
     refit_config = defaults.supervised_config(
         config, chosen["learning_rate"], chosen["weight_decay"],
@@ -539,9 +540,10 @@ def refit(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
     latents = regression_latents(result.run, data)
     sample.append(latents.sample)
     material.append(latents.material)
-    first = first or result.run
+    configs.append(refit_config)
     del result
-  return ModelLatents(np.mean(sample, axis=0), np.mean(material, axis=0)), first
+  return (ModelLatents(np.mean(sample, axis=0), np.mean(material, axis=0)),
+          configs[0])
 
 
 def regression_output(config: ml_collections.ConfigDict) -> str:

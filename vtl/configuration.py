@@ -360,7 +360,7 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
   refits = flat.get("evaluation.supervised_refits", 1)
   units = flat.get("model.latent_dim", 1)
   components = (defaults.PROXY_CODE_SIZE
-                if flat.get("evaluation.distilled_target") == "proxies"
+                if flat.get("evaluation.distilled_target") == defaults.PROXIES
                 else flat.get("evaluation.distilled_components", 0) or units)
   if (all(isinstance(v, int) for v in (refits, units, components))
       and refits > 1 and components > units

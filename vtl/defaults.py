@@ -96,12 +96,13 @@ AUGMENTATIONS = ("none", "dihedral")
 # ... or the paper's tactile proxies of the recordings ("proxies",
 # `vtl.train.proxy_code`: label-free too), PROXY_CODE_SIZE of them
 # (`vtl.properties.PROXY_NAMES`).
-REGRESSION_TARGETS = ("properties", "proxies") + TACTILE_TARGETS
+PROXIES = "proxies"
+REGRESSION_TARGETS = ("properties", PROXIES) + TACTILE_TARGETS
 PROXY_CODE_SIZE = 4
 # What the distilled encoder regresses (`evaluation.distilled_target`): ""
 # the principal components of the run's own model.tactile_target, or the
 # tactile proxies.
-DISTILLED_TARGETS = ("", "proxies")
+DISTILLED_TARGETS = ("", PROXIES)
 
 
 def epochs_for_steps(steps: int, num_known: int, train_trials: int,
@@ -441,7 +442,7 @@ def supervised_config(config: ml_collections.ConfigDict,
   parent = config.evaluation
   config.model.update(latent_dim=proposed.latent_dim,
                       latent_activation=proposed.latent_activation)
-  if target == "proxies":
+  if target == PROXIES:
     config.model.num_targets = PROXY_CODE_SIZE
   elif target != "properties":
     config.model.num_targets = (int(parent.get("distilled_components", 0))
@@ -451,9 +452,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   # own; the ceiling's config (and so its resumable workdir) never follows it.
   config.train.update(
       regression_target=target,
-      regression_whiten=(target in ("properties", "proxies")
+      regression_whiten=(target in ("properties", PROXIES)
                          or bool(parent.get("distilled_whiten", True))),
-      regression_channels=(() if target in ("properties", "proxies")
+      regression_channels=(() if target in ("properties", PROXIES)
                            else tuple(parent.get("distilled_channels", ()))),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))

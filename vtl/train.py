@@ -188,19 +188,21 @@ def target_latents(data: data_lib.VisuoTactileData,
   return (means - mean) @ axes.T
 
 
-# The regression target of the tactile proxies (`proxy_code`).
-PROXIES = "proxies"
-
-
 def proxy_code(data: data_lib.VisuoTactileData) -> np.ndarray:
   """(M, 4) the paper's tactile proxies of each material's recordings
   (`vtl.properties.PROXY_NAMES`: z oscillations, largest |z|, largest |y|
-  and their product), the mean over its training-role trials, log1p: each
-  is a count or a magnitude >= 0, spread over orders of magnitude. No
-  labels: computed from the recordings, as a tactile target's code is."""
+  and their product), the mean over its training-role trials, in the fit
+  space the evaluation's proxy reference has (`vtl.properties.TRANSFORMS`:
+  log1p, each a count or a magnitude >= 0 spread over orders of
+  magnitude). No labels: computed from the recordings, as a tactile
+  target's code is."""
   train = data.role == splits_lib.TRAIN
-  return np.log1p(properties_lib.material_proxies(
-      data.tactile, data.noise, data.material, len(data.material_ids), train))
+  names = properties_lib.PROXY_NAMES
+  return properties_lib.to_fit_space(
+      [properties_lib.transform_for("proxies", n) for n in names],
+      properties_lib.material_proxies(data.tactile, data.noise, data.material,
+                                      len(data.material_ids), train),
+      [f"proxy {n}" for n in names])
 
 
 def split_regression_targets(data: data_lib.VisuoTactileData,
@@ -213,7 +215,7 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
-  ceiling). "proxies" (`PROXIES`): no labels, `proxy_code`, each
+  ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code`, each
   standardised on the known materials (`components`, `channel_weighting`
   and `channels` do not apply). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
@@ -226,7 +228,7 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   if target == "properties":
     return regression_targets(data.properties, data.property_names,
                               split.known, split.unknown)
-  if target == PROXIES:
+  if target == defaults.PROXIES:
     code = proxy_code(data)
     code = code - code[split.known].mean(axis=0)
   else:  # principal components, centred on the known materials
@@ -362,10 +364,11 @@ def check_config(config: ml_collections.ConfigDict,
       raise ConfigError(f"model.num_classes={config.model.num_classes} but the "
                        f"splits have {sorted(known)} known materials")
   target = config.train.get("regression_target", "properties")
-  if config.model.name == "regression" and target == PROXIES:
+  if config.model.name == "regression" and target == defaults.PROXIES:
     if config.model.num_targets != defaults.PROXY_CODE_SIZE:
       raise ConfigError(
-          f"model.num_targets={config.model.num_targets}: the {PROXIES!r} "
+          f"model.num_targets={config.model.num_targets}: the "
+          f"{defaults.PROXIES!r} "
           f"code has {defaults.PROXY_CODE_SIZE} components")
   elif config.model.name == "regression" and target != "properties":
     for split in data.splits:
