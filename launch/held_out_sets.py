@@ -49,15 +49,6 @@ from vtl import train
 SCORES = ("texture", "code", "texture_code")
 
 
-def texture_code(features: np.ndarray, code: np.ndarray, known: np.ndarray,
-                 alphas: tuple[float, ...]) -> np.ndarray:
-  """(M, K) the code of every material as a ridge regression from its (M, F)
-  texture `features` predicts it, fitted on the `known` rows only."""
-  alpha = metrics.choose_alpha(features[known], code[known], alphas)
-  return metrics.fit_probe(features[known], code[known], alpha).predict(
-      features)
-
-
 def seed_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray
                 ) -> list[dict]:
   """Every split of `data`: {score: {part: (P,) unknown probe rho of the
@@ -74,8 +65,8 @@ def seed_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray
     code = train.split_regression_targets(data, split, **code_kwargs)
     code = np.nan_to_num(code)  # rows of neither part: never fitted or scored
     latents = {"texture": features, "code": code,
-               "texture_code": texture_code(features, code, split.known,
-                                            alphas)}
+               "texture_code": baselines.texture_code(features, code,
+                                                      split.known, alphas)}
     scores = {}
     for name, values in latents.items():
       member = evaluate.member_metrics(

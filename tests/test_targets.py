@@ -1,6 +1,7 @@
 """What a decoder target's material means tell: `vtl.targets`."""
 
 import dataclasses
+import pathlib
 
 import numpy as np
 import pytest
@@ -167,3 +168,53 @@ def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
         assert scores["texture"]["unknown"][1] == pytest.approx(expected)
         assert scores["texture_code"]["unknown"][1] == pytest.approx(expected)
   assert held_out_sets.rank_of(np.array([0.3, 0.1, 0.5]), 0) == 2
+
+
+def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
+  choose_code = fakes.launch_module("choose_code")
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  config.data.update(name="synthetic_vt", data_dir=str(
+      pathlib.Path(default_build.data_dir).parents[2]))
+  config.data.split.num_known = 15
+  config.model.tactile_target = "envelope"
+  data = train.load_data(config)
+  data = _pressing(data, np.where(data.trial % 2 == 0, 1.0, -1.0))
+  log_hardness = np.log(data.properties[:, [data.property_names.index(
+      "hardness")]])
+  names = ["texture", "properties", "components", "proxies",
+           "proxies+components"]
+  scores = choose_code.fold_scores(data, config, log_hardness, names)
+  for name in names:
+    # 2 splits x 3 folds; hardness (second of the headline) ordered exactly
+    # on every fold: the features are it, and every code is monotone in it.
+    assert scores[name].shape == (6, 3)
+    np.testing.assert_allclose(scores[name][:, 1], 1.0)
+  # Nothing of a split's held-out materials is read: their recordings and
+  # labels scrambled, that split's scores stay.
+  rng = np.random.default_rng(1)
+  features = rng.normal(size=(len(data.material_ids), 5))
+  before = choose_code.fold_scores(data, config, features, names)
+  for j, split in enumerate(data.splits):
+    assert split.unknown.sum() == 10
+    trials = split.unknown[data.material]
+    tactile = data.tactile.copy()
+    tactile[trials] = rng.normal(size=tactile[trials].shape) * 50
+    properties = data.properties.copy()
+    properties[split.unknown] = rng.uniform(
+        0.1, 9.0, size=properties[split.unknown].shape)
+    after = choose_code.fold_scores(
+        dataclasses.replace(data, tactile=tactile, properties=properties),
+        config, features, names)
+    for name in names:
+      np.testing.assert_array_equal(before[name][3 * j:3 * j + 3],
+                                    after[name][3 * j:3 * j + 3])
+      assert np.all(np.isfinite(before[name]))
+
+
+def test_choose_code_refuses_an_unknown_code():
+  choose_code = fakes.launch_module("choose_code")
+  config = configuration.load_config(str(CONFIGS / "smoke.py"))
+  choose_code.check_codes(config, ["texture", "proxies+components"])
+  with pytest.raises(ValueError, match=r"unknown code 'proxy'; choose from "
+                     r"\['components', 'properties', 'proxies', 'texture'\]"):
+    choose_code.check_codes(config, ["proxies+proxy"])

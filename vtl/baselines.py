@@ -119,6 +119,17 @@ def texture_latents(data: data_lib.VisuoTactileData,
   return out.reshape(*data.edges.shape[:2], out.shape[-1])
 
 
+def texture_code(features: np.ndarray, code: np.ndarray, known: np.ndarray,
+                 alphas: Sequence[float]) -> np.ndarray:
+  """(M, K) the code of every material as a ridge regression from its (M, F)
+  texture `features` predicts it, fitted on the `known` rows only (its
+  penalty of `alphas` by leave-one-out, each code unit its own): a linear
+  stand-in for an image encoder trained to regress the code."""
+  alpha = metrics.choose_alpha(features[known], code[known], tuple(alphas))
+  return metrics.fit_probe(features[known], code[known], alpha).predict(
+      features)
+
+
 # A baseline: (the run's directory, its data, the run in memory, whether to
 # show progress) -> its latents for the run's members.
 Baseline = Callable[[rundir.RunDir, data_lib.VisuoTactileData,

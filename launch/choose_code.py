@@ -1,0 +1,202 @@
+"""Choose the distilled encoder's code before any run, on the known materials
+only: a linear stand-in of the distilled encoder, cross-validated.
+
+    python launch/choose_code.py \\
+        --config configs/scaling.py:known=120,steps=1024,held_out_sets=4 \\
+        --set data.edges.operator=grey --set model.tactile_target=envelope \\
+        --set train.channel_weighting=material \\
+        --codes components proxies proxies+components --split_seeds 0 1 2 \\
+        --json docs/ablations/choose_code_k120.json
+
+A code is what the distilled encoder regresses from the images, no labels:
+``components``, the first model.latent_dim principal components of the
+known materials' mean tactile target (the run's target and weighting), or
+``proxies``, the paper's tactile proxies (`vtl.train.split_regression_targets`
+of `evaluation.distilled_target`); ``A+B`` is the two side by side.
+``properties`` (the ground truth: the ceiling's stand-in, labels used) and
+``texture`` (the texture features themselves, no code) are references.
+
+For every split of each split seed (`vtl.data.resplit`; the config's splits
+for its own seed), its known materials are dealt into
+evaluation.supervised_folds folds as the ceiling's cross-validation deals
+them (`vtl.baselines.cross_validation_data`). On each fold: the code fitted
+on the other known materials only (principal axes, standardisation), a
+ridge regression from the materials' texture features onto it
+(`vtl.baselines.texture_code`: the stand-in for the distilled encoder),
+and the evaluation's probe from the stand-in's codes to the ground truth
+(`vtl.evaluate.member_metrics`, fitted on those materials); scored by the
+probe's Spearman rho on the fold's materials. No held-out material of any
+split is read: the choice can be made, and recorded, before any run.
+
+Printed: each code's out-of-fold probe rho per property and their mean,
+means over folds and splits, per split seed and over all; each code's mean
+minus the best's, with its 95% interval over the splits (a code whose
+interval includes 0 is tied with the best: the stand-in cannot tell them
+apart). The JSON holds every fold's scores, the config and the commit.
+"""
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+from vtl import baselines
+from vtl import configuration
+from vtl import data as data_lib
+from vtl import defaults
+from vtl import evaluate
+from vtl import metrics
+from vtl import provenance
+from vtl import train
+
+# Codes with no regression of their own: the features themselves, and the
+# ground truth (labels: the supervised ceiling's stand-in).
+TEXTURE, PROPERTIES = "texture", "properties"
+REFERENCES = (TEXTURE, PROPERTIES)
+# The label-free codes the distilled encoder can be given.
+CODES = {"components": "", "proxies": defaults.PROXIES}
+
+
+def code_kwargs(config, name: str) -> dict:
+  """`vtl.train.split_regression_targets`' arguments after `split` for the
+  code `name` (of `CODES`, or PROPERTIES) of a run of `config`."""
+  if name == PROPERTIES:
+    return dict(train.GROUND_TRUTH_CODE)
+  if name not in CODES:
+    raise ValueError(f"unknown code {name!r}; choose from "
+                     f"{sorted([*CODES, *REFERENCES])} or A+B of two codes")
+  distilled = config.copy_and_resolve_references()
+  distilled.evaluation.distilled_target = CODES[name]
+  return train.regression_code(defaults.supervised_config(
+      distilled, target=baselines.distilled_target(distilled)))
+
+
+def check_codes(config, names) -> None:
+  """Refuses an unknown code before any data is loaded."""
+  for name in names:
+    if name == TEXTURE:
+      continue
+    for part in name.split("+"):
+      code_kwargs(config, part)
+
+
+def fold_code(data: data_lib.VisuoTactileData, split, config,
+              name: str) -> np.ndarray:
+  """(M, K) the code `name` (``A+B``: both, side by side) of split `split`,
+  fitted on its known materials; zero outside its known and unknown ones
+  (rows never fitted nor scored)."""
+  parts = [train.split_regression_targets(data, split,
+                                          **code_kwargs(config, part))
+           for part in name.split("+")]
+  return np.nan_to_num(np.concatenate(parts, axis=1).astype(np.float64))
+
+
+def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
+                names) -> dict[str, np.ndarray]:
+  """{code: (splits x folds, P) out-of-fold probe rho of the headline
+  properties} of every split of `data`, the stand-in of each code."""
+  reference = evaluate.references(data)["ground_truth"]
+  headline = [i for i, n in enumerate(reference.property_names)
+              if n in evaluate.HEADLINE]
+  alphas = tuple(config.evaluation.probe_alphas)
+  cv_data = baselines.cross_validation_data(
+      data, config.evaluation.supervised_folds, config.seed)
+  out = {name: [] for name in names}
+  for split in cv_data.splits:
+    for name in names:
+      latents = (features if name == TEXTURE else baselines.texture_code(
+          features, fold_code(cv_data, split, config, name), split.known,
+          alphas))
+      member = evaluate.member_metrics(latents, split.known, reference,
+                                       alphas, held_out={"unknown":
+                                                         split.unknown})
+      out[name].append(member["unknown"]["probe_rho"][headline])
+  return {name: np.array(rows) for name, rows in out.items()}
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  parser.add_argument("--config", required=True)
+  parser.add_argument("--set", action="append", default=[],
+                      metavar="FIELD=VALUE")
+  parser.add_argument("--codes", nargs="+",
+                      default=["components", "proxies"],
+                      help="codes to compare (default: components proxies); "
+                           "the references texture and properties are "
+                           "always scored")
+  parser.add_argument("--split_seeds", type=int, nargs="+",
+                      help="split seeds whose known sets to use (default: "
+                           "the config's data.split.seed)")
+  parser.add_argument("--json", help="write every fold's scores here")
+  args = parser.parse_args()
+  config = configuration.apply_overrides(configuration.load_config(args.config),
+                                         args.set)
+  configuration.validate(config)
+  names = [*REFERENCES, *[c for c in args.codes if c not in REFERENCES]]
+  try:
+    check_codes(config, names)
+  except ValueError as e:
+    parser.error(str(e))
+  seeds = args.split_seeds or [int(config.data.split.seed)]
+  data = train.load_data(config)
+  features = baselines.material_latents(
+      baselines.texture_latents(data), data.material, len(data.material_ids))
+  properties = [n for n in evaluate.references(data)[
+      "ground_truth"].property_names if n in evaluate.HEADLINE]
+  per_seed = {}
+  for seed in seeds:
+    seed_data = (data if seed == int(config.data.split.seed)
+                 else data_lib.resplit(data, seed=seed))
+    per_seed[seed] = fold_scores(seed_data, config, features, names)
+    print(f"split seed {seed}:", flush=True)
+    for name in names:
+      mean = per_seed[seed][name].mean(axis=0)
+      print(f"  {name:24s} " + " / ".join(f"{v:+.2f}" for v in mean)
+            + f"  (mean {mean.mean():+.3f})", flush=True)
+  # Per split (its folds' mean): the splits are the units the intervals
+  # count, folds of one split sharing its materials.
+  per_split = {name: np.concatenate([
+      per_seed[s][name].reshape(len(data.splits), -1, len(properties)).mean(
+          axis=1) for s in seeds]) for name in names}
+  summary = {}
+  print(f"over split seeds {seeds} ({len(seeds)} x {len(data.splits)} splits "
+        f"x {config.evaluation.supervised_folds} folds):")
+  for name in names:
+    mean = per_split[name].mean(axis=0)
+    summary[name] = {"per_property": dict(zip(properties, mean.tolist())),
+                     "mean": float(mean.mean())}
+    print(f"  {name:24s} " + " / ".join(f"{v:+.2f}" for v in mean)
+          + f"  (mean {mean.mean():+.3f})")
+  codes = [n for n in names if n not in REFERENCES]
+  best = max(codes, key=lambda n: summary[n]["mean"]) if codes else None
+  tied = []
+  for name in codes:
+    if name == best:
+      continue
+    gap = metrics.interval(per_split[name].mean(axis=1)
+                           - per_split[best].mean(axis=1))
+    summary[name]["minus_best"] = {"mean": gap.mean, "ci95": [gap.low,
+                                                              gap.high]}
+    if gap.high >= 0:
+      tied.append(name)
+    print(f"  {name} - {best}: {gap.mean:+.3f} [{gap.low:+.3f}, "
+          f"{gap.high:+.3f}] over {len(per_split[name])} splits")
+  if best:
+    print(f"highest mean of the label-free codes: {best}"
+          + (f"; tied with {', '.join(tied)} (their differences' intervals "
+             "include 0)" if tied else ""))
+  if args.json:
+    out = {"what": __doc__.split("\n\n")[0], "properties": properties,
+           "split_seeds": seeds, "folds": int(config.evaluation.supervised_folds),
+           "summary": summary, "best": best, "tied": tied,
+           "per_seed": {str(s): {n: v.tolist() for n, v in scores.items()}
+                        for s, scores in per_seed.items()},
+           "config": configuration.to_dict(config), **provenance.git_state()}
+    path = pathlib.Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+  main()
