@@ -5,6 +5,7 @@ materials' labels and takes the best setting of its cross-validation."""
 import dataclasses
 import functools
 import pathlib
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -287,6 +288,40 @@ def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
                   if m.split == fold["split"].rpartition("/")[0])
     assert set(fold["held_out"]) <= set(member.known)
     assert set(fold["known"]) | set(fold["held_out"]) == set(member.known)
+
+
+def test_the_cross_validations_estimates_are_inferred_once(main_job, tmp_path,
+                                                           monkeypatch):
+  workdir, config, _ = main_job
+  copy = tmp_path / "run"
+  shutil.copytree(workdir, copy)
+  cv_dir = rundir.RunDir(copy).baseline("supervised_cv")
+  kept = cv_dir.read_estimates()
+  data = train.load_data(config)
+  cv_data = baselines.cross_validation_data(
+      data, config.evaluation.supervised_folds, config.data.split.seed)
+  cv_run = train.load_run(cv_dir.path, cv_data)
+  # What the evaluation kept: every epoch's estimates, as inferred anew.
+  np.testing.assert_array_equal(
+      kept, baselines.cross_validation_estimates(cv_dir, cv_run, cv_data))
+  assert kept.shape[:3] == (cv_run.config.train.epochs,
+                            len(cv_run.member_records), len(data.material_ids))
+  table = rundir.RunDir(workdir).baseline("supervised").read_cross_validation()
+
+  def refused(*args):
+    raise AssertionError("inferred the checkpoints again")
+  monkeypatch.setattr(baselines, "cross_validation_estimates", refused)
+  run = train.load_run(copy, data)
+  latents = baselines.supervised(rundir.RunDir(copy), data, run,
+                                 progress=False)
+  again = rundir.RunDir(copy).baseline("supervised").read_cross_validation()
+  assert again["chosen"] == table["chosen"]
+  assert latents.material.shape[:2] == (len(run.member_records),
+                                        len(data.material_ids))
+  # Estimates of other epochs are not taken for these.
+  cv_dir.write_estimates(kept[:1])
+  with pytest.raises(AssertionError, match="inferred the checkpoints again"):
+    baselines.supervised(rundir.RunDir(copy), data, run, progress=False)
 
 
 def test_the_ceiling_trains_at_a_constant_rate_whatever_the_runs_schedule():

@@ -381,6 +381,22 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
   return out
 
 
+def _estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
+               data: data_lib.VisuoTactileData) -> np.ndarray:
+  """`cross_validation_estimates` of a finished cross-validation, inferred
+  once and kept in its directory (`rundir.ESTIMATES_FILE`): an evaluation
+  run again reads them. Kept estimates of another shape (other epochs,
+  members or materials) are inferred again."""
+  shape = (run.config.train.epochs, len(run.member_records),
+           len(data.material_ids))
+  kept = cv_dir.read_estimates()
+  if kept is not None and kept.shape[:3] == shape:
+    return kept
+  estimates = cross_validation_estimates(cv_dir, run, data)
+  cv_dir.write_estimates(estimates)
+  return estimates
+
+
 def supervised(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
                run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
   """The supervised ceiling: the proposed model's image encoder with a head
@@ -471,8 +487,7 @@ def regression_baseline(run_dir: rundir.RunDir,
   if criterion == "rho":
     rank = fold_rank_scores if target == "properties" else fold_probe_scores
     scores = rank(cv_data, evaluation.supervised_folds, run.config.seeds,
-                  len(settings),
-                  cross_validation_estimates(cv_dir, cv.run, cv_data))
+                  len(settings), _estimates(cv_dir, cv.run, cv_data))
   cv_seconds = time.perf_counter() - tick
   mean = scores.mean(axis=(2, 3))  # (C, epochs)
   c, epoch = np.unravel_index(np.argmax(mean), mean.shape)

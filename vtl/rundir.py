@@ -38,6 +38,7 @@ import dataclasses
 import datetime
 import fcntl
 import importlib
+import io
 import json
 import logging
 import os
@@ -87,6 +88,7 @@ PREDICTOR_FILE = "predictor.json"
 BASELINES_DIR = "baselines"
 EVALUATION_TIMINGS_FILE = "evaluation_timings.json"
 CROSS_VALIDATION_FILE = "cross_validation.json"
+ESTIMATES_FILE = "cross_validation_estimates.npy"
 TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
 LEARNING_CURVE_FILE = "learning_curve.json"
@@ -453,14 +455,14 @@ def _dumps(content: Any) -> str:
   return json.dumps(content, indent=2) + "\n"
 
 
-def write_atomic(path: pathlib.Path, text: str) -> None:
-  """Writes `text` to `path` whole or not at all: into a temporary file
-  beside it, flushed to disk, then renamed over it, so a kill at any moment
-  leaves the old file or the new one, never half of one."""
+def write_atomic(path: pathlib.Path, content: str | bytes) -> None:
+  """Writes `content` (text or bytes) to `path` whole or not at all: into a
+  temporary file beside it, flushed to disk, then renamed over it, so a kill
+  at any moment leaves the old file or the new one, never half of one."""
   temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
   try:
-    with open(temporary, "w") as f:
-      f.write(text)
+    with open(temporary, "wb" if isinstance(content, bytes) else "w") as f:
+      f.write(content)
       f.flush()
       os.fsync(f.fileno())
     os.replace(temporary, path)
@@ -770,6 +772,19 @@ class RunDir:
 
   def read_cross_validation(self) -> dict | None:
     return self._read_if_there(CROSS_VALIDATION_FILE)
+
+  def write_estimates(self, values: np.ndarray) -> None:
+    """A finished cross-validation's (epochs, members, M, T) material-mean
+    estimates (`vtl.baselines.cross_validation_estimates`), so an evaluation
+    run again reads them instead of inferring every epoch's checkpoint."""
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(values), allow_pickle=False)
+    write_atomic(self.path / ESTIMATES_FILE, buffer.getvalue())
+
+  def read_estimates(self) -> np.ndarray | None:
+    """The estimates `write_estimates` kept; None if none."""
+    path = self.path / ESTIMATES_FILE
+    return np.load(path, allow_pickle=False) if path.is_file() else None
 
   def write_evaluation_timings(self, timings: Mapping) -> None:
     write_atomic(self.path / EVALUATION_TIMINGS_FILE, _dumps(timings))
