@@ -16,6 +16,14 @@ for each held-out part and headline property, over the members and over
 their held-out sets (`vtl.report.pooled`); each difference (model,
 variant, model, variant) is the first minus the second, member by member.
 
+`--recorded NAME FILE VARIANT` pairs a variant of an earlier record of this
+command (its JSON) with the runs, its scores read as recorded: runs
+trained the same way need not be trained again to be compared. Its
+members must be these runs' members: a record that lists each member's
+held-out materials is checked against them; an older one by its runs'
+configs (the data, the seed and the seeds of each run, in order, as the
+first variant's runs have them).
+
 Printed: each model's member means and the differences with their
 intervals. The JSON holds every member's scores, each run's chance level,
 config and code (its run.json), and this command with its commit.
@@ -54,6 +62,55 @@ def load(path: str) -> dict:
                    if run_json.is_file() else [])}
 
 
+# The config fields that fix a run's members: its materials, splits and
+# seeds (`check_recorded_runs`).
+MEMBER_FIELDS = ("data", "seed", "seeds")
+
+
+def check_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
+                        ) -> None:
+  """Refuses a recorded variant whose runs are not `runs`' members by their
+  configs (`MEMBER_FIELDS`), run by run: for records that do not list
+  their members' held-out materials.
+
+  Raises:
+    vtl.errors.UserError: naming the first run and field that differ.
+  """
+  if len(recorded) != len(runs):
+    raise errors.UserError(
+        f"recorded variant {name!r} has {len(recorded)} runs, the runs given "
+        f"first {len(runs)}: they cannot be the same members")
+  for i, (old, new) in enumerate(zip(recorded, runs)):
+    for field in MEMBER_FIELDS:
+      if old["config"].get(field) != new["config"].get(field):
+        raise errors.UserError(
+            f"recorded variant {name!r}: its run {i} ({old['path']}) has "
+            f"another {field} config than {new['path']}, so other members; "
+            "pair it with runs of the same data, splits and seeds")
+
+
+def recorded(name: str, path: str, variant: str, runs: list[dict],
+             score: str, reference: str) -> tuple[dict, list[dict]]:
+  """The variant `variant` of the record at `path` (`report.recorded_variant`)
+  and its runs, checked against `runs` where the record lists no members.
+
+  Raises:
+    vtl.errors.UserError: a missing or other record, or other members.
+  """
+  try:
+    record = json.loads(pathlib.Path(path).read_text())
+    out = report.recorded_variant(record, variant, score, reference)
+  except (OSError, json.JSONDecodeError) as e:
+    raise errors.UserError(f"--recorded {name}: cannot read the record "
+                           f"{path}: {e}") from e
+  except ValueError as e:
+    raise errors.UserError(f"--recorded {name}: {path}: {e}") from e
+  old_runs = record.get("runs", {}).get(variant, [])
+  if out["held_out"] is None:
+    check_recorded_runs(name, old_runs, runs)
+  return out, [{**r, "recorded": path} for r in old_runs]
+
+
 def _interval(stat: dict) -> str:
   low, high = stat["ci95"]
   return f"{stat['mean']:+.3f} [{low:+.3f}, {high:+.3f}]"
@@ -66,6 +123,10 @@ def main(argv=None) -> None:
   parser.add_argument("--runs", nargs="+", action="append", required=True,
                       metavar=("NAME", "WORKDIR"),
                       help="a variant's name and its runs' workdirs, in order")
+  parser.add_argument("--recorded", nargs=3, action="append", default=[],
+                      metavar=("NAME", "FILE", "VARIANT"),
+                      help="a variant of an earlier record of this command, "
+                           "named NAME here")
   parser.add_argument("--difference", nargs=4, action="append", default=[],
                       metavar=("MODEL", "VARIANT", "MODEL", "VARIANT"),
                       help="the first model of its variant minus the second")
@@ -80,11 +141,18 @@ def main(argv=None) -> None:
       raise errors.UserError("--runs takes a variant's name and at least "
                              "one workdir")
     runs = {r[0]: [load(p) for p in r[1:]] for r in args.runs}
+    first = runs[args.runs[0][0]]
+    earlier = {}
+    for name, path, variant in args.recorded:
+      if name in runs:
+        raise errors.UserError(f"variant {name!r} is given twice")
+      earlier[name], runs[name] = recorded(name, path, variant, first,
+                                           args.score, args.reference)
     try:
-      out = report.pooled({k: [r["summary"] for r in v]
-                           for k, v in runs.items()},
+      out = report.pooled({k: [r["summary"] for r in runs[k]]
+                           for k in (r[0] for r in args.runs)},
                           [tuple(d) for d in args.difference], args.score,
-                          args.reference)
+                          args.reference, earlier)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
@@ -103,7 +171,8 @@ def main(argv=None) -> None:
                     ["python", "launch/compare_runs.py",
                      *(sys.argv[1:] if argv is None else argv)]),
                 "code": provenance.git_state(),
-                "runs": {k: [{key: r[key] for key in ("path", "config", "code")}
+                "runs": {k: [{key: r[key] for key in
+                              ("path", "config", "code", "recorded") if key in r}
                              for r in v] for k, v in runs.items()},
                 **out}
       pathlib.Path(args.json).write_text(json.dumps(record, indent=1))

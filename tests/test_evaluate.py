@@ -450,6 +450,40 @@ def test_runs_pool_member_by_member_and_variants_pair():
                   [("pca", "one", "ceiling", "one")])
 
 
+def test_a_recorded_variant_pairs_as_its_runs_did():
+  sets = [[1, 2], [3, 4]]
+  one = [_pooled_summary(sets, {"ceiling": [0.5, 0.6], "encoder": [0.3, 0.5]})]
+  four = [_pooled_summary(sets, {"ceiling": [0.6, 0.8]})]
+  live = report.pooled({"one": one, "four": four},
+                       [("encoder", "one", "ceiling", "four")])
+  assert live["held_out"] == sets
+  old = report.recorded_variant(json.loads(json.dumps(live)), "four")
+  out = report.pooled({"one": one}, [("encoder", "one", "ceiling", "then")],
+                      recorded={"then": old})
+  assert (out["differences"]["encoder (one) - ceiling (then)"]
+          == live["differences"]["encoder (one) - ceiling (four)"])
+  assert out["chance"]["then"] == live["chance"]["four"]
+  # Other members are refused: by their held-out materials, or (a record
+  # that lists none) by their held-out sets.
+  other = report.pooled({"x": [_pooled_summary(sets[::-1], {"ceiling": [0.1,
+                                                                        0.2]})]},
+                        [])
+  with pytest.raises(ValueError, match=r"recorded variant 'then' holds out "
+                     r"other materials than 'one'"):
+    report.pooled({"one": one}, [], recorded={
+        "then": report.recorded_variant(other, "x")})
+  unlisted = dict(old, held_out=None, sets=[0, 0])
+  with pytest.raises(ValueError, match=r"its held-out sets \[0, 0\], against "
+                     r"\[0, 1\]"):
+    report.pooled({"one": one}, [], recorded={"then": unlisted})
+  with pytest.raises(ValueError, match=r"the record's score is 'probe_rho', "
+                     r"not 'unit_rho'; pool it with --score probe_rho"):
+    report.recorded_variant(live, "four", score="unit_rho")
+  with pytest.raises(ValueError, match=r"no variant 'five', only \['four', "
+                     r"'one'\]"):
+    report.recorded_variant(live, "five")
+
+
 def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
     tmp_path, capsys):
   compare_runs = fakes.launch_module("compare_runs")
@@ -475,6 +509,21 @@ def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
     compare_runs.main(["--runs", "x", str(tmp_path / "missing")])
   assert "has no summary.json: it is not a finished, evaluated run" in (
       capsys.readouterr().err)
+  # The record's variant, paired with a run again, gives the same difference.
+  again = ["--runs", "one refit", str(tmp_path / "a"), "--recorded", "then",
+           str(out), "four", "--difference", "ceiling", "then", "ceiling",
+           "one refit"]
+  compare_runs.main(again)
+  assert "ceiling (then) - ceiling (one refit): +0.200" in capsys.readouterr().out
+  # A record that lists no members' held-out materials is checked by its
+  # runs' configs.
+  record.pop("held_out")
+  record["runs"]["four"][0]["config"]["seed"] = 7
+  out.write_text(json.dumps(record))
+  with pytest.raises(SystemExit):
+    compare_runs.main(again)
+  assert (f"recorded variant 'then': its run 0 ({tmp_path / 'b'}) has another "
+          f"seed config than {tmp_path / 'a'}") in capsys.readouterr().err
 
 
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():

@@ -351,76 +351,127 @@ def comparisons(models: Mapping, proposed: str, reference: str,
   return out
 
 
+def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
+                       reference: str) -> dict:
+  """A variant of runs' summaries as `pooled` reads it: every member's held-out
+  materials, and of each model all the runs score, each held-out part's and
+  headline property's per-member scores and each run's chance level."""
+  if not summaries:
+    raise ValueError(f"variant {name!r} has no runs")
+  common = set.intersection(*(set(s["models"]) for s in summaries))
+  scores, chance = {}, {}
+  for model in sorted(common):
+    parts = [p for p in summaries[0]["models"][model]["properties"]
+             if p.startswith("unknown")]
+    scores[model] = {part: {prop: [
+        v for s in summaries for v in s["models"][model]["properties"][part]
+        [reference][prop][score]["per_member"]] for prop in HEADLINE}
+        for part in parts}
+    chance[model] = [
+        {prop: {k: s["models"][model]["properties"]["unknown"][reference]
+                [prop]["chance"][score][k] for k in ("p95", "p_value")}
+         for prop in HEADLINE} for s in summaries]
+  return {"held_out": [list(m["unknown"]) for s in summaries
+                       for m in s["run"]["members"]],
+          "scores": scores, "chance": chance}
+
+
+def recorded_variant(record: Mapping, variant: str, score: str = "probe_rho",
+                     reference: str = "ground_truth") -> dict:
+  """Variant `variant` of an earlier `pooled` record (its JSON), as `pooled`
+  reads a variant: its members' per-member scores, as recorded. A record
+  written before records held their members' held-out materials has none
+  (``held_out`` None): only its held-out sets pair it, and the caller must
+  check its runs are the same members (`launch/compare_runs.py` compares
+  their configs).
+
+  Raises:
+    ValueError: a record of another score or reference, or without the
+      variant.
+  """
+  for key, wanted in (("score", score), ("reference", reference)):
+    if record.get(key) != wanted:
+      raise ValueError(f"the record's {key} is {record.get(key)!r}, not "
+                       f"{wanted!r}; pool it with --{key} {record.get(key)}")
+  if variant not in record.get("models", {}):
+    raise ValueError(f"the record has no variant {variant!r}, only "
+                     f"{sorted(record.get('models', {}))}")
+  scores = {model: {part: {prop: list(stats[prop]["members"]["per_member"])
+                           for prop in HEADLINE}
+                    for part, stats in parts.items()}
+            for model, parts in record["models"][variant].items()}
+  return {"held_out": record.get("held_out"), "sets": list(record["sets"]),
+          "scores": scores, "chance": record["chance"][variant]}
+
+
 def pooled(variants: Mapping[str, Sequence[Mapping]],
            differences: Sequence[tuple[str, str, str, str]],
-           score: str = "probe_rho", reference: str = "ground_truth"
-           ) -> dict:
+           score: str = "probe_rho", reference: str = "ground_truth",
+           recorded: Mapping[str, Mapping] | None = None) -> dict:
   """Runs pooled member by member and compared across variants.
 
   `variants` maps a name to the summaries (summary.json) of its runs, in
   order; each variant's members are its runs' members in that order, and
   every variant must hold out the same materials member by member (the same
-  members, trained another way), so variants pair. `differences` are
-  (model, variant, model, variant): the first minus the second, member by
-  member. Every model, held-out part and headline property is given over
-  the members and over their held-out sets (`over_sets`), with each run's
-  chance level (p95 and p-value of its member mean) beside it.
+  members, trained another way), so variants pair. `recorded` maps more
+  names to variants of earlier records (`recorded_variant`), paired with
+  the same members. `differences` are (model, variant, model, variant):
+  the first minus the second, member by member. Every model, held-out part
+  and headline property is given over the members and over their held-out
+  sets (`over_sets`), with each run's chance level (p95 and p-value of its
+  member mean) beside it; ``held_out`` is each member's held-out materials.
 
   Raises:
     ValueError: variants whose members hold out other materials, or a
       difference naming a model or variant that is not there.
   """
-  def members(summaries):
-    return [list(m["unknown"]) for s in summaries for m in s["run"]["members"]]
-  names = list(variants)
-  first = members(variants[names[0]])
+  if not variants:
+    raise ValueError("pooling needs the runs of at least one variant")
+  every = {name: _summaries_variant(name, summaries, score, reference)
+           for name, summaries in variants.items()}
+  names = list(every)
+  first = every[names[0]]["held_out"]
+  sets = held_out_sets([{"unknown": u} for u in first])
   for name in names[1:]:
-    if members(variants[name]) != first:
+    if every[name]["held_out"] != first:
       raise ValueError(
           f"variant {name!r} holds out other materials than {names[0]!r} "
           "member by member; pooled variants must be the same members "
           "(the same seeds and splits, in the same order of runs)")
-  sets = held_out_sets([{"unknown": u} for u in first])
-
-  def per_member(name, model, part, prop):
-    out = []
-    for summary in variants[name]:
-      if model not in summary["models"]:
-        raise ValueError(f"variant {name!r}: a run of it has no model "
-                         f"{model!r}, only {sorted(summary['models'])}")
-      entry = summary["models"][model]["properties"][part][reference][prop]
-      out += entry[score]["per_member"]
-    return out
+  for name, variant in (recorded or {}).items():
+    if name in every:
+      raise ValueError(f"variant {name!r} is given twice")
+    same = (variant["held_out"] == first if variant["held_out"] is not None
+            else variant["sets"] == sets)
+    if not same:
+      raise ValueError(
+          f"recorded variant {name!r} holds out other materials than "
+          f"{names[0]!r} member by member (its held-out sets "
+          f"{variant['sets']}, against {sets})")
+    every[name] = variant
 
   def stat(values):
     return {"members": over_members(values), "sets": over_sets(values, sets)}
 
-  models, chance = {}, {}
-  for name in names:
-    common = set.intersection(*(set(s["models"]) for s in variants[name]))
-    for model in sorted(common):
-      parts = variants[name][0]["models"][model]["properties"]
-      models.setdefault(name, {})[model] = {
-          part: {prop: stat(per_member(name, model, part, prop))
-                 for prop in HEADLINE}
-          for part in parts if part.startswith("unknown")}
-      chance.setdefault(name, {})[model] = [
-          {prop: {k: s["models"][model]["properties"]["unknown"][reference]
-                  [prop]["chance"][score][k] for k in ("p95", "p_value")}
-           for prop in HEADLINE} for s in variants[name]]
+  models = {name: {model: {part: {prop: stat(values[prop]) for prop in HEADLINE}
+                           for part, values in parts.items()}
+                   for model, parts in variant["scores"].items()}
+            for name, variant in every.items()}
+  chance = {name: variant["chance"] for name, variant in every.items()}
   out = {}
   for a, va, b, vb in differences:
     for model, name in ((a, va), (b, vb)):
       if name not in models or model not in models[name]:
         raise ValueError(f"difference {a}@{va} - {b}@{vb}: variant {name!r} "
                          f"has no model {model!r}")
-    parts = set(models[va][a]) & set(models[vb][b])
+    first_scores, second_scores = every[va]["scores"][a], every[vb]["scores"][b]
     out[f"{a} ({va}) - {b} ({vb})"] = {
-        part: {prop: stat(np.subtract(per_member(va, a, part, prop),
-                                      per_member(vb, b, part, prop)))
-               for prop in HEADLINE} for part in sorted(parts)}
+        part: {prop: stat(np.subtract(first_scores[part][prop],
+                                      second_scores[part][prop]))
+               for prop in HEADLINE}
+        for part in sorted(set(first_scores) & set(second_scores))}
   return {"score": score, "reference": reference, "members": len(first),
-          "sets": sets, "models": models, "chance": chance,
+          "sets": sets, "held_out": first, "models": models, "chance": chance,
           "differences": out}
 
 
