@@ -63,52 +63,53 @@ def load(path: str) -> dict:
 
 
 # The config fields that fix a run's members: its materials, splits and
-# seeds (`check_recorded_runs`).
+# seeds (`match_recorded_runs`).
 MEMBER_FIELDS = ("data", "seed", "seeds")
 
 
-def check_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
-                        ) -> None:
-  """Refuses a recorded variant whose runs are not `runs`' members by their
-  configs (`MEMBER_FIELDS`), run by run: for records that do not list
-  their members' held-out materials.
+def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
+                        ) -> list[int]:
+  """The recorded runs of `runs`' members, one for each of `runs` in order:
+  the first not yet taken with the same `MEMBER_FIELDS` configs. For
+  records that do not list their members' held-out materials.
 
   Raises:
-    vtl.errors.UserError: naming the first run and field that differ.
+    vtl.errors.UserError: naming a run no recorded run matches.
   """
-  if len(recorded) != len(runs):
-    raise errors.UserError(
-        f"recorded variant {name!r} has {len(recorded)} runs, the runs given "
-        f"first {len(runs)}: they cannot be the same members")
-  for i, (old, new) in enumerate(zip(recorded, runs)):
-    for field in MEMBER_FIELDS:
-      if old["config"].get(field) != new["config"].get(field):
-        raise errors.UserError(
-            f"recorded variant {name!r}: its run {i} ({old['path']}) has "
-            f"another {field} config than {new['path']}, so other members; "
-            "pair it with runs of the same data, splits and seeds")
+  out = []
+  for run in runs:
+    same = [i for i, old in enumerate(recorded) if i not in out and all(
+        old["config"].get(f) == run["config"].get(f) for f in MEMBER_FIELDS)]
+    if not same:
+      raise errors.UserError(
+          f"recorded variant {name!r}: none of its runs "
+          f"({', '.join(r['path'] for r in recorded) or 'none'}) has the "
+          f"data, seed and seeds config of {run['path']}, so none is its "
+          "members; pair it with runs of the same data, splits and seeds")
+    out.append(same[0])
+  return out
 
 
 def recorded(name: str, path: str, variant: str, runs: list[dict],
              score: str, reference: str) -> tuple[dict, list[dict]]:
   """The variant `variant` of the record at `path` (`report.recorded_variant`)
-  and its runs, checked against `runs` where the record lists no members.
+  paired with `runs`: of its runs, those with `runs`' members, in their
+  order (by their configs, `match_recorded_runs`), and those runs.
 
   Raises:
     vtl.errors.UserError: a missing or other record, or other members.
   """
   try:
     record = json.loads(pathlib.Path(path).read_text())
-    out = report.recorded_variant(record, variant, score, reference)
+    old_runs = record.get("runs", {}).get(variant, [])
+    chosen = match_recorded_runs(name, old_runs, runs)
+    out = report.recorded_variant(record, variant, score, reference, chosen)
   except (OSError, json.JSONDecodeError) as e:
     raise errors.UserError(f"--recorded {name}: cannot read the record "
                            f"{path}: {e}") from e
   except ValueError as e:
     raise errors.UserError(f"--recorded {name}: {path}: {e}") from e
-  old_runs = record.get("runs", {}).get(variant, [])
-  if out["held_out"] is None:
-    check_recorded_runs(name, old_runs, runs)
-  return out, [{**r, "recorded": path} for r in old_runs]
+  return out, [{**old_runs[i], "recorded": path} for i in chosen]
 
 
 def _interval(stat: dict) -> str:

@@ -482,6 +482,23 @@ def test_a_recorded_variant_pairs_as_its_runs_did():
   with pytest.raises(ValueError, match=r"no variant 'five', only \['four', "
                      r"'one'\]"):
     report.recorded_variant(live, "five")
+  # Of a record's runs, some: their members, sets and chance levels only.
+  config = {"seeds": 1, "data": {"split": {"count": 2}}}
+  record = dict(live, runs={"four": [{"config": config}]})
+  both = report.recorded_variant(record, "four", runs=[0])
+  assert both["scores"] == old["scores"] and both["sets"] == [0, 1]
+  config = {"seeds": 1, "data": {"split": {"count": 1}}}
+  record = dict(live, runs={"four": [{"config": config}, {"config": config}]},
+                chance=dict(live["chance"], four={"ceiling": ["first",
+                                                              "second"]}))
+  second = report.recorded_variant(record, "four", runs=[1])
+  assert second["held_out"] == [[3, 4]] and second["sets"] == [0]
+  assert second["scores"]["ceiling"]["unknown"]["roughness"] == [0.8]
+  assert second["chance"] == {"ceiling": ["second"]}
+  with pytest.raises(ValueError, match=r"the record's runs of 'four' hold 1 "
+                     r"members by their configs, not its 2"):
+    report.recorded_variant(dict(record, runs={"four": [{"config": config}]}),
+                            "four", runs=[0])
 
 
 def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
@@ -522,8 +539,9 @@ def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
   out.write_text(json.dumps(record))
   with pytest.raises(SystemExit):
     compare_runs.main(again)
-  assert (f"recorded variant 'then': its run 0 ({tmp_path / 'b'}) has another "
-          f"seed config than {tmp_path / 'a'}") in capsys.readouterr().err
+  assert (f"recorded variant 'then': none of its runs ({tmp_path / 'b'}) has "
+          f"the data, seed and seeds config of {tmp_path / 'a'}") in (
+              capsys.readouterr().err)
 
 
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():

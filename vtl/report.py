@@ -377,17 +377,21 @@ def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
 
 
 def recorded_variant(record: Mapping, variant: str, score: str = "probe_rho",
-                     reference: str = "ground_truth") -> dict:
+                     reference: str = "ground_truth",
+                     runs: Sequence[int] | None = None) -> dict:
   """Variant `variant` of an earlier `pooled` record (its JSON), as `pooled`
-  reads a variant: its members' per-member scores, as recorded. A record
+  reads a variant: its members' per-member scores, as recorded; `runs`
+  (indices of the variant's recorded runs, None: all) keeps those runs'
+  members only, in that order (a run's members are its seeds x
+  data.split.count, the record's in the order of its runs). A record
   written before records held their members' held-out materials has none
   (``held_out`` None): only its held-out sets pair it, and the caller must
-  check its runs are the same members (`launch/compare_runs.py` compares
+  check its runs are the same members (`launch/compare_runs.py` matches
   their configs).
 
   Raises:
-    ValueError: a record of another score or reference, or without the
-      variant.
+    ValueError: a record of another score or reference, without the
+      variant, or whose runs do not add up to its members.
   """
   for key, wanted in (("score", score), ("reference", reference)):
     if record.get(key) != wanted:
@@ -396,12 +400,28 @@ def recorded_variant(record: Mapping, variant: str, score: str = "probe_rho",
   if variant not in record.get("models", {}):
     raise ValueError(f"the record has no variant {variant!r}, only "
                      f"{sorted(record.get('models', {}))}")
-  scores = {model: {part: {prop: list(stats[prop]["members"]["per_member"])
-                           for prop in HEADLINE}
+  members = list(range(record["members"]))
+  chance = record["chance"][variant]
+  if runs is not None:
+    sizes = [int(r["config"]["seeds"]) * int(r["config"]["data"]["split"][
+        "count"]) for r in record["runs"][variant]]
+    if sum(sizes) != record["members"]:
+      raise ValueError(f"the record's runs of {variant!r} hold {sum(sizes)} "
+                       f"members by their configs, not its {record['members']}")
+    starts = np.cumsum([0, *sizes])
+    members = [i for r in runs for i in range(starts[r], starts[r + 1])]
+    chance = {model: [levels[r] for r in runs]
+              for model, levels in chance.items()}
+  held_out = record.get("held_out")
+  scores = {model: {part: {prop: [stats[prop]["members"]["per_member"][i]
+                                  for i in members] for prop in HEADLINE}
                     for part, stats in parts.items()}
             for model, parts in record["models"][variant].items()}
-  return {"held_out": record.get("held_out"), "sets": list(record["sets"]),
-          "scores": scores, "chance": record["chance"][variant]}
+  return {"held_out": (None if held_out is None
+                       else [held_out[i] for i in members]),
+          "sets": held_out_sets([{"unknown": [record["sets"][i]]}
+                                 for i in members]),
+          "scores": scores, "chance": chance}
 
 
 def pooled(variants: Mapping[str, Sequence[Mapping]],
