@@ -36,8 +36,6 @@ apart). The JSON holds every fold's scores, the config and the commit.
 """
 
 import argparse
-import json
-import pathlib
 
 import numpy as np
 
@@ -193,9 +191,7 @@ def main() -> None:
            "per_seed": {str(s): {n: v.tolist() for n, v in scores.items()}
                         for s, scores in per_seed.items()},
            "config": configuration.to_dict(config), **provenance.git_state()}
-    path = pathlib.Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1) + "\n")
+    provenance.write_record(args.json, out)
 
 
 if __name__ == "__main__":

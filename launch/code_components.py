@@ -15,8 +15,6 @@ the components' spreads on the known materials and the commit.
 """
 
 import argparse
-import json
-import pathlib
 
 import numpy as np
 
@@ -75,7 +73,7 @@ def main() -> None:
         np.round(np.mean(out["estimate_rho"], axis=0), 2))
   if args.json:
     out.update(workdir=str(args.workdir), **provenance.git_state())
-    pathlib.Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    provenance.write_record(args.json, out)
 
 
 if __name__ == "__main__":

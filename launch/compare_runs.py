@@ -176,7 +176,7 @@ def main(argv=None) -> None:
                               ("path", "config", "code", "recorded") if key in r}
                              for r in v] for k, v in runs.items()},
                 **out}
-      pathlib.Path(args.json).write_text(json.dumps(record, indent=1))
+      provenance.write_record(args.json, record)
       print(f"wrote {args.json}")
 
 

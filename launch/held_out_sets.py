@@ -32,8 +32,6 @@ scores, the config and the commit.
 """
 
 import argparse
-import json
-import pathlib
 
 import numpy as np
 
@@ -136,9 +134,7 @@ def main() -> None:
            "properties": names, "summary": summary,
            "per_seed": {str(k): v for k, v in per_seed.items()},
            "config": configuration.to_dict(config), **provenance.git_state()}
-    path = pathlib.Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1) + "\n")
+    provenance.write_record(args.json, out)
 
 
 if __name__ == "__main__":

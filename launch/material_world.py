@@ -44,7 +44,7 @@ def main() -> None:
                 catalogue=materials.world_statistics(materials.CATALOGUE),
                 random=materials.world_statistics(drawn))
   args.json.parent.mkdir(parents=True, exist_ok=True)
-  args.json.write_text(json.dumps(record, indent=1) + "\n")
+  provenance.write_record(args.json, record)
   args.figure.parent.mkdir(parents=True, exist_ok=True)
   plots.material_world({"catalogue": _arrays(materials.CATALOGUE),
                         "random_material": _arrays(drawn)}, args.figure,

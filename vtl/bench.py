@@ -327,9 +327,7 @@ def default_json_path(now: datetime.datetime, hostname: str,
 
 def write_record_set(path: str | os.PathLike, records: dict) -> None:
   """Writes a `record_set` to `path` as JSON, creating its directory."""
-  path = pathlib.Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(json.dumps(records, indent=2) + "\n")
+  provenance.write_record(path, records, indent=2)
 
 
 def read_record_set(path: str | os.PathLike) -> dict:

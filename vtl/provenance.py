@@ -13,11 +13,12 @@ scripts in launch/) can stamp what it writes without importing JAX.
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import platform
 import subprocess
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from importlib import metadata
 
 # The distributions whose versions a result records.
@@ -50,6 +51,15 @@ def git_state(directory: str | os.PathLike | None = None) -> dict:
   if not commit or status is None:
     return {"commit": None, "uncommitted_changes": None}
   return {"commit": commit.strip(), "uncommitted_changes": bool(status.strip())}
+
+
+def write_record(path: str | os.PathLike, record: Mapping,
+                 indent: int = 1) -> None:
+  """Writes a command's `record` (every number it printed, its config and
+  `git_state`) to `path` as JSON, creating the directory."""
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(json.dumps(record, indent=indent) + "\n")
 
 
 def library_versions(names: Sequence[str] = VERSIONED) -> dict[str, str]:

@@ -22,8 +22,6 @@ of the held-out materials, which no model sees: a bound, not a baseline.
 
 from __future__ import annotations
 
-import json
-import pathlib
 from collections.abc import Sequence
 
 import ml_collections
@@ -129,9 +127,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     scores.update(config=configuration.to_dict(config),
                   **provenance.git_state())
     if args.out:
-      path = pathlib.Path(args.out)
-      path.parent.mkdir(parents=True, exist_ok=True)
-      path.write_text(json.dumps(scores, indent=1) + "\n")
+      provenance.write_record(args.out, scores)
   print(format_scores(scores))
 
 
