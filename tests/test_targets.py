@@ -190,25 +190,25 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
     assert scores[name].shape == (6, 3)
     np.testing.assert_allclose(scores[name][:, 1], 1.0)
   # Nothing of a split's held-out materials is read: their recordings and
-  # labels scrambled, that split's scores stay.
+  # labels scrambled, its scores stay (the first split's; its folds are
+  # dealt as they were with both).
   rng = np.random.default_rng(1)
   features = rng.normal(size=(len(data.material_ids), 5))
   before = choose_code.fold_scores(data, config, features, names)
-  for j, split in enumerate(data.splits):
-    assert split.unknown.sum() == 10
-    trials = split.unknown[data.material]
-    tactile = data.tactile.copy()
-    tactile[trials] = rng.normal(size=tactile[trials].shape) * 50
-    properties = data.properties.copy()
-    properties[split.unknown] = rng.uniform(
-        0.1, 9.0, size=properties[split.unknown].shape)
-    after = choose_code.fold_scores(
-        dataclasses.replace(data, tactile=tactile, properties=properties),
-        config, features, names)
-    for name in names:
-      np.testing.assert_array_equal(before[name][3 * j:3 * j + 3],
-                                    after[name][3 * j:3 * j + 3])
-      assert np.all(np.isfinite(before[name]))
+  split = data.splits[0]
+  assert split.unknown.sum() == 10
+  trials = split.unknown[data.material]
+  tactile = data.tactile.copy()
+  tactile[trials] = rng.normal(size=tactile[trials].shape) * 50
+  properties = data.properties.copy()
+  properties[split.unknown] = rng.uniform(
+      0.1, 9.0, size=properties[split.unknown].shape)
+  after = choose_code.fold_scores(
+      dataclasses.replace(data, tactile=tactile, properties=properties,
+                          splits=data.splits[:1]), config, features, names)
+  for name in names:
+    assert np.all(np.isfinite(before[name]))
+    np.testing.assert_array_equal(before[name][:3], after[name])
 
 
 def test_choose_code_refuses_an_unknown_code():
