@@ -19,10 +19,10 @@ variant, model, variant) is the first minus the second, member by member.
 `--recorded NAME FILE VARIANT` pairs a variant of an earlier record of this
 command (its JSON) with the runs, its scores read as recorded: runs
 trained the same way need not be trained again to be compared. Its
-members must be these runs' members: a record that lists each member's
-held-out materials is checked against them; an older one by its runs'
-configs (the data, the seed and the seeds of each run, in order, as the
-first variant's runs have them).
+members are those of its recorded runs with the data, seed and seeds
+configs of the first variant's runs, run for run (the seed-0 run of a
+two-run record pairs with a seed-0 run alone); a record that lists its
+members' held-out materials is checked against them too.
 
 Printed: each model's member means and the differences with their
 intervals. The JSON holds every member's scores, each run's chance level,
@@ -70,8 +70,8 @@ MEMBER_FIELDS = ("data", "seed", "seeds")
 def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
                         ) -> list[int]:
   """The recorded runs of `runs`' members, one for each of `runs` in order:
-  the first not yet taken with the same `MEMBER_FIELDS` configs. For
-  records that do not list their members' held-out materials.
+  the first not yet taken with the same `MEMBER_FIELDS` configs (`pooled`
+  then checks the held-out materials of a record that lists them).
 
   Raises:
     vtl.errors.UserError: naming a run no recorded run matches.
