@@ -91,15 +91,16 @@ def fold_code(data: data_lib.VisuoTactileData, split, config,
 
 
 def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
-                names) -> dict[str, np.ndarray]:
+                names, split_seed: int) -> dict[str, np.ndarray]:
   """{code: (splits x folds, P) out-of-fold probe rho of the headline
-  properties} of every split of `data`, the stand-in of each code."""
+  properties} of every split of `data` (drawn by `split_seed`), the
+  stand-in of each code, on the folds a run with that split seed deals."""
   reference = evaluate.references(data)["ground_truth"]
   headline = [i for i, n in enumerate(reference.property_names)
               if n in evaluate.HEADLINE]
   alphas = tuple(config.evaluation.probe_alphas)
   cv_data = baselines.cross_validation_data(
-      data, config.evaluation.supervised_folds, config.seed)
+      data, config.evaluation.supervised_folds, split_seed)
   out = {name: [] for name in names}
   for split in cv_data.splits:
     for name in names:
@@ -146,7 +147,7 @@ def main() -> None:
   for seed in seeds:
     seed_data = (data if seed == int(config.data.split.seed)
                  else data_lib.resplit(data, seed=seed))
-    per_seed[seed] = fold_scores(seed_data, config, features, names)
+    per_seed[seed] = fold_scores(seed_data, config, features, names, seed)
     print(f"split seed {seed}:", flush=True)
     for name in names:
       mean = per_seed[seed][name].mean(axis=0)

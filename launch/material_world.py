@@ -43,7 +43,6 @@ def main() -> None:
   record = dict(**git, count=args.count, seed=args.seed,
                 catalogue=materials.world_statistics(materials.CATALOGUE),
                 random=materials.world_statistics(drawn))
-  args.json.parent.mkdir(parents=True, exist_ok=True)
   provenance.write_record(args.json, record)
   args.figure.parent.mkdir(parents=True, exist_ok=True)
   plots.material_world({"catalogue": _arrays(materials.CATALOGUE),

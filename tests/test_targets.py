@@ -183,7 +183,8 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
       "hardness")]])
   names = ["texture", "properties", "components", "proxies",
            "proxies+components"]
-  scores = choose_code.fold_scores(data, config, log_hardness, names)
+  seed = config.data.split.seed
+  scores = choose_code.fold_scores(data, config, log_hardness, names, seed)
   for name in names:
     # 2 splits x 3 folds; hardness (second of the headline) ordered exactly
     # on every fold: the features are it, and every code is monotone in it.
@@ -194,7 +195,7 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
   # dealt as they were with both).
   rng = np.random.default_rng(1)
   features = rng.normal(size=(len(data.material_ids), 5))
-  before = choose_code.fold_scores(data, config, features, names)
+  before = choose_code.fold_scores(data, config, features, names, seed)
   split = data.splits[0]
   assert split.unknown.sum() == 10
   trials = split.unknown[data.material]
@@ -205,7 +206,8 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
       0.1, 9.0, size=properties[split.unknown].shape)
   after = choose_code.fold_scores(
       dataclasses.replace(data, tactile=tactile, properties=properties,
-                          splits=data.splits[:1]), config, features, names)
+                          splits=data.splits[:1]), config, features, names,
+      seed)
   for name in names:
     assert np.all(np.isfinite(before[name]))
     np.testing.assert_array_equal(before[name][:3], after[name])
