@@ -69,6 +69,25 @@ def test_points_of_a_product_and_a_zip(tmp_path):
       sweep.expand(configuration.sweep_config(str(CONFIGS / "smoke.py"), axes), tmp_path)
 
 
+def test_a_point_its_job_would_refuse_is_refused_when_expanded(tmp_path):
+  # Two operators stacked need two image channels: a product that keeps one
+  # channel for them is refused before any job starts, naming the point.
+  config = configuration.sweep_config(
+      str(CONFIGS / "smoke.py"),
+      {"data": {"edges": {"operator": ("sobel", "sobel+grey")}}})
+  with pytest.raises(ValueError, match=r"data.edges.operator=sobel\+grey is "
+                     r"not a valid run: .*model.image_channels=1: must be 2"):
+    sweep.expand(config, tmp_path)
+  # The edge sweep zips the channels to the operator: every point is valid.
+  points = sweep.expand(configuration.load_config(
+      str(CONFIGS / "sweep_edges.py")), tmp_path)
+  assert len(points) == 12
+  assert {(p.values["data.edges.operator"], p.values["model.image_channels"])
+          for p in points} == {("sobel", 1), ("scharr", 1), ("laplacian", 1),
+                               ("canny", 1), ("grey", 1), ("sobel+grey", 2)}
+  assert len({p.name for p in points}) == 12
+
+
 def test_every_sweep_config_takes_smoke():
   for path in sorted(CONFIGS.glob("sweep_*.py")):
     config = configuration.load_config(f"{path}:smoke")

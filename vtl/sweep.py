@@ -34,6 +34,7 @@ from typing import Any
 import ml_collections
 
 from vtl import configuration
+from vtl import errors
 from vtl import rundir
 
 log = logging.getLogger("vtl")
@@ -88,7 +89,9 @@ def expand(config: ml_collections.ConfigDict, workdir: str | pathlib.Path
 
   Raises:
     ValueError: for an unknown kind, axes of unequal length under "zip", a
-      swept seed or split field, or a field the base config does not have.
+      swept seed or split field, a field the base config does not have, or
+      a point `configuration.validate` refuses (e.g. an edge operator with
+      another number of image channels).
   """
   axes = _axes(config)
   if config.kind == "product":
@@ -112,6 +115,11 @@ def expand(config: ml_collections.ConfigDict, workdir: str | pathlib.Path
       trial.update_from_flattened_dict(values)
     except (KeyError, TypeError, AttributeError) as error:
       raise ValueError(f"the base config {config.base} cannot take {values}: "
+                       f"{error}") from None
+    try:  # a point its job would refuse is refused before any job starts
+      configuration.validate(trial)
+    except errors.ConfigError as error:
+      raise ValueError(f"the point {point_name(values)} is not a valid run: "
                        f"{error}") from None
     name = point_name(values)
     points.append(Point(name, values, runs / name))
