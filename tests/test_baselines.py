@@ -306,6 +306,28 @@ def test_the_cross_validations_estimates_are_inferred_once(main_job, tmp_path,
       kept, baselines.cross_validation_estimates(cv_dir, cv_run, cv_data))
   assert kept.shape[:3] == (cv_run.config.train.epochs,
                             len(cv_run.member_records), len(data.material_ids))
+  # Each member's estimates are of its own fold's materials alone, and are
+  # what the same checkpoint infers of them with every member's samples.
+  per_fold = len(cv_run.member_records) // len(cv_data.splits)
+  state = cv_dir.restore_step(cv_run.ensemble, cv_run.members,
+                              cv_run.config.train.epochs)
+  crops = data.edges.shape[1]
+  for m in (0, len(cv_run.member_records) - 1):
+    split = cv_data.splits[m // per_fold]
+    materials = split.known | split.unknown
+    np.testing.assert_array_equal(np.isfinite(kept[-1, m]).all(axis=1),
+                                  materials)
+    trials = np.flatnonzero(materials[data.material]
+                            & (data.role != splits.TRAIN))
+    shared = cv_run.ensemble.infer(
+        state.params, state.batch_stats, cv_run.dataset, cv_run.members,
+        (trials[:, None] * crops + np.arange(crops)).ravel(),
+        baselines.regression_output(cv_run.config))
+    ids, position = np.unique(data.material[trials], return_inverse=True)
+    np.testing.assert_array_equal(ids, np.flatnonzero(materials))
+    means = baselines.material_latents(
+        shared[m].reshape(len(trials), crops, -1), position, len(ids))
+    np.testing.assert_allclose(kept[-1, m, ids], means, rtol=1e-5, atol=1e-6)
   table = rundir.RunDir(workdir).baseline("supervised").read_cross_validation()
 
   def refused(*args):

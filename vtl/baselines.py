@@ -343,41 +343,57 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
   """(epochs, members, M, T) every cross-validation member's material-mean
   estimates (the T outputs its latents are, `regression_output`: its
   head's, or its units for a wider head) after each epoch, from the checkpoints
-  the run kept of every epoch; materials no fold holds out are NaN (not
-  computed).
+  the run kept of every epoch, of the materials of its own fold's split
+  (the ones it trains on and the ones it is scored on); NaN elsewhere (not
+  computed). `data` is the cross-validation's (`cross_validation_data`):
+  its splits are the folds, members numbered as `_fold_table` says.
 
   A material's estimate is the mean over the crops of its validation and
   test trials (2 of PFN-VT's 10), which no fold trains on either way: a
   fifth of the inference of all its trials, enough to rank materials; all
   its trials where it has none in those roles.
   """
-  held_out = np.any([s.unknown for s in data.splits], axis=0)
-  scored = held_out[data.material] & (data.role != splits_lib.TRAIN)
-  lacking = held_out & ~np.isin(np.arange(len(held_out)),
-                                data.material[scored])
-  trials = np.flatnonzero(scored | lacking[data.material])
-  crops = data.edges.shape[1]
-  ids = (trials[:, None] * crops + np.arange(crops)).ravel()
   steps = cv_dir.checkpoint_steps()
   if steps != list(range(1, run.config.train.epochs + 1)):
     raise RuntimeError(
-        f"the supervised ceiling's cross-validation in {cv_dir.path} kept "
-        f"the checkpoints of epochs {steps}, not of every epoch 1-"
-        f"{run.config.train.epochs}; delete it to run it again")
-  scored_materials = np.flatnonzero(held_out)
-  position = np.searchsorted(scored_materials, data.material[trials])
+        f"the cross-validation in {cv_dir.path} kept the checkpoints of "
+        f"epochs {steps}, not of every epoch 1-{run.config.train.epochs}; "
+        "delete it to run it again")
+  members = len(run.member_records)
+  if members % len(data.splits):
+    raise ValueError(f"{members} cross-validation members do not share "
+                     f"{len(data.splits)} folds evenly")
+  per_split = members // len(data.splits)
+  scored = data.role != splits_lib.TRAIN
+  trials = []  # each member's trials: its materials' non-training ones
+  for m in range(members):
+    split = data.splits[m // per_split]
+    materials = split.known | split.unknown
+    lacking = materials & ~np.isin(np.arange(len(materials)),
+                                   data.material[scored])
+    trials.append(np.flatnonzero(
+        (materials[data.material] & scored) | lacking[data.material]))
+  count = max(len(t) for t in trials)
+  padded = np.stack([np.resize(t, count) for t in trials])  # (E, count)
+  crops = data.edges.shape[1]
+  ids = (padded[..., None] * crops + np.arange(crops)).reshape(members, -1)
   model = run.config.model
   output = regression_output(run.config)
-  out = np.full((len(steps), len(run.member_records), len(data.material_ids),
+  out = np.full((len(steps), members, len(data.material_ids),
                  model.num_targets if output == "prediction"
                  else model.latent_dim), np.nan)
   for e, step in enumerate(steps):
     state = cv_dir.restore_step(run.ensemble, run.members, step)
     per_crop = run.ensemble.infer(state.params, state.batch_stats,
                                   run.dataset, run.members, ids, output)
-    out[e][:, scored_materials] = material_latents(
-        per_crop.reshape(len(run.member_records), len(trials), crops, -1),
-        position, len(scored_materials))
+    per_trial = np.asarray(per_crop, np.float64).reshape(
+        members, count, crops, -1).mean(axis=2)
+    for m, own in enumerate(trials):
+      material = data.material[own]
+      sums = np.zeros(out.shape[2:])
+      np.add.at(sums, material, per_trial[m, :len(own)])
+      seen = np.bincount(material, minlength=out.shape[2])
+      out[e, m, seen > 0] = sums[seen > 0] / seen[seen > 0, None]
   return out
 
 

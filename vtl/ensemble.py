@@ -631,11 +631,12 @@ class Ensemble:
     self._evaluate = jax.jit(over_members(
         functools.partial(evaluate, chunk=eval_chunk, **kwargs),
         (0, 0, None, 0, 0, 0), member_group))
+    # Samples every member shares ((n,) ids), or each member's own ((E, n)).
     self._infer = {
-        output: jax.jit(over_members(
+        (output, own): jax.jit(over_members(
             functools.partial(infer, chunk=eval_chunk, output=output, **kwargs),
-            (0, 0, None, 0, None), member_group))
-        for output in ("latent", "prediction")}
+            (0, 0, None, 0, 0 if own else None), member_group))
+        for output in ("latent", "prediction") for own in (False, True)}
     # Inputs from outside the dataset (`vtl.predict`): images shared by
     # every member; latents one set per member.
     self._encode = jax.jit(over_members(
@@ -663,19 +664,28 @@ class Ensemble:
 
   def infer(self, params, batch_stats, dataset: Dataset, members: Member,
             ids: np.ndarray, output: str = "latent") -> np.ndarray:
-    """(E, n, ...) outputs of every member for the same samples `ids` (n,).
+    """(E, n, ...) outputs of every member for the samples `ids`: the same
+    samples (n,), or each member its own (E, n), which infers only what
+    each member needs where members need different samples.
 
     See `infer` for `output`; ids are padded to the evaluation chunk and the
     padding dropped.
     """
-    if output not in self._infer:
-      raise ValueError(f"output must be one of {sorted(self._infer)}, got "
-                       f"{output!r}")
+    outputs = sorted({o for o, _ in self._infer})
+    if output not in outputs:
+      raise ValueError(f"output must be one of {outputs}, got {output!r}")
     ids = np.asarray(ids, np.int32)
-    padded = np.resize(ids, -(-len(ids) // self.eval_chunk) * self.eval_chunk)
-    out = self._infer[output](params, batch_stats, dataset, members,
-                              jnp.asarray(padded))
-    return distributed.to_host(out)[:, :len(ids)]
+    if ids.ndim not in (1, 2):
+      raise ValueError(f"ids must be (n,) or (members, n), got {ids.shape}")
+    n = ids.shape[-1]
+    size = -(-n // self.eval_chunk) * self.eval_chunk
+    own = ids.ndim == 2
+    padded = np.stack([np.resize(row, size) for row in (ids if own else [ids])])
+    if own and self.mesh is not None:
+      padded = distributed.put_members(padded, self.mesh)
+    out = self._infer[output, own](params, batch_stats, dataset, members,
+                                   jnp.asarray(padded if own else padded[0]))
+    return distributed.to_host(out)[:, :n]
 
   def encode(self, params, batch_stats, images: np.ndarray) -> np.ndarray:
     """(E, n, U) latents of every member for edge crops (n, S, S, C) in
