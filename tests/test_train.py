@@ -181,6 +181,23 @@ def test_a_training_batch_is_augmented_per_member_epoch_and_step(
     assert not np.array_equal(moved, images)
 
 
+def test_each_member_infers_its_own_samples(ensemble_parts):
+  ensemble, members, _, _, dataset, _ = ensemble_parts
+  state = ensemble.init(members)
+  count = len(jax.tree_util.tree_leaves(members)[0])
+  ids = (np.arange(count)[:, None] * 5 + np.array([0, 3, 17])) % 40
+  own = ensemble.infer(state.params, state.batch_stats, dataset, members, ids)
+  assert own.shape == (count, 3, ensemble.model.latent_dim)
+  for m in range(count):  # what every member infers of these, its row
+    shared = ensemble.infer(state.params, state.batch_stats, dataset,
+                            members, ids[m])
+    np.testing.assert_allclose(own[m], shared[m], rtol=1e-5, atol=1e-6)
+  with pytest.raises(ValueError, match=r"ids must be \(n,\) or \(members, "
+                     rf"n\), got \(1, {count}, 3\)"):
+    ensemble.infer(state.params, state.batch_stats, dataset, members,
+                   ids[None])
+
+
 def _first_step(ensemble_parts):
   """The ensemble, its dataset, member 0, plain SGD, the member's initial
   state under it and its first batch of the first epoch."""
