@@ -6,11 +6,12 @@
 Each point is configs/default.py with data.edges.operator in (sobel,
 scharr, laplacian, canny, grey, sobel+grey) and crops rotated by up to 0
 or 180 degrees (data.crops.max_rotation), 12 points; the summary plots the
-best validation and unknown-material losses per point. Sobel and Scharr keep edge strength
-and should score alike; Canny keeps only where edges are, not how strong;
-grey extracts no edges (docs/results.md: it orders roughness and hardness
-that the edges hide, and loses the catalogue's friction); sobel+grey gives
-the encoder both, a channel each (model.image_channels 2).
+best validation and unknown-material losses per point. Sobel and Scharr
+keep edge strength and should score alike; Canny keeps only where edges
+are, not how strong; grey extracts no edges (docs/results.md: it orders
+roughness and hardness that the edges hide, and loses the catalogue's
+friction); sobel+grey gives the encoder both, a channel each
+(model.image_channels 2).
 Arguments: smoke (each point is configs/smoke.py; sobel and laplacian at
 180 degrees), epochs (0: the base config's).
 """

@@ -365,14 +365,14 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
                      f"{len(data.splits)} folds evenly")
   per_split = members // len(data.splits)
   scored = data.role != splits_lib.TRAIN
-  trials = []  # each member's trials: its materials' non-training ones
+  # A material with no trial in those roles is estimated from all of its.
+  every_trial = ~np.isin(np.arange(len(data.material_ids)),
+                         data.material[scored])[data.material]
+  trials = []  # each member's trials: its materials' scored ones
   for m in range(members):
     split = data.splits[m // per_split]
-    materials = split.known | split.unknown
-    lacking = materials & ~np.isin(np.arange(len(materials)),
-                                   data.material[scored])
-    trials.append(np.flatnonzero(
-        (materials[data.material] & scored) | lacking[data.material]))
+    materials = (split.known | split.unknown)[data.material]
+    trials.append(np.flatnonzero(materials & (scored | every_trial)))
   count = max(len(t) for t in trials)
   padded = np.stack([np.resize(t, count) for t in trials])  # (E, count)
   crops = data.edges.shape[1]

@@ -116,12 +116,12 @@ def expand(config: ml_collections.ConfigDict, workdir: str | pathlib.Path
     except (KeyError, TypeError, AttributeError) as error:
       raise ValueError(f"the base config {config.base} cannot take {values}: "
                        f"{error}") from None
+    name = point_name(values)
     try:  # a point its job would refuse is refused before any job starts
       configuration.validate(trial)
     except errors.ConfigError as error:
-      raise ValueError(f"the point {point_name(values)} is not a valid run: "
-                       f"{error}") from None
-    name = point_name(values)
+      raise ValueError(f"the point {name} is not a valid run: {error}"
+                       ) from None
     points.append(Point(name, values, runs / name))
   return points
 
