@@ -373,6 +373,9 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
     split = data.splits[m // per_split]
     materials = (split.known | split.unknown)[data.material]
     trials.append(np.flatnonzero(materials & (scored | every_trial)))
+  # Each member's materials, and each of its trials' place among them.
+  own_materials = [np.unique(data.material[t], return_inverse=True)
+                   for t in trials]
   count = max(len(t) for t in trials)
   padded = np.stack([np.resize(t, count) for t in trials])  # (E, count)
   crops = data.edges.shape[1]
@@ -386,14 +389,10 @@ def cross_validation_estimates(cv_dir: rundir.RunDir, run: rundir.FinishedRun,
     state = cv_dir.restore_step(run.ensemble, run.members, step)
     per_crop = run.ensemble.infer(state.params, state.batch_stats,
                                   run.dataset, run.members, ids, output)
-    per_trial = np.asarray(per_crop, np.float64).reshape(
-        members, count, crops, -1).mean(axis=2)
-    for m, own in enumerate(trials):
-      material = data.material[own]
-      sums = np.zeros(out.shape[2:])
-      np.add.at(sums, material, per_trial[m, :len(own)])
-      seen = np.bincount(material, minlength=out.shape[2])
-      out[e, m, seen > 0] = sums[seen > 0] / seen[seen > 0, None]
+    per_crop = per_crop.reshape(members, count, crops, -1)
+    for m, (ids_m, position) in enumerate(own_materials):
+      out[e, m, ids_m] = material_latents(per_crop[m, :len(position)],
+                                          position, len(ids_m))
   return out
 
 

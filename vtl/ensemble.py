@@ -680,11 +680,12 @@ class Ensemble:
     n = ids.shape[-1]
     size = -(-n // self.eval_chunk) * self.eval_chunk
     own = ids.ndim == 2
-    padded = np.stack([np.resize(row, size) for row in (ids if own else [ids])])
+    # Each row padded with its own first ids again, as np.resize pads.
+    padded = np.take(ids, np.arange(size) % max(n, 1), axis=-1)
     if own and self.mesh is not None:
       padded = distributed.put_members(padded, self.mesh)
     out = self._infer[output, own](params, batch_stats, dataset, members,
-                                   jnp.asarray(padded if own else padded[0]))
+                                   jnp.asarray(padded))
     return distributed.to_host(out)[:, :n]
 
   def encode(self, params, batch_stats, images: np.ndarray) -> np.ndarray:
