@@ -13,6 +13,7 @@ from vtl import defaults
 from vtl import preprocess as P
 from vtl.data import __main__ as data_cli
 from vtl.data import files
+from vtl.data import loading
 from vtl.data import pfn_vt
 from vtl.data import splits
 from fakes import raw_recording, texture, write_png, write_vt_folder
@@ -426,3 +427,16 @@ def test_images_can_be_written_and_read_back(tmp_path):
   image = texture(7, shape=(40, 50))
   write_png(tmp_path / "a.png", image)
   np.testing.assert_array_equal(files.read_image(tmp_path / "a.png"), image)
+
+
+def test_a_photo_becomes_the_crops_load_keeps(small_data_dir, small_data):
+  # One function makes a trial's inputs, for load and for re-rendered photos.
+  config = small_config(small_data_dir)
+  photos = data_lib.material_images(config, trial=2)
+  for m in (0, 3):
+    row = np.flatnonzero((small_data.material == m) & (small_data.trial == 2))
+    material_id = int(small_data.material_ids[m])
+    np.testing.assert_array_equal(
+        P.encode_edges(loading.trial_crops(photos[material_id], config,
+                                           material_id, 2)),
+        small_data.edges[row[0]])

@@ -1,5 +1,6 @@
 """The simulated dataset: its format, determinism, and that its physics holds up."""
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -7,12 +8,14 @@ import pytest
 from scipy import stats
 
 from vtl import data as data_lib
+from vtl import defaults
 from vtl import preprocess as P
 from vtl import properties
 from vtl.data import files
 from vtl.data import materials
 from vtl.data import simulation
 from vtl.data import synthetic_vt
+import fakes
 from fakes import rotate_hue
 
 
@@ -222,3 +225,57 @@ def test_ground_truth_roughness_counts_relief_peaks():
       materials.Appearance((0.0, 0.0, 0.5)))
   assert simulation.ground_truth(simulation.make_surface(flat, 0),
                                  flat)["roughness"] == 0
+
+
+def test_a_material_photographed_again_is_the_datasets_own(small_build):
+  # The same tile, view, light and noise: the stored photos, exactly.
+  world, seed = small_build.world(), small_build.builder_config.seed
+  stored = {(int(e["material_id"]), int(e["trial"])): e["image"]
+            for e in _examples(small_build)}
+  for material in world[:2]:
+    for trial, image in zip((1, 3), simulation.render_trials(
+        material, (1, 3), seed)):
+      np.testing.assert_array_equal(
+          image, files.decode_image(stored[material.id, trial], "stored"))
+
+
+def test_a_parameter_is_changed_alone_or_refused_by_name():
+  material = materials.CATALOGUE[4]  # bubble wrap
+  glossy = materials.with_parameter(material, "gloss", 0.7)
+  assert glossy.appearance.gloss == 0.7
+  assert glossy == dataclasses.replace(material, appearance=dataclasses.replace(
+      material.appearance, gloss=0.7))
+  taller = materials.with_parameter(material, "amplitude", 2.0, relative=True)
+  assert taller.relief.amplitude == 2 * material.relief.amplitude
+  assert taller.relief.period == material.relief.period
+  assert materials.with_parameter(material, "stiffness", 3.0).stiffness == 3.0
+  with pytest.raises(ValueError, match="unknown material parameter 'glos'; "
+                     "choose one of period, .*gloss"):
+    materials.with_parameter(material, "glos", 0.7)
+  with pytest.raises(ValueError, match="gloss must be finite"):
+    materials.with_parameter(material, "gloss", float("nan"))
+  with pytest.raises(ValueError, match="kinetic <= static"):
+    materials.with_parameter(material, "friction_static", 0.5, relative=True)
+
+
+def test_the_input_moves_with_the_relief_and_not_with_the_feel():
+  parameter_effect = fakes.launch_module("parameter_effect")
+  config = defaults.data_config()
+  config.crops.update(resize=64, num_crops=1)
+  world = [materials.CATALOGUE[0], materials.CATALOGUE[20]]
+  # Stiffness is felt, never seen: not one feature of one photo moves.
+  unseen = parameter_effect.parameter_effect(
+      world, (0, 1), 0, config.to_dict(), "stiffness", (0.5, 2.0),
+      relative=True)
+  assert unseen["effect"].shape == (2, len(P.TEXTURE_FEATURES))
+  np.testing.assert_array_equal(unseen["effect"], 0.0)
+  assert np.all(unseen["between"] > 0)
+  # A relief 4 times as high: far more edge energy than a trial's spread.
+  energy = P.TEXTURE_FEATURES.index("log_energy")
+  relief = parameter_effect.parameter_effect(
+      world, (0, 1), 0, config.to_dict(), "amplitude", (0.25, 1.0),
+      relative=True)
+  assert np.all(relief["effect"][:, energy] > 2), relief["effect"][:, energy]
+  with pytest.raises(ValueError, match="needs >= 2 trials, got 1"):
+    parameter_effect.parameter_effect(world, (0,), 0, config.to_dict(),
+                                      "gloss", (0.0, 0.9))

@@ -109,14 +109,17 @@ def texture_latents(data: data_lib.VisuoTactileData,
   """(N, crops, C * F) `preprocess.texture_features` of every crop of
   `data`, each of its C channels' F features in turn."""
   crops = data.edges.reshape(-1, *data.edges.shape[2:])  # (N crops, S, S, C)
-
-  def features(encoded):  # (n, S, S, C) -> (n, C * F)
-    per_channel = np.moveaxis(preprocess.decode_edges(encoded), -1, 1)
-    return preprocess.texture_features(per_channel).reshape(len(encoded), -1)
-
-  out = np.concatenate([features(crops[i:i + chunk])
+  out = np.concatenate([crop_texture(crops[i:i + chunk])
                         for i in range(0, len(crops), chunk)])
   return out.reshape(*data.edges.shape[:2], out.shape[-1])
+
+
+def crop_texture(encoded: np.ndarray) -> np.ndarray:
+  """(n, C * F) texture features of (n, S, S, C) encoded edge crops
+  (`preprocess.encode_edges`), each of its C channels' F features in turn:
+  the texture baseline's latents of each crop."""
+  per_channel = np.moveaxis(preprocess.decode_edges(encoded), -1, 1)
+  return preprocess.texture_features(per_channel).reshape(len(encoded), -1)
 
 
 def texture_code(features: np.ndarray, code: np.ndarray, known: np.ndarray,

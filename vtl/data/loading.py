@@ -200,19 +200,28 @@ def _check_source(dataset: tfds.core.DatasetBuilder,
                      f"build {dataset.name} --manual_dir {source} --overwrite`")
 
 
+def trial_crops(image: np.ndarray, config: Mapping, material_id: int,
+                trial: int) -> np.ndarray:
+  """The network's inputs from one trial's photo, as `load` makes them:
+  (crops, side, side, C) float32 edge crops, seeded by the data config's
+  crop seed, the material and the trial."""
+  crops = config["crops"]
+  return preprocess.edge_crops(
+      image, seed=(crops["seed"], material_id, trial),
+      num_crops=crops["num_crops"], crop_size=crops["size"],
+      max_rotation=crops["max_rotation"], resize=crops["resize"],
+      **dict(config["edges"]))
+
+
 def _prepare_trial(example: Mapping, kind: str, config: Mapping,
                    num_taxels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   """(encoded edge crops, prepared tactile, noise) of one example."""
   name = (f"material {int(example['material_id'])} trial "
           f"{int(example['trial'])}")
   image = files.decode_image(example["image"], name)
-  crops, edges = config["crops"], dict(config["edges"])
   try:
-    edge_crops = preprocess.edge_crops(
-        image, seed=(crops["seed"], int(example["material_id"]),
-                     int(example["trial"])),
-        num_crops=crops["num_crops"], crop_size=crops["size"],
-        max_rotation=crops["max_rotation"], resize=crops["resize"], **edges)
+    edge_crops = trial_crops(image, config, int(example["material_id"]),
+                             int(example["trial"]))
   except ValueError as e:
     raise files.DataError(f"{name}: {e}") from None
   tactile = np.asarray(example["tactile"])

@@ -326,6 +326,38 @@ def materials(num_materials: int = 25, seed: int = 0) -> tuple[Material, ...]:
   return (CATALOGUE + tuple(extra))[:num_materials]
 
 
+
+# The numeric fields `with_parameter` changes, by the part that holds them.
+PARAMETERS = {
+    "relief": ("period", "amplitude", "fibres", "fibre_length", "curl",
+               "jitter", "orientation"),
+    "appearance": ("hue_variation", "mottle", "gloss", "transparency"),
+    "material": ("stiffness", "friction_static", "friction_kinetic"),
+}
+
+
+def with_parameter(material: Material, name: str, value: float,
+                   relative: bool = False) -> Material:
+  """`material` with one numeric parameter (`PARAMETERS`) set to `value`, or
+  scaled by it (`relative`); everything else, its id included, kept.
+
+  Raises:
+    ValueError: an unknown parameter, a value that is not finite, or one
+      the material refuses (a friction or stiffness that is not positive).
+  """
+  part = next((p for p, names in PARAMETERS.items() if name in names), None)
+  if part is None:
+    raise ValueError(f"unknown material parameter {name!r}; choose one of "
+                     + ", ".join(n for names in PARAMETERS.values()
+                                 for n in names))
+  if not np.isfinite(value):
+    raise ValueError(f"{name} must be finite, got {value}")
+  holder = material if part == "material" else getattr(material, part)
+  value = float(value) * (getattr(holder, name) if relative else 1.0)
+  changed = dataclasses.replace(holder, **{name: value})
+  return (changed if part == "material"
+          else dataclasses.replace(material, **{part: changed}))
+
 # Appearance-feel links `world_statistics` measures: (appearance parameter,
 # property, whether the property is compared in log space).
 LINKS = (("gloss", "friction_static", False), ("fibres", "stiffness", True))

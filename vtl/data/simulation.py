@@ -670,9 +670,30 @@ def simulate_material(material: Material, num_trials: int,
   sensor = make_sensor((seed, 0))
   trials = []
   for trial in range(num_trials):
-    rng = np.random.default_rng((seed, material.id, 1, trial))
-    view = trial_view(material, rng)
-    image = render_image(surface, material, view, rng)
+    image, view, rng = _photograph(surface, material, seed, trial)
     tactile = record_tactile(felt, material, sensor, view, rng)
     trials.append(Trial(image, tactile))
   return trials, ground_truth(surface, material)
+
+
+def _photograph(surface: Surface, material: Material, seed: int, trial: int
+                ) -> tuple[np.ndarray, View, np.random.Generator]:
+  """A trial's image, its view, and its generator, left where the stroke's
+  draws begin."""
+  rng = np.random.default_rng((seed, material.id, 1, trial))
+  view = trial_view(material, rng)
+  return render_image(surface, material, view, rng), view, rng
+
+
+def render_trials(material: Material, trials: Sequence[int],
+                  seed: int) -> list[np.ndarray]:
+  """The camera images of `simulate_material(material, ..., seed)`'s trials
+  `trials`, without their recordings.
+
+  The tile, views, light and noise are drawn from the same seeds, so a
+  material whose looks are changed (`vtl.data.materials.with_parameter`)
+  is photographed in the same trials as the one the dataset holds:
+  what changes in its images is the change's doing alone.
+  """
+  surface = make_surface(material, (seed, material.id, 0))
+  return [_photograph(surface, material, seed, t)[0] for t in trials]

@@ -82,7 +82,8 @@ class SyntheticVt(tfds.core.GeneratorBasedBuilder):
                         "trials each (8 train, 1 validate, 1 test)."),
   ]
 
-  def _materials(self) -> tuple[materials_lib.Material, ...]:
+  def world(self) -> tuple[materials_lib.Material, ...]:
+    """The materials this config simulates, in id order."""
     return materials_lib.materials(self.builder_config.num_materials,
                                    self.builder_config.seed)
 
@@ -121,7 +122,7 @@ class SyntheticVt(tfds.core.GeneratorBasedBuilder):
             property_units=dict(simulation.PROPERTY_UNITS),
             num_trials=config.num_trials,
             seed=config.seed,
-            materials=[material_metadata(m) for m in self._materials()],
+            materials=[material_metadata(m) for m in self.world()],
         ),
         homepage="https://github.com/pfnet-research/"
                  "Deep_visuo-tactile_learning_ICRA2019",
@@ -141,7 +142,7 @@ class SyntheticVt(tfds.core.GeneratorBasedBuilder):
     # Materials are independent and seeded apart, so they can run side by
     # side (numpy and OpenCV release the GIL); map keeps their order.
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
-      for material, (trials, truth) in pool.map(simulate, self._materials()):
+      for material, (trials, truth) in pool.map(simulate, self.world()):
         properties = np.array([truth[k] for k in simulation.PROPERTY_NAMES],
                               np.float32)
         for index, trial in enumerate(trials):
