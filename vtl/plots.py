@@ -443,3 +443,43 @@ def study(rows: Sequence[dict], x_field: str, path: str | pathlib.Path | None,
   if title:
     fig.suptitle(title)
   return _save(fig, path, dpi=90)
+
+
+def parameter_effect(effect: dict, images: Sequence[np.ndarray],
+                     crops: Sequence[np.ndarray], labels: Sequence[str],
+                     path: str | pathlib.Path | None, title: str = ""):
+  """What one material parameter changes in the network's input.
+
+  Args:
+    effect: ``features`` (F names), ``effect`` (M, F) each material's
+      change of each texture feature between the two values, and
+      ``between`` (F,) the materials' own spread of it, both in trial
+      standard deviations.
+    images, crops, labels: one material's camera image and first input
+      crop (2-D, in [-1, 1]) at each value, and the values' labels.
+  """
+  fig = plt.figure(figsize=(11, 7.2))
+  grid = fig.add_gridspec(2, 2 * len(images), height_ratios=(1, 1.25))
+  for i, (image, crop, label) in enumerate(zip(images, crops, labels)):
+    for j, (shown, what) in enumerate(((image, "camera"), (crop, "input"))):
+      ax = fig.add_subplot(grid[0, 2 * j + i])
+      ax.imshow(shown, **({} if shown.ndim == 3 else
+                          dict(cmap="gray", vmin=-1, vmax=1)))
+      ax.set_title(f"{what}, {label}", fontsize=9)
+      ax.axis("off")
+  ax = fig.add_subplot(grid[1, :])
+  names = list(effect["features"])
+  values = np.asarray(effect["effect"], np.float64)
+  positions = np.arange(len(names))
+  ax.boxplot(values, positions=positions, widths=0.5, showfliers=False)
+  ax.scatter(positions, effect["between"], marker="x", c="C3", zorder=3,
+             label="spread between materials")
+  ax.axhline(0, c="k", lw=0.6)
+  for level in (-1, 1):
+    ax.axhline(level, c="k", lw=0.6, ls=":")
+  ax.set_xticks(positions, names, rotation=45, ha="right", fontsize=8)
+  ax.set_ylabel("change, in trial standard deviations")
+  ax.legend(fontsize=8, loc="upper left")
+  if title:
+    fig.suptitle(title, fontsize=10)
+  return _save(fig, path, dpi=90)
