@@ -279,3 +279,33 @@ def test_the_input_moves_with_the_relief_and_not_with_the_feel():
   with pytest.raises(ValueError, match="needs >= 2 trials, got 1"):
     parameter_effect.parameter_effect(world, (0,), 0, config.to_dict(),
                                       "gloss", (0.0, 0.9))
+
+
+def test_a_look_estimate_is_its_cells_mean():
+  look_bound = fakes.launch_module("look_bound")
+  cells_fit = np.array([[0, 1], [0, 1], [2, 0]])
+  estimate = look_bound.cell_estimate(cells_fit, np.array([1.0, 3.0, 8.0]),
+                                      np.array([[2, 0], [0, 1], [1, 1]]))
+  np.testing.assert_allclose(estimate, [8.0, 2.0, 4.0])  # unseen: overall mean
+  assert [look_bound.kind(materials.CATALOGUE[i]) for i in (0, 4, 15)] == [
+      "plain", "transparent", "printed"]
+
+
+def test_random_materials_show_friction_in_gloss_and_hardness_in_family():
+  # What look_bound's estimate conditions on: friction shows in the gloss
+  # (and the kind), stiffness in the family, and neither in the other.
+  look_bound = fakes.launch_module("look_bound")
+  drawn = [materials.random_material(i, (0, i)) for i in range(26, 3026)]
+  fit, scored = drawn[0::2], drawn[1::2]
+  edges = np.quantile([m.appearance.gloss for m in fit], np.linspace(0, 1, 11))
+  rho = {}
+  for reader, looks in look_bound.READERS.items():
+    estimates = look_bound.bound(fit, scored, looks, edges)
+    rho[reader] = {name: stats.spearmanr(
+        estimate, look_bound.property_values(scored, name)).statistic
+        for name, estimate in estimates.items()}
+  assert rho["gloss"]["friction"] > 0.3 and abs(rho["gloss"]["hardness"]) < 0.2
+  assert rho["kind and family"]["hardness"] > 0.4
+  assert abs(rho["kind and family"]["friction"]) < 0.25
+  # Even read perfectly, the looks leave each below the 0.7.
+  assert rho["looks"]["friction"] < 0.6 and rho["looks"]["hardness"] < 0.65
