@@ -17,7 +17,10 @@ are the first), fits those means on half of them and scores the other
 half: the Spearman rho of the estimate against the property over random
 sets of `--held_out` materials (the study's held-out set's size), and over
 the world's own random materials (`--world`), estimated from draws that
-exclude them. Also each look alone (the kind and family without the gloss,
+exclude them. `--sets_of RECORD` also scores the held-out sets a
+`launch/compare_runs.py` record's members held out (catalogue materials
+included, estimated from the random materials' means), to set beside the
+models' scores on the same materials. Also each look alone (the kind and family without the gloss,
 the gloss alone). Roughness is not bounded here: it is measured on the
 relief, which the images show.
 
@@ -26,6 +29,8 @@ JSON holds them, the arguments and the commit.
 """
 
 import argparse
+import json
+import pathlib
 import shlex
 import sys
 
@@ -107,6 +112,21 @@ def held_out_rhos(estimate: np.ndarray, truth: np.ndarray, size: int,
   return np.array(out)
 
 
+def sets_of(path: str, seed: int) -> list[list[materials_lib.Material]]:
+  """The distinct held-out sets of a `launch/compare_runs.py` record, in
+  its sets' order, as the materials of the world of seed `seed`."""
+  recorded = json.loads(pathlib.Path(path).read_text())
+  if "held_out" not in recorded or "sets" not in recorded:
+    raise ValueError(f"{path} lists no members' held-out materials; it must "
+                     "be a record of launch/compare_runs.py")
+  first = {}
+  for member, k in enumerate(recorded["sets"]):
+    first.setdefault(k, recorded["held_out"][member])
+  world = materials_lib.materials(max(max(ids) for ids in first.values()),
+                                  seed)
+  return [[world[i - 1] for i in first[k]] for k in sorted(first)]
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   parser.add_argument("--count", type=int, default=20000,
@@ -120,6 +140,9 @@ def main() -> None:
   parser.add_argument("--sets", type=int, default=2000,
                       help="random held-out sets scored (default 2000)")
   parser.add_argument("--gloss_bins", type=int, default=20)
+  parser.add_argument("--sets_of", metavar="RECORD",
+                      help="a compare_runs.py record whose held-out sets to "
+                           "score")
   parser.add_argument("--json")
   args = parser.parse_args()
   if args.count < 4 * args.held_out or args.world >= args.count // 2:
@@ -155,6 +178,16 @@ def main() -> None:
             f"sets of {args.held_out}: {row['held_out_mean']:+.2f} "
             f"[{row['held_out_p05']:+.2f}, {row['held_out_p95']:+.2f}]; "
             f"the world's {len(own)}: {world_rho:+.2f}")
+  record_sets = sets_of(args.sets_of, args.seed) if args.sets_of else []
+  for k, held_out in enumerate(record_sets):
+    estimates = bound(rest, held_out, LOOKS, gloss_edges)
+    row = {name: metrics.spearman(estimates[name],
+                                  property_values(held_out, name))
+           for name in PROPERTIES}
+    record.setdefault("record_sets", []).append(
+        {"ids": [m.id for m in held_out], **row})
+    print(f"  {args.sets_of} held-out set {k} ({len(held_out)} materials): "
+          + ", ".join(f"{n} {v:+.2f}" for n, v in row.items()))
   if args.json:
     provenance.write_record(args.json, {
         "what": __doc__.split("\n\n")[0], "looks": list(LOOKS),

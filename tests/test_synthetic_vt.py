@@ -2,6 +2,7 @@
 
 import dataclasses
 import hashlib
+import json
 
 import numpy as np
 import pytest
@@ -309,3 +310,19 @@ def test_random_materials_show_friction_in_gloss_and_hardness_in_family():
   assert abs(rho["kind and family"]["friction"]) < 0.25
   # Even read perfectly, the looks leave each below the issue's 0.7.
   assert rho["looks"]["friction"] < 0.6 and rho["looks"]["hardness"] < 0.65
+
+
+def test_look_bound_scores_a_records_held_out_sets(tmp_path):
+  look_bound = fakes.launch_module("look_bound")
+  record = tmp_path / "compare.json"
+  record.write_text(json.dumps({"sets": [0, 0, 1],
+                                "held_out": [[1, 5, 30], [1, 5, 30],
+                                             [2, 40, 41]]}))
+  sets = look_bound.sets_of(str(record), seed=0)
+  assert [[m.id for m in s] for s in sets] == [[1, 5, 30], [2, 40, 41]]
+  assert sets[0][1] == materials.CATALOGUE[4]
+  assert sets[1][2] == materials.random_material(41, (0, 41))
+  record.write_text(json.dumps({"sets": [0]}))
+  with pytest.raises(ValueError, match="lists no members' held-out "
+                     "materials; it must be a record of launch/compare_runs"):
+    look_bound.sets_of(str(record), seed=0)
