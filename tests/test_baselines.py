@@ -473,6 +473,10 @@ def test_the_proxy_code_is_the_known_materials_standardised_log_proxies(
   np.testing.assert_array_equal(train.split_regression_targets(
       dataclasses.replace(smoke_data, tactile=tactile), split, "proxies", 0),
       out)
+  # Some of the proxies: their columns, each standardised as before.
+  np.testing.assert_array_equal(train.split_regression_targets(
+      smoke_data, split, "proxies", 0, channels=("friction", "roughness")),
+      out[:, [2, 0]])
 
 
 def test_the_distilled_encoder_can_regress_the_proxies_instead():
@@ -488,6 +492,17 @@ def test_the_distilled_encoder_can_regress_the_proxies_instead():
           tuple(run_config.train.regression_channels)) == (
               "proxies", 4, True, ())
   assert baselines.regression_output(run_config) == "prediction"
+  # One proxy alone: a one-unit code, which the other proxies do not share.
+  config.evaluation.distilled_proxies = ("friction",)
+  run_config = defaults.supervised_config(config, target="proxies")
+  assert (run_config.model.num_targets,
+          tuple(run_config.train.regression_channels)) == (1, ("friction",))
+  config.evaluation.distilled_proxies = ("friction", "gloss")
+  with pytest.raises(ValueError, match=r"evaluation.distilled_proxies=\("
+                     r"'friction', 'gloss'\): must name channels of the "
+                     r"'proxies' target, of \['roughness', 'hardness'"):
+    configuration.validate(config)
+  config.evaluation.distilled_proxies = ()
   del config.evaluation["distilled_target"]  # a run written before it
   assert baselines.distilled_target(config) == config.model.tactile_target
   config.evaluation.distilled_target = "proxy"

@@ -346,11 +346,14 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
         bad.append(f"model.image_channels={channels!r}: must be "
                    f"{len(operators)}, a channel per operator of "
                    f"data.edges.operator={flat['data.edges.operator']!r}")
-  # Channels of a tactile target the code is built from: its own names.
+  # Channels of a tactile target the code is built from: its own names;
+  # the proxies the proxies' code keeps: theirs.
   for field, target in (
       ("evaluation.distilled_channels", flat.get("model.tactile_target")),
+      ("evaluation.distilled_proxies", defaults.PROXIES),
       ("train.regression_channels", flat.get("train.regression_target"))):
-    names = defaults.TARGET_CHANNELS.get(target)
+    names = (defaults.PROXY_NAMES if target == defaults.PROXIES
+             else defaults.TARGET_CHANNELS.get(target))
     values = tuple(flat.get(field, ()))
     if names and any(v not in names for v in values):
       bad.append(f"{field}={values!r}: must name channels of the "
@@ -359,7 +362,8 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
   # units has the units as its latents, which refits do not share.
   refits = flat.get("evaluation.supervised_refits", 1)
   units = flat.get("model.latent_dim", 1)
-  components = (defaults.PROXY_CODE_SIZE
+  components = ((len(flat.get("evaluation.distilled_proxies", ()))
+                 or defaults.PROXY_CODE_SIZE)
                 if flat.get("evaluation.distilled_target") == defaults.PROXIES
                 else flat.get("evaluation.distilled_components", 0) or units)
   if (all(isinstance(v, int) for v in (refits, units, components))

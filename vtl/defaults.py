@@ -98,7 +98,9 @@ AUGMENTATIONS = ("none", "dihedral")
 # (`vtl.properties.PROXY_NAMES`).
 PROXIES = "proxies"
 REGRESSION_TARGETS = ("properties", PROXIES) + TACTILE_TARGETS
-PROXY_CODE_SIZE = 4
+# The proxies, each named by the property it stands for.
+PROXY_NAMES = ("roughness", "hardness", "friction", "roughness_x_hardness")
+PROXY_CODE_SIZE = len(PROXY_NAMES)
 # What the distilled encoder regresses (`evaluation.distilled_target`): ""
 # the principal components of the run's own model.tactile_target, or the
 # tactile proxies.
@@ -230,7 +232,8 @@ def train_config() -> ml_collections.ConfigDict:
       # them as the target's reconstruction error does).
       regression_whiten=True,
       # And build it from these of the target's channels only
-      # (`TARGET_CHANNELS`' names; empty: all).
+      # (`TARGET_CHANNELS`' names; empty: all); for "proxies", these of
+      # the proxies (`PROXY_NAMES`).
       regression_channels=(),
       # What each training batch's images go through first (`AUGMENTATIONS`):
       # "none" (the paper's) or "dihedral", each crop turned by a multiple
@@ -314,6 +317,10 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # Label-free either way; distilled_components, distilled_whiten and
       # distilled_channels shape the components only.
       distilled_target="",
+      # Which of the proxies the proxies' code keeps (`PROXY_NAMES`; empty:
+      # all four), e.g. ("friction",) alone: one unit that the others do
+      # not share the encoder with.
+      distilled_proxies=(),
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -442,8 +449,9 @@ def supervised_config(config: ml_collections.ConfigDict,
   parent = config.evaluation
   config.model.update(latent_dim=proposed.latent_dim,
                       latent_activation=proposed.latent_activation)
+  proxies = tuple(parent.get("distilled_proxies", ()))
   if target == PROXIES:
-    config.model.num_targets = PROXY_CODE_SIZE
+    config.model.num_targets = len(proxies) or PROXY_CODE_SIZE
   elif target != "properties":
     config.model.num_targets = (int(parent.get("distilled_components", 0))
                                 or proposed.latent_dim)
@@ -454,7 +462,8 @@ def supervised_config(config: ml_collections.ConfigDict,
       regression_target=target,
       regression_whiten=(target in ("properties", PROXIES)
                          or bool(parent.get("distilled_whiten", True))),
-      regression_channels=(() if target in ("properties", PROXIES)
+      regression_channels=(() if target == "properties" else proxies
+                           if target == PROXIES
                            else tuple(parent.get("distilled_channels", ()))),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))

@@ -44,9 +44,10 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from vtl import defaults
 from vtl import preprocess
 
-PROXY_NAMES = ("roughness", "hardness", "friction", "roughness_x_hardness")
+PROXY_NAMES = defaults.PROXY_NAMES
 PROXY_UNITS = {
     "roughness": "z oscillations per stroke",
     "hardness": "counts, largest |z| from the baseline",

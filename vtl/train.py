@@ -215,9 +215,9 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
-  ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code`, each
-  standardised on the known materials (`components`, `channel_weighting`
-  and `channels` do not apply). A tactile target's name: no labels, the first `components`
+  ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code` (its
+  `channels`, proxies' names, only; empty: all), each standardised on the
+  known materials (`components` and `channel_weighting` do not apply). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
   its `channels`, fitted on the known materials), each standardised by its
   standard deviation over the known materials, as the properties are
@@ -230,6 +230,8 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
                               split.known, split.unknown)
   if target == defaults.PROXIES:
     code = proxy_code(data)
+    if channels:
+      code = code[:, [properties_lib.PROXY_NAMES.index(c) for c in channels]]
     code = code - code[split.known].mean(axis=0)
   else:  # principal components, centred on the known materials
     code = target_latents(data, split, target, components,
@@ -365,11 +367,14 @@ def check_config(config: ml_collections.ConfigDict,
                        f"splits have {sorted(known)} known materials")
   target = config.train.get("regression_target", "properties")
   if config.model.name == "regression" and target == defaults.PROXIES:
-    if config.model.num_targets != defaults.PROXY_CODE_SIZE:
+    size = (len(config.train.get("regression_channels", ()))
+            or defaults.PROXY_CODE_SIZE)
+    if config.model.num_targets != size:
       raise ConfigError(
           f"model.num_targets={config.model.num_targets}: the "
-          f"{defaults.PROXIES!r} "
-          f"code has {defaults.PROXY_CODE_SIZE} components")
+          f"{defaults.PROXIES!r} code of train.regression_channels="
+          f"{tuple(config.train.get('regression_channels', ()))} has {size} "
+          "components")
   elif config.model.name == "regression" and target != "properties":
     for split in data.splits:
       if split.known.sum() <= config.model.num_targets:
