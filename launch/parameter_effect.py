@@ -86,9 +86,11 @@ def parameter_effect(world, trials, seed: int, data_config, parameter: str,
   versions = lambda m: [m] + [  # noqa: E731
       materials_lib.with_parameter(m, parameter, v, relative) for v in values]
 
-  def measure(material):
-    return [trial_features(m, trials, seed, data_config)
-            for m in versions(material)]
+  def measure(material):  # the photos and crops of the first material only
+    measured = [trial_features(m, trials, seed, data_config)
+                for m in versions(material)]
+    return (measured if material is world[0]
+            else [(features, None, None) for features, _, _ in measured])
 
   with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
     measured = list(pool.map(measure, world))
@@ -139,7 +141,7 @@ def main() -> None:
     parser.error(f"only a synthetic_vt world can be photographed again; the "
                  f"config's data is {config.data.name!r}")
   try:
-    materials_lib.with_parameter(builder.world()[0], args.parameter, 1.0)
+    materials_lib.parameter_part(args.parameter)
   except ValueError as e:
     parser.error(str(e))
   world, world_seed = builder.world(), builder.builder_config.seed

@@ -95,7 +95,7 @@ AUGMENTATIONS = ("none", "dihedral")
 # truth, or a tactile target's principal components (label-free).
 # ... or the paper's tactile proxies of the recordings ("proxies",
 # `vtl.train.proxy_code`: label-free too), PROXY_CODE_SIZE of them
-# (`vtl.properties.PROXY_NAMES`).
+# (`PROXY_NAMES`).
 PROXIES = "proxies"
 REGRESSION_TARGETS = ("properties", PROXIES) + TACTILE_TARGETS
 # The proxies, each named by the property it stands for.

@@ -326,7 +326,6 @@ def materials(num_materials: int = 25, seed: int = 0) -> tuple[Material, ...]:
   return (CATALOGUE + tuple(extra))[:num_materials]
 
 
-
 # The numeric fields `with_parameter` changes, by the part that holds them.
 PARAMETERS = {
     "relief": ("period", "amplitude", "fibres", "fibre_length", "curl",
@@ -334,6 +333,20 @@ PARAMETERS = {
     "appearance": ("hue_variation", "mottle", "gloss", "transparency"),
     "material": ("stiffness", "friction_static", "friction_kinetic"),
 }
+
+
+def parameter_part(name: str) -> str:
+  """Which part of a material (`PARAMETERS`' key) holds parameter `name`.
+
+  Raises:
+    ValueError: `name` is none of `PARAMETERS`, naming them.
+  """
+  for part, names in PARAMETERS.items():
+    if name in names:
+      return part
+  raise ValueError(f"unknown material parameter {name!r}; choose one of "
+                   + ", ".join(n for names in PARAMETERS.values()
+                               for n in names))
 
 
 def with_parameter(material: Material, name: str, value: float,
@@ -345,11 +358,7 @@ def with_parameter(material: Material, name: str, value: float,
     ValueError: an unknown parameter, a value that is not finite, or one
       the material refuses (a friction or stiffness that is not positive).
   """
-  part = next((p for p, names in PARAMETERS.items() if name in names), None)
-  if part is None:
-    raise ValueError(f"unknown material parameter {name!r}; choose one of "
-                     + ", ".join(n for names in PARAMETERS.values()
-                                 for n in names))
+  part = parameter_part(name)
   if not np.isfinite(value):
     raise ValueError(f"{name} must be finite, got {value}")
   holder = material if part == "material" else getattr(material, part)
@@ -357,6 +366,7 @@ def with_parameter(material: Material, name: str, value: float,
   changed = dataclasses.replace(holder, **{name: value})
   return (changed if part == "material"
           else dataclasses.replace(material, **{part: changed}))
+
 
 # Appearance-feel links `world_statistics` measures: (appearance parameter,
 # property, whether the property is compared in log space).
