@@ -492,11 +492,16 @@ def test_the_distilled_encoder_can_regress_the_proxies_instead():
           tuple(run_config.train.regression_channels)) == (
               "proxies", 4, True, ())
   assert baselines.regression_output(run_config) == "prediction"
+  assert baselines.target_names(run_config) == [
+      f"log1p proxy {n}" for n in properties.PROXY_NAMES]
   # One proxy alone: a one-unit code, which the other proxies do not share.
   config.evaluation.distilled_proxies = ("friction",)
   run_config = defaults.supervised_config(config, target="proxies")
   assert (run_config.model.num_targets,
           tuple(run_config.train.regression_channels)) == (1, ("friction",))
+  assert baselines.target_names(run_config) == ["log1p proxy friction"]
+  assert baselines.target_names(defaults.supervised_config(
+      config, target="properties")) == list(defaults.SUPERVISED_TARGETS)
   config.evaluation.distilled_proxies = ("friction", "gloss")
   with pytest.raises(ValueError, match=r"evaluation.distilled_proxies=\("
                      r"'friction', 'gloss'\): must name channels of the "

@@ -520,11 +520,7 @@ def regression_baseline(run_dir: rundir.RunDir,
   refit_dir.write_cross_validation({
       "criterion": criterion,
       "score": SUPERVISED_CRITERIA[criterion],
-      "targets": (list(defaults.SUPERVISED_TARGETS) if target == "properties"
-                  else [f"log1p proxy {n}" for n in properties_lib.PROXY_NAMES]
-                  if target == defaults.PROXIES
-                  else [f"{target} principal component {i + 1}"
-                        for i in range(cv_config.model.num_targets)]),
+      "targets": target_names(cv_config),
       "log_targets": (list(defaults.SUPERVISED_LOG_TARGETS)
                       if target == "properties" else []),
       "folds": [{"split": s.name,
@@ -588,6 +584,20 @@ def refit(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
     del result
   return (ModelLatents(np.mean(sample, axis=0), np.mean(material, axis=0)),
           configs[0])
+
+
+def target_names(config: ml_collections.ConfigDict) -> list[str]:
+  """What a regression baseline trained with `config` regresses, a name
+  per output of its head: the properties, the proxies it keeps, or the
+  principal components of a tactile target."""
+  code = train_lib.regression_code(config)
+  if code["target"] == "properties":
+    return list(defaults.SUPERVISED_TARGETS)
+  if code["target"] == defaults.PROXIES:
+    return [f"log1p proxy {n}"
+            for n in code["channels"] or properties_lib.PROXY_NAMES]
+  return [f"{code['target']} principal component {i + 1}"
+          for i in range(config.model.num_targets)]
 
 
 def regression_output(config: ml_collections.ConfigDict) -> str:
