@@ -52,7 +52,7 @@ def feature_names(operator: str) -> list[str]:
 
 
 def trial_features(material: materials_lib.Material, trials, seed: int,
-                   data_config) -> tuple[np.ndarray, list, np.ndarray]:
+                   data_config) -> tuple[np.ndarray, list, list]:
   """(T, C * F) texture features of each trial's crops (their mean), the
   trials' photos and their crops, for `material` in world seed `seed`."""
   images = simulation.render_trials(material, trials, seed)
@@ -73,8 +73,7 @@ def parameter_effect(world, trials, seed: int, data_config, parameter: str,
     ``within`` units, the (C * F,) trial standard deviation at the
     materials' own parameters (pooled over the materials); ``between``
     (C * F,): the standard deviation over the materials of their trial
-    means, in the same units; ``own`` (M, T, C * F): the features at the
-    materials' own parameters; ``first`` [low, high] of the first
+    means, in the same units; ``first`` [low, high] of the first
     material: its trials' photos and crops.
   """
   if len(trials) < 2:
@@ -83,12 +82,11 @@ def parameter_effect(world, trials, seed: int, data_config, parameter: str,
   if len(world) < 2:
     raise ValueError(f"a spread between materials needs >= 2 materials, got "
                      f"{len(world)}")
-  versions = lambda m: [m] + [  # noqa: E731
-      materials_lib.with_parameter(m, parameter, v, relative) for v in values]
-
   def measure(material):  # the photos and crops of the first material only
+    versions = [material] + [materials_lib.with_parameter(
+        material, parameter, v, relative) for v in values]
     measured = [trial_features(m, trials, seed, data_config)
-                for m in versions(material)]
+                for m in versions]
     return (measured if material is world[0]
             else [(features, None, None) for features, _, _ in measured])
 
@@ -98,7 +96,7 @@ def parameter_effect(world, trials, seed: int, data_config, parameter: str,
   within = np.sqrt(own.var(axis=1, ddof=1).mean(axis=0))
   within = np.where(within > 0, within, np.nan)  # a feature no trial moves
   return dict(effect=(high - low).mean(axis=1) / within, within=within,
-              between=own.mean(axis=1).std(axis=0, ddof=1) / within, own=own,
+              between=own.mean(axis=1).std(axis=0, ddof=1) / within,
               first=[measured[0][k][1:] for k in (1, 2)])
 
 
