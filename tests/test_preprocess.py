@@ -189,7 +189,7 @@ def test_edges_ignore_global_lighting_strength():
 
 
 @pytest.mark.parametrize("operator", [o for o in P.EDGE_OPERATORS
-                                      if o != "grey"])
+                                      if o not in P.BRIGHTNESS_OPERATORS])
 def test_every_edge_operator_maps_to_minus_one_to_one(operator):
   edges = P.edge_image(texture(4, blur=1.5), operator=operator)
   assert edges.shape == (480, 640) and edges.dtype == np.float32
@@ -221,6 +221,44 @@ def test_the_grey_operator_keeps_relative_brightness_without_edges():
   np.testing.assert_allclose(flat, 0.0, atol=1e-6)
   black = P.edge_image(np.zeros((50, 60, 3), np.uint8), operator="grey")
   np.testing.assert_array_equal(black, -1)
+
+
+def test_the_darkest_channel_tells_a_highlight_from_a_bright_pigment():
+  # A red material with a white highlight and a patch of brighter red: the
+  # same brightness (HSV value), so grey cannot tell them apart.
+  rgb = np.zeros((60, 90, 3), np.uint8)
+  rgb[...] = (200, 40, 40)
+  rgb[20:40, 10:30] = (255, 255, 255)  # highlight: the light's colour
+  rgb[20:40, 60:80] = (255, 50, 50)  # pigment
+  grey = P.edge_image(rgb, operator="grey", blur_sigma=0.0)
+  darkest = P.edge_image(rgb, operator="darkest", blur_sigma=0.0)
+  assert grey[30, 20] == grey[30, 70]
+  assert darkest[30, 20] > darkest[30, 70] + 0.8
+  # Over the same mean brightness, so never above the grey, and a flat
+  # white image is 0 in both, a black one -1.
+  assert np.all(darkest <= grey + 1e-6)
+  np.testing.assert_array_equal(P.darkest_channel(rgb)[30, 20], 1.0)
+  np.testing.assert_allclose(P.darkest_channel(rgb)[0, 0], 40 / 255)
+  for image, value in ((np.full((50, 60, 3), 255, np.uint8), 0.0),
+                       (np.zeros((50, 60, 3), np.uint8), -1.0)):
+    np.testing.assert_allclose(P.edge_image(image, operator="darkest"),
+                               value, atol=1e-6)
+  # Lighting-normalised as the grey is; on a grey image it is the grey.
+  dimmer = np.round(rgb * 0.6).astype(np.uint8)
+  np.testing.assert_allclose(
+      P.edge_image(dimmer, operator="darkest", blur_sigma=0.0), darkest,
+      atol=0.03)
+  mono = texture(4, blur=1.5)[..., 0]
+  np.testing.assert_array_equal(P.edge_image(mono, operator="darkest"),
+                                P.edge_image(mono, operator="grey"))
+  # A combination's channel is the operator's own map; its energy is the
+  # grey's measure of texture, not the edges'.
+  both = P.edge_maps(rgb, operator="sobel+darkest")
+  np.testing.assert_array_equal(both[..., 1], P.edge_image(rgb, "darkest"))
+  np.testing.assert_array_equal(both[..., 0], P.edge_image(rgb))
+  flat = P.edge_image(np.full((50, 60, 3), 120, np.uint8), operator="darkest")
+  np.testing.assert_allclose(P.edge_energy(flat[..., None], "darkest"), 0.0,
+                             atol=1e-6)
 
 
 def test_edge_energy_of_grey_maps_measures_their_texture_not_brightness():
@@ -423,6 +461,7 @@ def _purity_cases():
                            (P.tactile_envelope(prepared, scale), scale,
                             "envelope"), {}),
       "brightness": (P.brightness, (image,), {}),
+      "darkest_channel": (P.darkest_channel, (image,), {}),
       "edge_image": (P.edge_image, (image,), {}),
       "edge_maps": (P.edge_maps, (image,), {"operator": "sobel+grey"}),
       "centre_crop_params": (P.centre_crop_params, (edges.shape,), {}),

@@ -40,8 +40,8 @@ TARGET_AVERAGES = ("trial", "material")
 CHANNEL_WEIGHTINGS = ("uniform", "material")
 
 # The image's edge extraction (`preprocess.edge_image`); "grey" extracts
-# none.
-EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny", "grey")
+# none, "darkest" is each pixel's darkest colour channel (its whiteness).
+EDGE_OPERATORS = ("sobel", "scharr", "laplacian", "canny", "grey", "darkest")
 
 
 def edge_operators(operator: str) -> tuple[str, ...]:
@@ -154,9 +154,10 @@ def data_config() -> ml_collections.ConfigDict:
       crops=dict(num_crops=NUM_CROPS, size=CROP_SIZE, max_rotation=180.0,
                  resize=0, seed=0),
       # Edge extraction (`preprocess.edge_maps`): sobel, scharr, laplacian,
-      # canny, or grey (no edges: the relative brightness), or several joined
-      # by "+", one input channel each ("sobel+grey"; model.image_channels
-      # must match); scale None: each operator's default.
+      # canny, grey (no edges: the relative brightness) or darkest (each
+      # pixel's darkest colour channel on the grey's scale), or several
+      # joined by "+", one input channel each ("sobel+grey";
+      # model.image_channels must match); scale None: each operator's default.
       edges=dict(operator="sobel", blur_sigma=1.0,
                  scale=config_dict.placeholder(float),
                  canny_thresholds=(40.0, 120.0)),

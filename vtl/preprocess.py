@@ -29,7 +29,8 @@ Image inputs::
       edge_image            brightness (HSV value, so colour and hue do not
                             matter) -> edge magnitude -> (H, W) in [-1, 1]
       edge_maps             one edge_image per operator of a combination
-                            ("sobel+grey") -> (H, W, C), C channels
+                            ("sobel+grey") -> (H, W, C), C channels;
+                            "darkest" keeps the colour the brightness drops
       crop_params(seed)     spread-out centres and rotations, 8 per trial
       extract_crops         -> (8, 200, 200, C) rotated crops of the maps
 """
@@ -61,15 +62,18 @@ TARGET_CHANNELS = defaults.TARGET_CHANNELS
 ENVELOPE_WINDOW = 9
 # The paper's edge extraction and its alternatives; "grey" is none, the
 # ablation that says what the edges hide: the lighting-normalised brightness.
+# "darkest" is each pixel's darkest colour channel on the same scale, which
+# the brightness drops: white where a highlight takes the light's colour.
 # A "+"-joined combination gives an input channel each (`edge_operators`).
 EDGE_OPERATORS = defaults.EDGE_OPERATORS
+BRIGHTNESS_OPERATORS = ("grey", "darkest")
 edge_operators = defaults.edge_operators
 # Edge magnitude mapped to +1 when `edge_image` is given no scale: relative
 # brightness per pixel for the gradients, per pixel squared for the Laplacian,
-# whose magnitudes run lower on the same texture; for "grey", the relative
-# brightness itself (twice the image's mean -> +1, its mean -> 0).
+# whose magnitudes run lower on the same texture; for "grey" and "darkest",
+# the relative brightness itself (twice the image's mean -> +1, its mean -> 0).
 DEFAULT_EDGE_SCALE = {"sobel": 0.25, "scharr": 0.25, "laplacian": 0.15,
-                      "grey": 2.0}
+                      "grey": 2.0, "darkest": 2.0}
 
 # Below this mean brightness (of 1.0) an image counts as dark, and edges are
 # measured against this floor instead of its mean, so noise is not blown up.
@@ -378,6 +382,28 @@ def brightness(image) -> np.ndarray:
   Returns:
     (H, W) float32 in [0, 1].
   """
+  return _unit_image(image).max(axis=-1)
+
+
+def darkest_channel(image) -> np.ndarray:
+  """Per-pixel darkest colour channel in [0, 1]: min(R, G, B).
+
+  What `brightness` drops: a specular highlight takes the light's colour, so
+  on a coloured material it is bright in every channel, where a bright
+  pigment is bright in its own only. On a grey image it is the grey level,
+  as `brightness` is.
+
+  Args:
+    image: as `brightness` takes it.
+
+  Returns:
+    (H, W) float32 in [0, 1].
+  """
+  return _unit_image(image).min(axis=-1)
+
+
+def _unit_image(image) -> np.ndarray:
+  """A checked image as (H, W, C) float32 in [0, 1], C = 1 or 3."""
   array = _numeric_array(image, "image")
   if array.ndim == 3 and array.shape[-1] in (1, 3):
     pass
@@ -402,8 +428,8 @@ def brightness(image) -> np.ndarray:
   else:
     raise ValueError(f"image must be uint8, uint16 or float in [0, 1], got "
                      f"dtype {array.dtype}")
-  value = array.max(axis=-1) if array.ndim == 3 else array
-  return (value.astype(np.float32) / np.float32(scale))
+  channels = array if array.ndim == 3 else array[..., None]
+  return channels.astype(np.float32) / np.float32(scale)
 
 
 def _check_operator(operator: str) -> None:
@@ -430,6 +456,9 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
   extracts no edges: the blurred relative brightness, scaled as the edges
   are (black -1, the image's mean 0 at the default scale), the ablation
   that shows what edge extraction removes (a material's gloss, its prints).
+  ``darkest`` is the same of each pixel's `darkest_channel`, over the same
+  mean brightness: the colour the brightness drops, in which a specular
+  highlight (the light's colour) stands out from a bright pigment.
 
   Args:
     image: RGB or grey image, see `brightness`.
@@ -438,7 +467,7 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     scale: for sobel, scharr and laplacian, the edge magnitude mapped to +1
       (larger magnitudes saturate), in relative brightness per pixel: 0.25
       means a step of a quarter of the mean brightness across one pixel; for
-      grey, the relative brightness mapped to +1. None takes the operator's
+      grey and darkest, the relative brightness mapped to +1. None takes the operator's
       `DEFAULT_EDGE_SCALE`.
     canny_thresholds: (low, high) hysteresis thresholds of OpenCV's Canny on
       the 8-bit image whose mean brightness is 128.
@@ -447,17 +476,23 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     (H, W) float32 in [-1, 1].
   """
   _check_operator(operator)
-  return _edges_of(_relative_brightness(image, blur_sigma), operator, scale,
-                   canny_thresholds)
+  return _edges_of(_relative_brightness(image, blur_sigma,
+                                        darkest=operator == "darkest"),
+                   operator, scale, canny_thresholds)
 
 
-def _relative_brightness(image, blur_sigma: float) -> np.ndarray:
+def _relative_brightness(image, blur_sigma: float, darkest: bool = False
+                         ) -> np.ndarray:
   """`brightness` over its image mean (floored for dark images), blurred:
-  what every operator of `edge_image` differentiates."""
+  what every operator of `edge_image` differentiates. `darkest`: the
+  `darkest_channel` over the same mean brightness, what "darkest" shows."""
   if not blur_sigma >= 0:
     raise ValueError(f"blur_sigma must be >= 0 pixels, got {blur_sigma}")
   value = brightness(image)
-  relative = value / max(float(value.mean()), _MIN_MEAN_BRIGHTNESS)
+  reference = max(float(value.mean()), _MIN_MEAN_BRIGHTNESS)
+  if darkest:
+    value = darkest_channel(image)
+  relative = value / reference
   if blur_sigma > 0:
     relative = cv2.GaussianBlur(relative, (0, 0), blur_sigma)
   return relative
@@ -479,7 +514,7 @@ def _edges_of(relative: np.ndarray, operator: str, scale: float | None,
     edges = cv2.Canny(eight_bit, low, high, L2gradient=True)
     return np.where(edges > 0, 1.0, -1.0).astype(np.float32)
 
-  if operator == "grey":
+  if operator in BRIGHTNESS_OPERATORS:
     magnitude = relative
   elif operator == "laplacian":
     magnitude = np.abs(cv2.Laplacian(relative, cv2.CV_32F, ksize=1))
@@ -513,9 +548,12 @@ def edge_maps(image, operator: str = "sobel", blur_sigma: float = 1.0,
   if len(parts) > 1 and scale is not None:
     raise ValueError(f"edge scale {scale} is one operator's; the combination "
                      f"{operator!r} takes each operator's default (scale None)")
-  # The brightness once; each operator differentiates it.
-  relative = _relative_brightness(image, blur_sigma)
-  return np.stack([_edges_of(relative, part, scale, canny_thresholds)
+  # The brightness once (and the darkest channel, if asked for); each
+  # operator differentiates it.
+  relative = {darkest: _relative_brightness(image, blur_sigma, darkest)
+              for darkest in {part == "darkest" for part in parts}}
+  return np.stack([_edges_of(relative[part == "darkest"], part, scale,
+                             canny_thresholds)
                    for part in parts], axis=-1)
 
 
@@ -524,7 +562,8 @@ def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   fraction of the saturating magnitude (0 for a flat or black image, 1 when
   every pixel saturates), averaged over the channels.
 
-  For a ``"grey"`` channel (`edge_image` extracted no edges) the same
+  For a ``"grey"`` or ``"darkest"`` channel (`BRIGHTNESS_OPERATORS`: no
+  edges extracted) the same
   measure of the brightness itself: its mean absolute deviation from each
   map's mean, in the same units (0 for a flat or black image).
 
@@ -546,7 +585,7 @@ def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   energies = []
   for c, part in enumerate(parts):
     channel = x[..., c]
-    if part == "grey":
+    if part in BRIGHTNESS_OPERATORS:
       energies.append(np.abs(channel - channel.mean(
           axis=(-2, -1), keepdims=True)).mean(axis=(-2, -1)))
     else:
