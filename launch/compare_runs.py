@@ -19,9 +19,10 @@ variant, model, variant) is the first minus the second, member by member.
 `--recorded NAME FILE VARIANT` pairs a variant of an earlier record of this
 command (its JSON) with the runs, its scores read as recorded: runs
 trained the same way need not be trained again to be compared. Its
-members are those of its recorded runs with the data, seed and seeds
-configs of the first variant's runs, run for run (the seed-0 run of a
-two-run record pairs with a seed-0 run alone); a record that lists its
+members are those of its recorded runs with the world, splits and seeds
+(`MEMBER_FIELDS`) of the first variant's runs, run for run (the seed-0
+run of a two-run record pairs with a seed-0 run alone; a run on other
+input channels pairs with its members on grey); a record that lists its
 members' held-out materials is checked against them too.
 
 Printed: each model's member means and the differences with their
@@ -62,9 +63,21 @@ def load(path: str) -> dict:
                    if run_json.is_file() else [])}
 
 
-# The config fields that fix a run's members: its materials, splits and
-# seeds (`match_recorded_runs`).
-MEMBER_FIELDS = ("data", "seed", "seeds")
+# The config fields that fix a run's members: its world, splits and seeds
+# (`match_recorded_runs`). How the images and recordings are prepared
+# (data.edges, data.crops, ...) makes another variant of the same members.
+MEMBER_FIELDS = ("data.name", "data.split", "seed", "seeds")
+
+
+def member_config(config: dict) -> dict:
+  """A run's config dict reduced to its `MEMBER_FIELDS`."""
+  out = {}
+  for field in MEMBER_FIELDS:
+    value = config
+    for part in field.split("."):
+      value = value.get(part) if isinstance(value, dict) else None
+    out[field] = value
+  return out
 
 
 def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
@@ -78,14 +91,15 @@ def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
   """
   out = []
   for run in runs:
-    same = [i for i, old in enumerate(recorded) if i not in out and all(
-        old["config"].get(f) == run["config"].get(f) for f in MEMBER_FIELDS)]
+    same = [i for i, old in enumerate(recorded) if i not in out
+            and member_config(old["config"]) == member_config(run["config"])]
     if not same:
       raise errors.UserError(
           f"recorded variant {name!r}: none of its runs "
           f"({', '.join(r['path'] for r in recorded) or 'none'}) has the "
-          f"data, seed and seeds config of {run['path']}, so none is its "
-          "members; pair it with runs of the same data, splits and seeds")
+          f"world, splits and seeds ({', '.join(MEMBER_FIELDS)}) of "
+          f"{run['path']}, so none is its members; pair it with runs of "
+          "the same world, splits and seeds")
     out.append(same[0])
   return out
 

@@ -533,15 +533,19 @@ def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
   compare_runs.main(again)
   assert "ceiling (then) - ceiling (one refit): +0.200" in capsys.readouterr().out
   # A record that lists no members' held-out materials is checked by its
-  # runs' configs.
+  # runs' configs: another input is the same members, another seed is not.
   record.pop("held_out")
+  record["runs"]["four"][0]["config"]["data"]["edges"]["operator"] = "grey"
+  out.write_text(json.dumps(record))
+  compare_runs.main(again)
+  assert "ceiling (then) - ceiling (one refit): +0.200" in capsys.readouterr().out
   record["runs"]["four"][0]["config"]["seed"] = 7
   out.write_text(json.dumps(record))
   with pytest.raises(SystemExit):
     compare_runs.main(again)
   assert (f"recorded variant 'then': none of its runs ({tmp_path / 'b'}) has "
-          f"the data, seed and seeds config of {tmp_path / 'a'}") in (
-              capsys.readouterr().err)
+          f"the world, splits and seeds (data.name, data.split, seed, seeds) "
+          f"of {tmp_path / 'a'}") in capsys.readouterr().err
 
 
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():
