@@ -27,10 +27,10 @@ Image inputs::
 
     image (H, W, 3) RGB, or (H, W) grey
       edge_image            brightness (HSV value, so colour and hue do not
-                            matter) -> edge magnitude -> (H, W) in [-1, 1]
+                            matter) -> edge magnitude -> (H, W) in [-1, 1];
+                            "darkest": the darkest colour channel instead
       edge_maps             one edge_image per operator of a combination
-                            ("sobel+grey") -> (H, W, C), C channels;
-                            "darkest" keeps the colour the brightness drops
+                            ("sobel+grey") -> (H, W, C), C channels
       crop_params(seed)     spread-out centres and rotations, 8 per trial
       extract_crops         -> (8, 200, 200, C) rotated crops of the maps
 """
@@ -467,8 +467,8 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     scale: for sobel, scharr and laplacian, the edge magnitude mapped to +1
       (larger magnitudes saturate), in relative brightness per pixel: 0.25
       means a step of a quarter of the mean brightness across one pixel; for
-      grey and darkest, the relative brightness mapped to +1. None takes the operator's
-      `DEFAULT_EDGE_SCALE`.
+      grey and darkest, the relative brightness mapped to +1. None takes the
+      operator's `DEFAULT_EDGE_SCALE`.
     canny_thresholds: (low, high) hysteresis thresholds of OpenCV's Canny on
       the 8-bit image whose mean brightness is 128.
 
@@ -563,9 +563,9 @@ def edge_energy(edges, operator: str = "sobel") -> np.ndarray:
   every pixel saturates), averaged over the channels.
 
   For a ``"grey"`` or ``"darkest"`` channel (`BRIGHTNESS_OPERATORS`: no
-  edges extracted) the same
-  measure of the brightness itself: its mean absolute deviation from each
-  map's mean, in the same units (0 for a flat or black image).
+  edges extracted) the same measure of the brightness itself: its mean
+  absolute deviation from each map's mean, in the same units (0 for a flat
+  or black image).
 
   Args:
     edges: (..., H, W, C) edge maps or crops in [-1, 1] (`edge_maps`,
