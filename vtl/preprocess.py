@@ -476,26 +476,26 @@ def edge_image(image, operator: str = "sobel", blur_sigma: float = 1.0,
     (H, W) float32 in [-1, 1].
   """
   _check_operator(operator)
-  return _edges_of(_relative_brightness(image, blur_sigma,
-                                        darkest=operator == "darkest"),
-                   operator, scale, canny_thresholds)
+  return edge_maps(image, operator, blur_sigma, scale,
+                   canny_thresholds)[..., 0]
 
 
-def _relative_brightness(image, blur_sigma: float, darkest: bool = False
-                         ) -> np.ndarray:
+def _relative_brightness(image, blur_sigma: float, darkest: bool
+                         ) -> tuple[np.ndarray, np.ndarray | None]:
   """`brightness` over its image mean (floored for dark images), blurred:
-  what every operator of `edge_image` differentiates. `darkest`: the
-  `darkest_channel` over the same mean brightness, what "darkest" shows."""
+  what every operator of `edge_image` differentiates; and, if `darkest`,
+  the `darkest_channel` over the same mean brightness, blurred, what
+  "darkest" shows (else None)."""
   if not blur_sigma >= 0:
     raise ValueError(f"blur_sigma must be >= 0 pixels, got {blur_sigma}")
-  value = brightness(image)
+  channels = _unit_image(image)  # checked once for both maps
+  value = channels.max(axis=-1)  # `brightness`; `darkest_channel` below
   reference = max(float(value.mean()), _MIN_MEAN_BRIGHTNESS)
-  if darkest:
-    value = darkest_channel(image)
-  relative = value / reference
+  maps = [value] + ([channels.min(axis=-1)] if darkest else [])
+  maps = [m / reference for m in maps]
   if blur_sigma > 0:
-    relative = cv2.GaussianBlur(relative, (0, 0), blur_sigma)
-  return relative
+    maps = [cv2.GaussianBlur(m, (0, 0), blur_sigma) for m in maps]
+  return maps[0], (maps[1] if darkest else None)
 
 
 def _edges_of(relative: np.ndarray, operator: str, scale: float | None,
@@ -550,10 +550,10 @@ def edge_maps(image, operator: str = "sobel", blur_sigma: float = 1.0,
                      f"{operator!r} takes each operator's default (scale None)")
   # The brightness once (and the darkest channel, if asked for); each
   # operator differentiates it.
-  relative = {darkest: _relative_brightness(image, blur_sigma, darkest)
-              for darkest in {part == "darkest" for part in parts}}
-  return np.stack([_edges_of(relative[part == "darkest"], part, scale,
-                             canny_thresholds)
+  relative, darkest = _relative_brightness(image, blur_sigma,
+                                           "darkest" in parts)
+  return np.stack([_edges_of(darkest if part == "darkest" else relative,
+                             part, scale, canny_thresholds)
                    for part in parts], axis=-1)
 
 
