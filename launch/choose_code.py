@@ -139,8 +139,8 @@ def main() -> None:
     parser.error(str(e))
   seeds = args.split_seeds or [int(config.data.split.seed)]
   data = train.load_data(config)
-  features = baselines.material_latents(
-      baselines.texture_latents(data), data.material, len(data.material_ids))
+  features = baselines.material_texture(
+      data, config.evaluation.texture_highlights)
   properties = [n for n in evaluate.references(data)[
       "ground_truth"].property_names if n in evaluate.HEADLINE]
   per_seed = {}

@@ -98,8 +98,8 @@ def main() -> None:
     parser.error(f"the config's data.split.seed ({own}) must be among the "
                  f"seeds 0..{args.seeds - 1}")
   data = train.load_data(config)
-  features = baselines.material_latents(
-      baselines.texture_latents(data), data.material, len(data.material_ids))
+  features = baselines.material_texture(
+      data, config.evaluation.texture_highlights)
   names = [n for n in evaluate.references(data)["ground_truth"].property_names
            if n in evaluate.HEADLINE]
   per_seed = {}

@@ -44,27 +44,24 @@ from vtl.data import simulation
 from vtl.data import synthetic_vt
 
 
-def feature_names(operator: str) -> list[str]:
-  """`baselines.crop_texture`'s feature names: ``channel:feature``."""
-  return [f"{channel}:{feature}"
-          for channel in preprocess.edge_operators(operator)
-          for feature in preprocess.TEXTURE_FEATURES]
-
-
 def trial_features(material: materials_lib.Material, trials, seed: int,
-                   data_config) -> tuple[np.ndarray, list, list]:
-  """(T, C * F) texture features of each trial's crops (their mean), the
+                   data_config, highlights: bool = False
+                   ) -> tuple[np.ndarray, list, list]:
+  """(T, C * F) texture features of each trial's crops (their mean;
+  `baselines.crop_texture`, with its highlights if `highlights`), the
   trials' photos and their crops, for `material` in world seed `seed`."""
   images = simulation.render_trials(material, trials, seed)
   crops = [preprocess.encode_edges(loading.trial_crops(
       image, data_config, material.id, trial))
            for image, trial in zip(images, trials)]
-  return (np.stack([baselines.crop_texture(c).mean(axis=0) for c in crops]),
+  return (np.stack([baselines.crop_texture(c, highlights).mean(axis=0)
+                    for c in crops]),
           images, crops)
 
 
 def parameter_effect(world, trials, seed: int, data_config, parameter: str,
-                     values, relative: bool = False, threads: int = 2) -> dict:
+                     values, relative: bool = False, threads: int = 2,
+                     highlights: bool = False) -> dict:
   """Each material of `world`'s change of each texture feature between the
   two `values` of `parameter`, and the materials' own spread of it.
 
@@ -85,7 +82,7 @@ def parameter_effect(world, trials, seed: int, data_config, parameter: str,
   def measure(material):  # the photos and crops of the first material only
     versions = [material] + [materials_lib.with_parameter(
         material, parameter, v, relative) for v in values]
-    measured = [trial_features(m, trials, seed, data_config)
+    measured = [trial_features(m, trials, seed, data_config, highlights)
                 for m in versions]
     return (measured if material is world[0]
             else [(features, None, None) for features, _, _ in measured])
@@ -159,8 +156,10 @@ def main() -> None:
   trials = list(range(args.trials or builder.builder_config.num_trials))
   data_config = config.data.to_dict()
   effect = parameter_effect(chosen, trials, world_seed, data_config,
-                            args.parameter, args.values, args.relative)
-  names = feature_names(config.data.edges.operator)
+                            args.parameter, args.values, args.relative,
+                            highlights=config.evaluation.texture_highlights)
+  names = baselines.texture_feature_names(
+      config.data.edges.operator, config.evaluation.texture_highlights)
   table = summary(effect, names)
   how = "x" if args.relative else ""
   print(f"{args.parameter} {how}{args.values[0]:g} -> {how}{args.values[1]:g}"

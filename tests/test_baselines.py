@@ -73,11 +73,58 @@ def test_texture_features_do_not_depend_on_the_crop_rotation():
                              straight[P.TEXTURE_BANDS:], atol=0.15)
 
 
-def test_texture_features_refuse_what_is_not_a_square_crop():
+@pytest.mark.parametrize("features", [P.texture_features,
+                                      P.highlight_features])
+def test_texture_features_refuse_what_is_not_a_square_crop(features):
   with pytest.raises(ValueError, match="square"):
-    P.texture_features(np.zeros((4, 32, 16)))
+    features(np.zeros((4, 32, 16)))
   with pytest.raises(ValueError, match="NaN|finite"):
-    P.texture_features(np.full((32, 32), np.nan))
+    features(np.full((32, 32), np.nan))
+
+
+def _specks(crop: np.ndarray, count: int, height: float) -> np.ndarray:
+  """`crop` with `count` 2 x 2 bright specks `height` above it."""
+  out = crop.copy()
+  for k in range(count):
+    row, col = 8 + 7 * k, 50 - 5 * k
+    out[row:row + 2, col:col + 2] += height
+  return out
+
+
+def test_highlight_features_measure_bright_specks_not_the_level():
+  # A glossy surface's highlights: a few pixels brighter than around them.
+  smooth = 0.3 * _ribs(32.0, 0.4, size=64)
+  bright, dark = _specks(smooth, 8, 0.6), _specks(smooth, 8, -0.6)
+  peak, mean = (P.HIGHLIGHT_FEATURES.index(n)
+                for n in ("highlight_peak", "highlight_mean"))
+  plain, shiny = P.highlight_features(smooth), P.highlight_features(bright)
+  assert plain[peak] < 0.05 and shiny[peak] > 0.3
+  assert shiny[mean] > 1.5 * plain[mean]
+  # Pits of the same size are not highlights (only their rims stand out).
+  assert P.highlight_features(dark)[peak] < 0.5 * shiny[peak]
+  # The same specks on a darker crop: the same highlights; none on a flat one.
+  np.testing.assert_allclose(P.highlight_features(bright - 0.2), shiny,
+                             atol=1e-6)
+  np.testing.assert_array_equal(P.highlight_features(np.full((64, 64), 0.5)),
+                                [0.0, 0.0])
+
+
+def test_crop_texture_adds_each_channels_highlights_after_its_texture():
+  rng = np.random.default_rng(0)
+  crops = P.encode_edges(rng.uniform(-1, 1, (3, 32, 32, 2)))
+  plain, both = (baselines.crop_texture(crops, highlights)
+                 for highlights in (False, True))
+  names = baselines.texture_feature_names("grey+darkest", highlights=True)
+  assert both.shape == (3, len(names)) == (3, 2 * (len(P.TEXTURE_FEATURES)
+                                                   + len(P.HIGHLIGHT_FEATURES)))
+  assert plain.shape[1] == len(baselines.texture_feature_names("grey+darkest"))
+  kept = [i for i, n in enumerate(names)
+          if n.split(":")[1] in P.TEXTURE_FEATURES]
+  np.testing.assert_array_equal(both[:, kept], plain)
+  assert names[len(P.TEXTURE_FEATURES)] == "grey:highlight_peak"
+  np.testing.assert_allclose(
+      both[:, names.index("darkest:highlight_mean")],
+      P.highlight_features(P.decode_edges(crops[..., 1]))[:, 1])
 
 
 # ----------------------------------------------------------------------------

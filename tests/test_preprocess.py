@@ -478,6 +478,7 @@ def _purity_cases():
       "min_image_side": (P.min_image_side, (64, 30.0), {}),
       "edge_energy": (P.edge_energy, (crops[..., None],), {}),
       "texture_features": (P.texture_features, (crops,), {}),
+      "highlight_features": (P.highlight_features, (crops,), {}),
   }
 
 

@@ -18,7 +18,8 @@ run it is compared with, so every comparison is member by member:
 - ``untrained``: the encoder at the members' initial weights;
 - ``texture``: hand-crafted texture statistics of the edge crops
   (`preprocess.texture_features`: radial power spectrum and orientation
-  statistics), no learning; the probe sees all of them.
+  statistics; with ``evaluation.texture_highlights`` also each channel's
+  `preprocess.highlight_features`), no learning; the probe sees all of them.
 
 `BASELINES` maps each name to the function that computes its latents; a new
 baseline is one more entry (and its name in `vtl.defaults.BASELINES`).
@@ -104,22 +105,44 @@ def pca_latents(data: data_lib.VisuoTactileData, split: int, components: int,
   return out.reshape(*data.edges.shape[:2], components)
 
 
-def texture_latents(data: data_lib.VisuoTactileData,
+def texture_latents(data: data_lib.VisuoTactileData, highlights: bool = False,
                     chunk: int = 256) -> np.ndarray:
-  """(N, crops, C * F) `preprocess.texture_features` of every crop of
-  `data`, each of its C channels' F features in turn."""
+  """(N, crops, C * F) `crop_texture` features of every crop of `data`."""
   crops = data.edges.reshape(-1, *data.edges.shape[2:])  # (N crops, S, S, C)
-  out = np.concatenate([crop_texture(crops[i:i + chunk])
+  out = np.concatenate([crop_texture(crops[i:i + chunk], highlights)
                         for i in range(0, len(crops), chunk)])
   return out.reshape(*data.edges.shape[:2], out.shape[-1])
 
 
-def crop_texture(encoded: np.ndarray) -> np.ndarray:
+def material_texture(data: data_lib.VisuoTactileData,
+                     highlights: bool = False) -> np.ndarray:
+  """(M, C * F) each material's mean `texture_latents` over its crops."""
+  return material_latents(texture_latents(data, highlights), data.material,
+                          len(data.material_ids))
+
+
+def crop_texture(encoded: np.ndarray, highlights: bool = False) -> np.ndarray:
   """(n, C * F) texture features of (n, S, S, C) encoded edge crops
   (`preprocess.encode_edges`), each of its C channels' F features in turn:
-  the texture baseline's latents of each crop."""
+  the texture baseline's latents of each crop. F: the
+  `preprocess.texture_features`, then, if `highlights`, the
+  `preprocess.highlight_features` (`texture_feature_names`)."""
   per_channel = np.moveaxis(preprocess.decode_edges(encoded), -1, 1)
-  return preprocess.texture_features(per_channel).reshape(len(encoded), -1)
+  features = [preprocess.texture_features(per_channel)]
+  if highlights:
+    features.append(preprocess.highlight_features(per_channel))
+  return np.concatenate(features, axis=-1).reshape(len(encoded), -1)
+
+
+def texture_feature_names(operator: str, highlights: bool = False
+                          ) -> list[str]:
+  """`crop_texture`'s column names for crops of edge `operator`:
+  ``channel:feature``."""
+  features = preprocess.TEXTURE_FEATURES + (
+      preprocess.HIGHLIGHT_FEATURES if highlights else ())
+  return [f"{channel}:{feature}"
+          for channel in preprocess.edge_operators(operator)
+          for feature in features]
 
 
 def texture_code(features: np.ndarray, code: np.ndarray, known: np.ndarray,
@@ -162,10 +185,12 @@ def pca(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
 
 def texture(run_dir: rundir.RunDir, data: data_lib.VisuoTactileData,
             run: rundir.FinishedRun, progress: bool = True) -> ModelLatents:
-  """Hand-crafted texture features of the edge crops, the same for every
+  """Hand-crafted texture features of the edge crops (`crop_texture`, its
+  highlights if ``evaluation.texture_highlights``), the same for every
   member (only the probe, fitted on each member's known materials, differs)."""
   del run_dir, progress
-  features = texture_latents(data)
+  features = texture_latents(  # runs from before the option: without
+      data, bool(run.config.evaluation.get("texture_highlights", False)))
   return _model_latents(
       np.broadcast_to(features, (len(run.member_records), *features.shape)),
       data)

@@ -327,6 +327,13 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # ridge probe from its estimates onto the properties, fitted on the
       # fold's training materials (labels of known materials choose).
       distilled_criterion="r2",
+      # The texture baseline's features (`vtl.baselines.crop_texture`): the
+      # spectrum and orientation statistics alone (False), or with each
+      # channel's highlights too (True; `preprocess.highlight_features`:
+      # what stands above the crop's local level, the bright specks of a
+      # glossy surface). Also the features launch/held_out_sets.py,
+      # choose_code.py and parameter_effect.py compute.
+      texture_highlights=False,
       # Candidate L2 penalties of the ridge probe on standardised latents;
       # each member and property takes the one with the least leave-one-out
       # error on its known materials.

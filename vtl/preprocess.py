@@ -858,3 +858,40 @@ def texture_features(crops) -> np.ndarray:
       [np.log(band_power + floor), coherence[:, None], fourfold[:, None],
        np.log(energy.mean(axis=(-2, -1)) + 1e-12)[:, None]], axis=1)
   return features.astype(np.float64).reshape(*lead, len(TEXTURE_FEATURES))
+
+
+# `highlight_features`: what of a crop stands above its local level (a
+# Gaussian of this many crop pixels), the bright specks a glossy surface
+# throws back, and its two statistics.
+HIGHLIGHT_SIGMA = 1.0
+HIGHLIGHT_FEATURES = ("highlight_peak", "highlight_mean")
+
+
+def highlight_features(crops) -> np.ndarray:
+  """How much of edge crops stands above its local level: the 99.5th
+  percentile of each crop minus its Gaussian blur (`HIGHLIGHT_SIGMA` crop
+  pixels) and the mean of its positive part.
+
+  A specular highlight is a small spot brighter than its surroundings,
+  which the texture bands barely weigh (a few pixels of a crop's power) and
+  which a crop's mean level hides. Both statistics are 0 for a flat or
+  smoothly varying crop and do not change when a constant is added.
+
+  Args:
+    crops: (..., S, S) edge crops, float in [-1, 1] (`decode_edges`).
+
+  Returns:
+    (..., len(HIGHLIGHT_FEATURES)) float64, in the order of
+    HIGHLIGHT_FEATURES.
+  """
+  crops = _numeric_array(crops, "crops")
+  if crops.ndim < 2 or crops.shape[-1] != crops.shape[-2]:
+    raise ValueError(f"crops must be (..., S, S) square, got {crops.shape}")
+  _check_finite(crops, "crops")
+  lead, size = crops.shape[:-2], crops.shape[-1]
+  flat = crops.reshape(-1, size, size).astype(np.float32)
+  excess = flat - np.stack([cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)
+                            for c in flat])
+  features = np.stack([np.percentile(excess, 99.5, axis=(-2, -1)),
+                       np.maximum(excess, 0).mean(axis=(-2, -1))], axis=-1)
+  return features.astype(np.float64).reshape(*lead, len(HIGHLIGHT_FEATURES))
