@@ -804,6 +804,16 @@ def decode_edges(encoded):
   return encoded.astype("float32") / 127.5 - 1
 
 
+def _square_crops(crops) -> tuple[tuple[int, ...], np.ndarray]:
+  """Checked (..., S, S) crops -> their leading shape and (n, S, S) float32."""
+  crops = _numeric_array(crops, "crops")
+  if crops.ndim < 2 or crops.shape[-1] != crops.shape[-2]:
+    raise ValueError(f"crops must be (..., S, S) square, got {crops.shape}")
+  _check_finite(crops, "crops")
+  return crops.shape[:-2], crops.reshape(-1, *crops.shape[-2:]).astype(
+      np.float32)
+
+
 # Radial bands of `texture_features`: log-spaced from 2 cycles per crop to
 # the Nyquist frequency (0.5 cycles per pixel).
 TEXTURE_BANDS = 8
@@ -829,12 +839,8 @@ def texture_features(crops) -> np.ndarray:
   Returns:
     (..., len(TEXTURE_FEATURES)) float64, in the order of TEXTURE_FEATURES.
   """
-  crops = _numeric_array(crops, "crops")
-  if crops.ndim < 2 or crops.shape[-1] != crops.shape[-2]:
-    raise ValueError(f"crops must be (..., S, S) square, got {crops.shape}")
-  _check_finite(crops, "crops")
-  lead, size = crops.shape[:-2], crops.shape[-1]
-  flat = crops.reshape(-1, size, size).astype(np.float32)
+  lead, flat = _square_crops(crops)
+  size = flat.shape[-1]
   window = np.outer(np.hanning(size), np.hanning(size)).astype(np.float32)
   centred = flat - flat.mean(axis=(-2, -1), keepdims=True)
   power = (np.abs(scipy.fft.rfft2(centred * window, workers=-1))**2).reshape(
@@ -884,12 +890,7 @@ def highlight_features(crops) -> np.ndarray:
     (..., len(HIGHLIGHT_FEATURES)) float64, in the order of
     HIGHLIGHT_FEATURES.
   """
-  crops = _numeric_array(crops, "crops")
-  if crops.ndim < 2 or crops.shape[-1] != crops.shape[-2]:
-    raise ValueError(f"crops must be (..., S, S) square, got {crops.shape}")
-  _check_finite(crops, "crops")
-  lead, size = crops.shape[:-2], crops.shape[-1]
-  flat = crops.reshape(-1, size, size).astype(np.float32)
+  lead, flat = _square_crops(crops)
   excess = flat - np.stack([cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)
                             for c in flat])
   features = np.stack([np.percentile(excess, 99.5, axis=(-2, -1)),
