@@ -879,9 +879,11 @@ def highlight_features(crops) -> np.ndarray:
   pixels) and the mean of its positive part.
 
   A specular highlight is a small spot brighter than its surroundings,
-  which the texture bands barely weigh (a few pixels of a crop's power) and
-  which a crop's mean level hides. Both statistics are 0 for a flat or
-  smoothly varying crop and do not change when a constant is added.
+  which a crop's mean level hides and the texture bands mix with every
+  other fine detail (a speck and a fibre's edge both add high-frequency
+  power; a pit as much as a speck). Both statistics are 0 for a flat crop,
+  near 0 for a smoothly varying one, and do not change when a constant is
+  added.
 
   Args:
     crops: (..., S, S) edge crops, float in [-1, 1] (`decode_edges`).
