@@ -83,7 +83,7 @@ def test_texture_features_refuse_what_is_not_a_square_crop(features):
 
 
 def _specks(crop: np.ndarray, count: int, height: float) -> np.ndarray:
-  """`crop` with `count` 2 x 2 bright specks `height` above it."""
+  """`crop` with `count` 2 x 2 specks `height` above it (pits if < 0)."""
   out = crop.copy()
   for k in range(count):
     row, col = 8 + 7 * k, 50 - 5 * k
