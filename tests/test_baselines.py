@@ -6,9 +6,11 @@ import dataclasses
 import functools
 import pathlib
 import shutil
+import types
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pytest
 
@@ -125,6 +127,27 @@ def test_crop_texture_adds_each_channels_highlights_after_its_texture():
   np.testing.assert_allclose(
       both[:, names.index("darkest:highlight_mean")],
       P.highlight_features(P.decode_edges(crops[..., 1]))[:, 1])
+
+
+def test_the_texture_baseline_adds_highlights_when_its_config_asks(
+    smoke_data):
+  config = smoke.get_config()
+  plain = config.evaluation.to_dict()
+  asked = dict(plain, texture_highlights=True)
+  older = {k: v for k, v in plain.items() if k != "texture_highlights"}
+  latents = {name: baselines.texture(None, smoke_data, types.SimpleNamespace(
+      config=ml_collections.ConfigDict({"evaluation": e}),
+      member_records=[None, None]))
+             for name, e in (("plain", plain), ("asked", asked),
+                             ("older", older))}
+  operator = config.data.edges.operator
+  for name, highlights in (("plain", False), ("asked", True),
+                           ("older", False)):  # a run from before the option
+    width = len(baselines.texture_feature_names(operator, highlights))
+    assert latents[name].sample.shape == (2, *smoke_data.edges.shape[:2],
+                                          width)
+    assert latents[name].material.shape == (2, len(smoke_data.material_ids),
+                                            width)
 
 
 # ----------------------------------------------------------------------------
