@@ -172,8 +172,8 @@ def model_config(name: str = "visuo_tactile") -> ml_collections.ConfigDict:
   whose attributes document them) at the paper's value."""
   common = dict(image_size=CROP_SIZE, image_channels=1,
                 encoder_channels=(32, 32, 32, 32),
-                encoder_pooling="flatten", taxel_layout=(4, 4), latent_dim=4,
-                compute_dtype="float32")
+                encoder_pooling="flatten", encoder_highlights=False,
+                taxel_layout=(4, 4), latent_dim=4, compute_dtype="float32")
   if name == "visuo_tactile":  # Table I
     fields = dict(common, latent_activation="relu",
                   decoder_channels=(32, 32, 32), tactile_target="sequence")
@@ -389,8 +389,8 @@ def _baseline_model(config: ml_collections.ConfigDict, name: str
                                ml_collections.ConfigDict]:
   """A copy of `config` (through JSON, as a run's config.json holds it:
   tuples become lists) whose model is `name` with the same input size and
-  channels, encoder (its pooling too), taxel layout and compute dtype as its model;
-  and that model."""
+  channels, encoder (its pooling and highlight path too), taxel layout and
+  compute dtype as its model; and that model."""
   config = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
   proposed = config.model
   config.model = model_config(name)
@@ -399,6 +399,8 @@ def _baseline_model(config: ml_collections.ConfigDict, name: str
                       encoder_channels=proposed.encoder_channels,
                       encoder_pooling=proposed.get("encoder_pooling",
                                                    "flatten"),
+                      encoder_highlights=proposed.get("encoder_highlights",
+                                                      False),
                       taxel_layout=proposed.taxel_layout,
                       compute_dtype=proposed.compute_dtype)
   return config, proposed

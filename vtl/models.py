@@ -18,7 +18,10 @@ encoder (the same layers) with a linear head onto material properties.
 The encoder's last feature map is flattened into the latent layer as in the
 paper (``encoder_pooling="flatten"``) or averaged over its positions
 (``"mean"``, `pool_features`), which makes the latent layer's input a
-translation-invariant set of texture energies.
+translation-invariant set of texture energies. With ``encoder_highlights``
+a fixed path beside the convolutions adds each input channel's highlight
+statistics (`HighlightFeatures`: the bright specks a glossy surface throws
+back, which the learnt path does not compute) to that input.
 
 Batch norm follows every layer but each network's last; its statistics live in
 the ``batch_stats`` collection. Both networks are plain linen modules: call
@@ -46,6 +49,7 @@ import ml_collections
 
 from vtl import defaults
 from vtl import layers
+from vtl import preprocess
 
 Shape = tuple[int, ...]
 
@@ -166,6 +170,20 @@ class DenseBlock(nn.Module):
     return activation(self.activation)(x)
 
 
+class HighlightFeatures(nn.Module):
+  """The image encoder's fixed highlight path: each input channel's
+  `preprocess.highlight_statistics` (the 99.5th percentile and the mean
+  positive part of the image minus its Gaussian blur, as the texture floor's
+  highlight features), batch-normed so they enter the latent layer at the
+  pooled features' scale. (B, S, S, C) -> (B, 2 C), channel by channel."""
+
+  @nn.compact
+  def __call__(self, images: jax.Array, train: bool) -> jax.Array:
+    stats = preprocess.highlight_statistics(
+        jnp.moveaxis(images, -1, 1).astype(jnp.float32), jnp)
+    return _batch_norm(train, "bn")(stats.reshape(images.shape[0], -1))
+
+
 def _check_channels(what: str, channels: Sequence[int], count: int) -> None:
   if len(channels) != count or any(int(c) < 1 for c in channels):
     raise ValueError(f"{what} needs {count} positive channel counts, got "
@@ -222,16 +240,19 @@ def _check_images(images: jax.Array, image_size: int,
 
 
 def image_encoder(channels: Sequence[int], latent_dim: int,
-                  latent_activation: str, dtype: str
-                  ) -> tuple[ConvBlocks, DenseBlock]:
-  """Table I's image encoder: the four convolutions and the latent layer.
+                  latent_activation: str, dtype: str, highlights: bool = False
+                  ) -> tuple[ConvBlocks, DenseBlock, HighlightFeatures | None]:
+  """Table I's image encoder: the four convolutions, the latent layer and
+  (`highlights`) the fixed highlight path, else None.
 
-  Built in a module's ``setup`` (as its ``encoder`` and ``latent``), so every
-  network with this encoder has the same parameter names.
+  Built in a module's ``setup`` (as its ``encoder``, ``latent`` and
+  ``highlights``), so every network with this encoder has the same parameter
+  names.
   """
   return (ConvBlocks(IMAGE_ENCODER, tuple(channels), prefix="conv",
                      dtype=dtype),
-          DenseBlock(latent_dim, latent_activation))
+          DenseBlock(latent_dim, latent_activation),
+          HighlightFeatures() if highlights else None)
 
 
 def pool_features(features: jax.Array, pooling: str) -> jax.Array:
@@ -243,13 +264,27 @@ def pool_features(features: jax.Array, pooling: str) -> jax.Array:
   return features.reshape(features.shape[0], -1)
 
 
+def encoder_features(encoder: ConvBlocks,
+                     highlights: HighlightFeatures | None, images: jax.Array,
+                     train: bool, pooling: str = "flatten") -> jax.Array:
+  """(B, S, S, C) images -> the layer after the encoder's inputs: the
+  feature map pooled by `pool_features`, then the highlight path's
+  statistics when there is one."""
+  features = pool_features(encoder(images, train), pooling)
+  if highlights is None:
+    return features
+  return jnp.concatenate([features, highlights(images, train)], axis=-1)
+
+
 def encode_images(encoder: ConvBlocks, latent: DenseBlock, images: jax.Array,
                   image_size: int, train: bool, pooling: str = "flatten",
-                  image_channels: int = 1) -> jax.Array:
+                  image_channels: int = 1,
+                  highlights: HighlightFeatures | None = None) -> jax.Array:
   """(B, S, S, C) edge images in [-1, 1] -> z (B, latent_dim) through
-  `image_encoder`'s layers, the feature map pooled by `pool_features`."""
+  `image_encoder`'s layers (`encoder_features`)."""
   _check_images(images, image_size, image_channels)
-  return latent(pool_features(encoder(images, train), pooling), train)
+  return latent(encoder_features(encoder, highlights, images, train, pooling),
+                train)
 
 
 class VisuoTactileNet(nn.Module):
@@ -263,6 +298,8 @@ class VisuoTactileNet(nn.Module):
     encoder_pooling: how their last feature map enters the latent layer,
       one of `defaults.ENCODER_POOLINGS` (`pool_features`): "flatten" (the
       paper's) or "mean" over positions.
+    encoder_highlights: add the fixed highlight path's statistics
+      (`HighlightFeatures`) to the latent layer's input (paper: False).
     latent_dim: number of latent units z (paper: 4).
     latent_activation: activation of z, one of `ACTIVATIONS` (paper: relu).
     decoder_channels: output channels of the first three decoder layers; the
@@ -280,6 +317,7 @@ class VisuoTactileNet(nn.Module):
   image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
+  encoder_highlights: bool = False
   latent_dim: int = 4
   latent_activation: str = "relu"
   decoder_channels: Sequence[int] = (32, 32, 32)
@@ -318,9 +356,9 @@ class VisuoTactileNet(nn.Module):
     return shape[-1]
 
   def setup(self):
-    self.encoder, self.latent = image_encoder(
+    self.encoder, self.latent, self.highlights = image_encoder(
         self.encoder_channels, self.latent_dim, self.latent_activation,
-        self.compute_dtype)
+        self.compute_dtype, self.encoder_highlights)
     self.expand = DenseBlock(self.num_taxels * DECODER_SEED_STEPS, "relu")
     self.decoder = ConvBlocks(TACTILE_DECODER,
                               (*self.decoder_channels,
@@ -331,7 +369,8 @@ class VisuoTactileNet(nn.Module):
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, C) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train, self.encoder_pooling, self.image_channels)
+                         train, self.encoder_pooling, self.image_channels,
+                         self.highlights)
 
   def decode(self, z: jax.Array, train: bool = False) -> jax.Array:
     """Latent z, (B, latent_dim) -> tactile (B, 90, taxels, channels): the
@@ -373,7 +412,7 @@ class ClassificationNet(nn.Module):
 
   Attributes:
     image_size, image_channels, encoder_channels, encoder_pooling,
-      taxel_layout: as in `VisuoTactileNet`.
+      encoder_highlights, taxel_layout: as in `VisuoTactileNet`.
     tactile_channels: output channels of the four tactile-encoder layers
       (the paper's table prints 31 for the last, most likely a typo for 32).
     sequence_length: time steps of the tactile input (90).
@@ -387,6 +426,7 @@ class ClassificationNet(nn.Module):
   image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
+  encoder_highlights: bool = False
   tactile_channels: Sequence[int] = (32, 32, 32, 32)
   taxel_layout: Sequence[int] = (4, 4)
   sequence_length: int = 90
@@ -423,6 +463,8 @@ class ClassificationNet(nn.Module):
     self.image_encoder = ConvBlocks(IMAGE_ENCODER,
                                     tuple(self.encoder_channels),
                                     prefix="conv", dtype=self.compute_dtype)
+    self.image_highlights = (HighlightFeatures() if self.encoder_highlights
+                             else None)
     self.image_features = DenseBlock(self.feature_dim, "relu")
     self.tactile_encoder = ConvBlocks(
         _fit_kernels(TACTILE_ENCODER,
@@ -444,8 +486,8 @@ class ClassificationNet(nn.Module):
       raise ValueError(f"{images.shape[0]} images but {tactile.shape[0]} "
                        "tactile sequences")
     b = images.shape[0]
-    image = pool_features(self.image_encoder(images, train),
-                          self.encoder_pooling)
+    image = encoder_features(self.image_encoder, self.image_highlights,
+                             images, train, self.encoder_pooling)
     touch = self.tactile_encoder(sequence_to_grid(tactile, self.taxel_layout),
                                  train).reshape(b, -1)
     features = jnp.concatenate(
@@ -469,7 +511,8 @@ class RegressionNet(nn.Module):
 
   Attributes:
     image_size, image_channels, encoder_channels, encoder_pooling,
-      latent_dim, latent_activation, compute_dtype: as in `VisuoTactileNet`.
+      encoder_highlights, latent_dim, latent_activation, compute_dtype: as
+      in `VisuoTactileNet`.
     taxel_layout: unused by the network; kept so a run's data checks (taxel
       count) read the same field as every model's.
     num_targets: properties estimated (3: roughness, hardness, friction).
@@ -478,6 +521,7 @@ class RegressionNet(nn.Module):
   image_channels: int = 1
   encoder_channels: Sequence[int] = (32, 32, 32, 32)
   encoder_pooling: str = "flatten"
+  encoder_highlights: bool = False
   latent_dim: int = 4
   latent_activation: str = "relu"
   taxel_layout: Sequence[int] = (4, 4)
@@ -494,15 +538,16 @@ class RegressionNet(nn.Module):
     super().__post_init__()
 
   def setup(self):
-    self.encoder, self.latent = image_encoder(
+    self.encoder, self.latent, self.highlights = image_encoder(
         self.encoder_channels, self.latent_dim, self.latent_activation,
-        self.compute_dtype)
+        self.compute_dtype, self.encoder_highlights)
     self.head = nn.Dense(self.num_targets)
 
   def encode(self, images: jax.Array, train: bool = False) -> jax.Array:
     """(B, S, S, C) edge images in [-1, 1] -> latent z, (B, latent_dim)."""
     return encode_images(self.encoder, self.latent, images, self.image_size,
-                         train, self.encoder_pooling, self.image_channels)
+                         train, self.encoder_pooling, self.image_channels,
+                         self.highlights)
 
   def __call__(self, images: jax.Array,
                train: bool = False) -> tuple[jax.Array, jax.Array]:

@@ -873,6 +873,40 @@ HIGHLIGHT_SIGMA = 1.0
 HIGHLIGHT_FEATURES = ("highlight_peak", "highlight_mean")
 
 
+def highlight_kernel() -> np.ndarray:
+  """The 1-D Gaussian of `HIGHLIGHT_SIGMA` crop pixels that
+  `highlight_statistics` blurs with: OpenCV's for float images (4 sigmas
+  each side), float64, summing to 1."""
+  size = int(round(HIGHLIGHT_SIGMA * 8 + 1)) | 1
+  return cv2.getGaussianKernel(size, HIGHLIGHT_SIGMA).ravel()
+
+
+def highlight_statistics(crops, xp=np):
+  """`highlight_features`' arithmetic on (..., S, S) float crops of numpy
+  (``xp=np``) or jax (``xp=jax.numpy``) arrays, unchecked, in the crops'
+  dtype: one function for the texture floor's features and the image
+  encoder's fixed highlight path (`vtl.models.HighlightFeatures`), which
+  runs inside a jitted network.
+
+  The blur is separable with `highlight_kernel`, the borders reflected
+  without repeating the edge pixel (OpenCV's default), so on numpy arrays it
+  is ``cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)`` up to float rounding.
+  """
+  kernel = highlight_kernel().astype(crops.dtype)
+  radius = len(kernel) // 2
+  rows, cols = crops.shape[-2:]
+  # Blurred about the crop's mean, so a flat crop's excess is 0 whatever the
+  # rounding of the kernel's sum (the blur is linear; the excess is the same).
+  crops = crops - crops.mean(axis=(-2, -1), keepdims=True)
+  padded = xp.pad(crops, [(0, 0)] * (crops.ndim - 2) + [(radius, radius)] * 2,
+                  mode="reflect")
+  blurred = sum(w * padded[..., i:i + rows, :] for i, w in enumerate(kernel))
+  blurred = sum(w * blurred[..., i:i + cols] for i, w in enumerate(kernel))
+  excess = (crops - blurred).reshape(*crops.shape[:-2], rows * cols)
+  return xp.stack([xp.percentile(excess, 99.5, axis=-1),
+                   xp.maximum(excess, 0).mean(axis=-1)], axis=-1)
+
+
 def highlight_features(crops) -> np.ndarray:
   """How much of edge crops stands above its local level: the 99.5th
   percentile of each crop minus its Gaussian blur (`HIGHLIGHT_SIGMA` crop
@@ -883,7 +917,7 @@ def highlight_features(crops) -> np.ndarray:
   other fine detail (a speck and a fibre's edge both add high-frequency
   power; a pit as much as a speck). Both statistics are 0 for a flat crop,
   near 0 for a smoothly varying one, and do not change when a constant is
-  added.
+  added. The arithmetic is `highlight_statistics`'.
 
   Args:
     crops: (..., S, S) edge crops, float in [-1, 1] (`decode_edges`).
@@ -893,8 +927,5 @@ def highlight_features(crops) -> np.ndarray:
     HIGHLIGHT_FEATURES.
   """
   lead, flat = _square_crops(crops)
-  excess = flat - np.stack([cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)
-                            for c in flat])
-  features = np.stack([np.percentile(excess, 99.5, axis=(-2, -1)),
-                       np.maximum(excess, 0).mean(axis=(-2, -1))], axis=-1)
+  features = highlight_statistics(flat)
   return features.astype(np.float64).reshape(*lead, len(HIGHLIGHT_FEATURES))

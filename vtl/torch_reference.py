@@ -24,11 +24,12 @@ def torch_model(net: models.VisuoTactileNet) -> nn.Module:
   (B, 3, rows, cols, 90).
   """
   if (net.encoder_pooling != "flatten" or net.tactile_target != "sequence"
-      or net.image_channels != 1):
+      or net.image_channels != 1 or net.encoder_highlights):
     raise ValueError("the PyTorch reference is the paper's network: "
                      "encoder_pooling='flatten', tactile_target='sequence', "
-                     f"image_channels=1; got {net.encoder_pooling!r}, "
-                     f"{net.tactile_target!r}, {net.image_channels}")
+                     "image_channels=1, encoder_highlights=False; got "
+                     f"{net.encoder_pooling!r}, {net.tactile_target!r}, "
+                     f"{net.image_channels}, {net.encoder_highlights}")
 
   def norm(cls, c):
     return cls(c, eps=models.BATCH_NORM_EPSILON,
