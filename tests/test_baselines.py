@@ -8,6 +8,7 @@ import pathlib
 import shutil
 import types
 
+import cv2
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -109,6 +110,22 @@ def test_highlight_features_measure_bright_specks_not_the_level():
                              atol=1e-6)
   np.testing.assert_array_equal(P.highlight_features(np.full((64, 64), 0.5)),
                                 [0.0, 0.0])
+
+
+def test_the_highlight_arithmetic_is_cv2s_blur_on_numpy_and_on_jax():
+  # One function for the texture floor (numpy) and the network's fixed path
+  # (jax, jitted): both the excess over OpenCV's Gaussian blur.
+  crops = np.random.default_rng(0).uniform(-1, 1, (5, 64, 64)).astype(
+      np.float32)
+  excess = crops - np.stack([cv2.GaussianBlur(c, (0, 0), P.HIGHLIGHT_SIGMA)
+                             for c in crops])
+  expected = np.stack([np.percentile(excess, 99.5, axis=(-2, -1)),
+                       np.maximum(excess, 0).mean(axis=(-2, -1))], axis=-1)
+  np.testing.assert_allclose(P.highlight_features(crops), expected,
+                             atol=1e-6)
+  on_jax = jax.jit(lambda c: P.highlight_statistics(c, jnp))(crops)
+  assert on_jax.dtype == jnp.float32
+  np.testing.assert_allclose(on_jax, expected, atol=1e-5)
 
 
 def test_crop_texture_adds_each_channels_highlights_after_its_texture():
@@ -463,15 +480,19 @@ def test_a_run_older_than_the_distilled_fields_still_gets_its_baselines():
       config, target="envelope").train.channel_weighting == "material"
 
 
-def test_the_baselines_share_the_proposed_encoders_pooling():
+def test_the_baselines_share_the_proposed_encoders_pooling_and_highlights():
   config = smoke.get_config()
   config.model.encoder_pooling = "mean"
+  config.model.encoder_highlights = True
   for baseline in (defaults.supervised_config(config),
                    defaults.classification_config(config)):
     assert baseline.model.encoder_pooling == "mean"
-  # A run written before the field existed used the paper's flattening.
-  del config.model["encoder_pooling"]
-  assert defaults.supervised_config(config).model.encoder_pooling == "flatten"
+    assert baseline.model.encoder_highlights is True
+  # A run written before the fields existed used the paper's encoder.
+  del config.model["encoder_pooling"], config.model["encoder_highlights"]
+  baseline = defaults.supervised_config(config).model
+  assert (baseline.encoder_pooling, baseline.encoder_highlights) == (
+      "flatten", False)
 
 
 def _distilled_config(small_data_dir, latent_dim=2):

@@ -10,6 +10,7 @@ import pytest
 from vtl import defaults
 from vtl import ensemble as ensemble_lib
 from vtl import models
+from vtl import preprocess
 
 # Output shape of every layer with paper defaults, from the arithmetic of
 # Table I (batch axis dropped): out = floor((in - k) / s) + 1 for the encoder,
@@ -124,6 +125,32 @@ def test_mean_pooling_feeds_each_channels_mean_to_the_latent(name):
   np.testing.assert_allclose(models.pool_features(moved, "mean"),
                              models.pool_features(features, "mean"), rtol=1e-6)
   assert models.pool_features(features, "flatten").shape == (2, 54)
+
+
+@pytest.mark.parametrize("name", ["visuo_tactile", "regression",
+                                  "classification"])
+def test_the_highlight_path_adds_each_channels_statistics_to_the_latent(name):
+  config = defaults.model_config(name)
+  config.update(image_size=64, image_channels=2, encoder_channels=(4, 4, 4, 6))
+  paper = shapes(models.model_from_config(config))
+  net = models.model_from_config(dict(config, encoder_highlights=True))
+  variables = init(net)
+  first = "image_features" if name == "classification" else "latent"
+  path = "image_highlights" if name == "classification" else "highlights"
+  # 64 px leave a 1x1 map of 6 channels; 2 statistics of each of 2 channels.
+  assert paper["params"][first]["dense"]["kernel"].shape[0] == 6
+  assert variables["params"][first]["dense"]["kernel"].shape[0] == 6 + 4
+  assert variables["params"][path]["bn"]["scale"].shape == (4,)
+  # What the path computes: the texture floor's highlight features of each
+  # channel, through a batch norm still at its initial statistics.
+  images = jax.random.uniform(jax.random.key(1), (3, 64, 64, 2), minval=-1)
+  stats = models.HighlightFeatures().apply(
+      {kind: variables[kind][path] for kind in ("params", "batch_stats")},
+      images, train=False)
+  expected = np.stack([preprocess.highlight_features(np.asarray(images[..., c]))
+                       for c in range(2)], axis=1).reshape(3, 4)
+  np.testing.assert_allclose(
+      stats, expected / np.sqrt(1 + models.BATCH_NORM_EPSILON), atol=1e-5)
 
 
 @pytest.mark.parametrize("name", ["visuo_tactile", "regression",
