@@ -37,6 +37,7 @@ Image inputs::
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -881,6 +882,44 @@ def highlight_kernel() -> np.ndarray:
   return cv2.getGaussianKernel(size, HIGHLIGHT_SIGMA).ravel()
 
 
+@functools.lru_cache(maxsize=8)
+def _blur_matrix(size: int) -> np.ndarray:
+  """(size, size) float64: `highlight_kernel` along one axis of `size`
+  pixels as a matrix, its borders reflected without repeating the edge
+  pixel (OpenCV's default), row i the weights of the inputs of output i."""
+  kernel = highlight_kernel()
+  radius = len(kernel) // 2
+  matrix = np.zeros((size, size))
+  for i in range(size):
+    for tap, weight in enumerate(kernel):
+      j = i + tap - radius
+      while size > 1 and not 0 <= j < size:
+        j = -j if j < 0 else 2 * (size - 1) - j
+      matrix[i, min(j, size - 1) if size > 1 else 0] += weight
+  return matrix
+
+
+def _upper_percentile(values, q: float, xp):
+  """The q-th percentile over the last axis (numpy's linear rule) from the
+  two order statistics it needs: a partition on numpy, `jax.lax.top_k` on
+  jax (for 768 crops of 64 px on CPU 40 times faster than a sort, which
+  jnp.percentile is)."""
+  n = values.shape[-1]
+  position = q / 100 * (n - 1)
+  low = int(math.floor(position))
+  high = min(low + 1, n - 1)
+  if xp is np:
+    part = np.partition(values, (low, high), axis=-1)
+    below, above = part[..., low], part[..., high]
+  else:
+    import jax  # the network's path; preprocessing itself needs no jax
+    # The smallest of the top n - i is sorted[i]. (Read by a reduction: a
+    # slice of top_k's output makes XLA's CPU backend sort the whole row.)
+    below, above = (jax.lax.top_k(values, n - i)[0].min(axis=-1)
+                    for i in (low, high))
+  return below + (position - low) * (above - below)
+
+
 def highlight_statistics(crops, xp=np):
   """`highlight_features`' arithmetic on (..., S, S) float crops of numpy
   (``xp=np``) or jax (``xp=jax.numpy``) arrays, unchecked, in the crops'
@@ -888,22 +927,19 @@ def highlight_statistics(crops, xp=np):
   encoder's fixed highlight path (`vtl.models.HighlightFeatures`), which
   runs inside a jitted network.
 
-  The blur is separable with `highlight_kernel`, the borders reflected
-  without repeating the edge pixel (OpenCV's default), so on numpy arrays it
-  is ``cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)`` up to float rounding.
+  The blur is `highlight_kernel` along each axis as a matrix product
+  (`_blur_matrix`: borders reflected as OpenCV's default), so on numpy
+  arrays it is ``cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)`` up to float
+  rounding.
   """
-  kernel = highlight_kernel().astype(crops.dtype)
-  radius = len(kernel) // 2
   rows, cols = crops.shape[-2:]
   # Blurred about the crop's mean, so a flat crop's excess is 0 whatever the
   # rounding of the kernel's sum (the blur is linear; the excess is the same).
   crops = crops - crops.mean(axis=(-2, -1), keepdims=True)
-  padded = xp.pad(crops, [(0, 0)] * (crops.ndim - 2) + [(radius, radius)] * 2,
-                  mode="reflect")
-  blurred = sum(w * padded[..., i:i + rows, :] for i, w in enumerate(kernel))
-  blurred = sum(w * blurred[..., i:i + cols] for i, w in enumerate(kernel))
+  blurred = xp.matmul(xp.matmul(_blur_matrix(rows).astype(crops.dtype), crops),
+                      _blur_matrix(cols).T.astype(crops.dtype))
   excess = (crops - blurred).reshape(*crops.shape[:-2], rows * cols)
-  return xp.stack([xp.percentile(excess, 99.5, axis=-1),
+  return xp.stack([_upper_percentile(excess, 99.5, xp),
                    xp.maximum(excess, 0).mean(axis=-1)], axis=-1)
 
 
