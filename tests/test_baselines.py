@@ -126,6 +126,12 @@ def test_the_highlight_arithmetic_is_cv2s_blur_on_numpy_and_on_jax():
   on_jax = jax.jit(lambda c: P.highlight_statistics(c, jnp))(crops)
   assert on_jax.dtype == jnp.float32
   np.testing.assert_allclose(on_jax, expected, atol=1e-5)
+  # Crops smaller than the kernel reflect their borders as OpenCV does.
+  for size in (1, 2, 3, 5):
+    small = crops[0, :size, :size]
+    np.testing.assert_allclose(
+        P._blur_matrix(size) @ small @ P._blur_matrix(size).T,
+        cv2.GaussianBlur(small, (0, 0), P.HIGHLIGHT_SIGMA), atol=1e-6)
 
 
 def test_crop_texture_adds_each_channels_highlights_after_its_texture():
