@@ -79,7 +79,7 @@ def paper_network():
 def forward_macs(net=None) -> int:
   """Multiply-adds of one sample's forward pass through `net` (a
   `VisuoTactileNet`, the paper's by default)."""
-  from vtl import layers, models, preprocess
+  from vtl import layers, models
   net = net or paper_network()
   macs, shape, channels = 0, (net.image_size, net.image_size), net.image_channels
   for spec, out in zip(models.IMAGE_ENCODER, net.encoder_channels):
@@ -91,10 +91,10 @@ def forward_macs(net=None) -> int:
   pooled = 1 if net.encoder_pooling == "mean" else math.prod(shape)
   macs += pooled * channels * net.latent_dim + net.latent_dim * seed
   if getattr(net, "encoder_highlights", False):
-    # The fixed highlight path: a separable blur of every input pixel and
-    # 2 statistics a channel into the latent layer.
-    taps = 2 * len(preprocess.highlight_kernel())
-    macs += (net.image_size**2 * taps + 2 * net.latent_dim) * net.image_channels
+    # The fixed highlight path: its blur, two (S, S) matrix products a
+    # channel (`preprocess.highlight_statistics`), and 2 statistics a
+    # channel into the latent layer.
+    macs += (2 * net.image_size**3 + 2 * net.latent_dim) * net.image_channels
   shape, channels = (*net.taxel_layout, models.DECODER_SEED_STEPS), 1
   for spec, out in zip(models.TACTILE_DECODER,
                        (*net.decoder_channels, models.NUM_AXES)):

@@ -895,7 +895,7 @@ def _blur_matrix(size: int) -> np.ndarray:
       j = i + tap - radius
       while size > 1 and not 0 <= j < size:
         j = -j if j < 0 else 2 * (size - 1) - j
-      matrix[i, min(j, size - 1) if size > 1 else 0] += weight
+      matrix[i, j if size > 1 else 0] += weight
   return matrix
 
 
