@@ -479,6 +479,8 @@ def _purity_cases():
       "edge_energy": (P.edge_energy, (crops[..., None],), {}),
       "texture_features": (P.texture_features, (crops,), {}),
       "highlight_features": (P.highlight_features, (crops,), {}),
+      "highlight_statistics": (P.highlight_statistics,
+                               (crops.astype(np.float32),), {}),
   }
 
 

@@ -874,7 +874,7 @@ HIGHLIGHT_SIGMA = 1.0
 HIGHLIGHT_FEATURES = ("highlight_peak", "highlight_mean")
 
 
-def highlight_kernel() -> np.ndarray:
+def _highlight_kernel() -> np.ndarray:
   """The 1-D Gaussian of `HIGHLIGHT_SIGMA` crop pixels that
   `highlight_statistics` blurs with: OpenCV's for float images (4 sigmas
   each side), float64, summing to 1."""
@@ -884,10 +884,10 @@ def highlight_kernel() -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _blur_matrix(size: int) -> np.ndarray:
-  """(size, size) float64: `highlight_kernel` along one axis of `size`
+  """(size, size) float64: `_highlight_kernel` along one axis of `size`
   pixels as a matrix, its borders reflected without repeating the edge
   pixel (OpenCV's default), row i the weights of the inputs of output i."""
-  kernel = highlight_kernel()
+  kernel = _highlight_kernel()
   radius = len(kernel) // 2
   matrix = np.zeros((size, size))
   for i in range(size):
@@ -927,7 +927,7 @@ def highlight_statistics(crops, xp=np):
   encoder's fixed highlight path (`vtl.models.HighlightFeatures`), which
   runs inside a jitted network.
 
-  The blur is `highlight_kernel` along each axis as a matrix product
+  The blur is `_highlight_kernel` along each axis as a matrix product
   (`_blur_matrix`: borders reflected as OpenCV's default), so on numpy
   arrays it is ``cv2.GaussianBlur(c, (0, 0), HIGHLIGHT_SIGMA)`` up to float
   rounding.
