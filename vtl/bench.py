@@ -90,7 +90,7 @@ def forward_macs(net=None) -> int:
   seed = net.num_taxels * models.DECODER_SEED_STEPS
   pooled = 1 if net.encoder_pooling == "mean" else math.prod(shape)
   macs += pooled * channels * net.latent_dim + net.latent_dim * seed
-  if getattr(net, "encoder_highlights", False):
+  if net.encoder_highlights:
     # The fixed highlight path: its blur, two (S, S) matrix products a
     # channel (`preprocess.highlight_statistics`), and 2 statistics a
     # channel into the latent layer.

@@ -460,12 +460,10 @@ class ClassificationNet(nn.Module):
     return math.prod(self.taxel_layout)
 
   def setup(self):
-    self.image_encoder = ConvBlocks(IMAGE_ENCODER,
-                                    tuple(self.encoder_channels),
-                                    prefix="conv", dtype=self.compute_dtype)
-    self.image_highlights = (HighlightFeatures() if self.encoder_highlights
-                             else None)
-    self.image_features = DenseBlock(self.feature_dim, "relu")
+    # Table I's image encoder, its dense layer the image's features.
+    self.image_encoder, self.image_features, self.image_highlights = (
+        image_encoder(self.encoder_channels, self.feature_dim, "relu",
+                      self.compute_dtype, self.encoder_highlights))
     self.tactile_encoder = ConvBlocks(
         _fit_kernels(TACTILE_ENCODER,
                      (*self.taxel_layout, self.sequence_length)),

@@ -887,15 +887,17 @@ def _blur_matrix(size: int) -> np.ndarray:
   """(size, size) float64: `_highlight_kernel` along one axis of `size`
   pixels as a matrix, its borders reflected without repeating the edge
   pixel (OpenCV's default), row i the weights of the inputs of output i."""
+  if size == 1:  # nothing to reflect: the pixel is its own blur
+    return np.ones((1, 1))
   kernel = _highlight_kernel()
   radius = len(kernel) // 2
   matrix = np.zeros((size, size))
   for i in range(size):
     for tap, weight in enumerate(kernel):
       j = i + tap - radius
-      while size > 1 and not 0 <= j < size:
+      while not 0 <= j < size:
         j = -j if j < 0 else 2 * (size - 1) - j
-      matrix[i, j if size > 1 else 0] += weight
+      matrix[i, j] += weight
   return matrix
 
 
