@@ -25,9 +25,17 @@ run of a two-run record pairs with a seed-0 run alone; a run on other
 input channels pairs with its members on grey); a record that lists its
 members' held-out materials is checked against them too.
 
+Each variant of `--runs` is also tested as one ensemble: the chance level
+of its member mean over all its runs' members, their held-out materials
+permuted together (`pooled_chance`, from each run's latents.npz), as
+`vtl.evaluate` tests one run's; a p-value no run reaches alone can need
+the members of two.
+
 Printed: each model's member means and the differences with their
-intervals. The JSON holds every member's scores, each run's chance level,
-config and code (its run.json), and this command with its commit.
+intervals, and each variant's pooled p-value. The JSON holds every member's
+scores, each run's chance level and each variant's pooled one
+(``pooled_chance``), config and code (its run.json), and this command with
+its commit.
 """
 
 import argparse
@@ -35,6 +43,9 @@ import json
 import pathlib
 import shlex
 import sys
+
+import ml_collections
+import numpy as np
 
 from vtl import configuration
 from vtl import errors
@@ -126,6 +137,59 @@ def recorded(name: str, path: str, variant: str, runs: list[dict],
   return out, [{**old_runs[i], "recorded": path} for i in chosen]
 
 
+# What a chance level depends on beyond the latents: the runs pooled must
+# agree on them.
+CHANCE_SETTINGS = ("permutations", "permutation_seed", "probe_alphas",
+                   "retrieval_k")
+
+
+def pooled_chance(runs: list[dict], score: str, reference: str
+                  ) -> dict | str:
+  """{model: {part: {property: chance}}}: the chance level of the member
+  mean of every member of `runs` together (`vtl.evaluate.pooled_chance`),
+  `score` against `reference`, for each model and held-out part all the
+  runs scored; or why it cannot be computed (a run evaluated before vtl kept
+  its latents, runs of other worlds or evaluation settings)."""
+  from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
+  kept = [rundir.RunDir(pathlib.Path(r["path"])).read_latents() for r in runs]
+  missing = [r["path"] for r, k in zip(runs, kept) if k is None]
+  if missing:
+    return (f"{', '.join(missing)} kept no {rundir.LATENTS_FILE} (evaluated "
+            "before vtl wrote it); python -m vtl.evaluate --workdir RUN "
+            "writes it from the finished run")
+  settings = [{k: r["config"]["evaluation"][k] for k in CHANCE_SETTINGS}
+              for r in runs]
+  if any(s != settings[0] for s in settings):
+    return (f"the runs' evaluation settings ({', '.join(CHANCE_SETTINGS)}) "
+            f"differ: {settings}")
+  refs = [evaluate.recorded_references(r["summary"]) for r in runs]
+  if reference not in refs[0]:
+    return f"the runs have no reference {reference!r}"
+  values = refs[0][reference].values
+  if any(not np.array_equal(k["material_ids"], kept[0]["material_ids"])
+         or not np.array_equal(r[reference].values, values)
+         for k, r in zip(kept, refs)):
+    return "the runs are of other worlds (other materials or values)"
+  models = [m for m in kept[0]["material"]
+            if all(m in k["material"] for k in kept)]
+  parts = [p for p in kept[0]["held_out"] if all(p in k["held_out"]
+                                                 for k in kept)]
+  known = np.concatenate([k["known"] for k in kept])
+  held_out = {p: np.concatenate([k["held_out"][p] for k in kept])
+              for p in parts}
+  evaluation = ml_collections.ConfigDict(settings[0])
+  out = {}
+  for model in models:
+    material = np.concatenate([k["material"][model] for k in kept])
+    levels = evaluate.pooled_chance(material, known,
+                                    {reference: refs[0][reference]},
+                                    evaluation, held_out)[reference]
+    out[model] = {part: {prop: levels[part][prop][score]
+                         for prop in report.HEADLINE}
+                  for part in parts}
+  return out
+
+
 def _interval(stat: dict) -> str:
   low, high = stat["ci95"]
   return f"{stat['mean']:+.3f} [{low:+.3f}, {high:+.3f}]"
@@ -170,12 +234,23 @@ def main(argv=None) -> None:
                           args.reference, earlier)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
+    chance = {r[0]: pooled_chance(runs[r[0]], args.score, args.reference)
+              for r in args.runs}
+    out["pooled_chance"] = {k: v for k, v in chance.items()
+                            if isinstance(v, dict)}
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
           f"{args.score}, {' / '.join(report.HEADLINE)}")
     for name, models in out["models"].items():
       for model, parts in models.items():
+        pooled = out["pooled_chance"].get(name, {}).get(model)
         print(f"  {model} ({name}):", " | ".join(
-            _interval(parts["unknown"][p]["members"]) for p in report.HEADLINE))
+            _interval(parts["unknown"][p]["members"]) for p in report.HEADLINE)
+            + ("" if pooled is None else "; p of the member mean " + " / ".join(
+                f"{pooled['unknown'][p]['p_value']:.3f}"
+                for p in report.HEADLINE)))
+    for name, reason in chance.items():
+      if isinstance(reason, str):
+        print(f"  {name}: no pooled chance level: {reason}")
     for key, parts in out["differences"].items():
       print(f"  {key}:", " | ".join(
           f"{_interval(parts['unknown'][p]['members'])}, sets "

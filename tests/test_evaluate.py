@@ -548,6 +548,46 @@ def test_compare_runs_writes_each_variants_members_and_refuses_unfinished(
           f"of {tmp_path / 'a'}") in capsys.readouterr().err
 
 
+def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
+                                                            tmp_path, capsys):
+  workdir, _, _ = main_job
+  kept = rundir.RunDir(workdir).read_latents()
+  summary = json.loads((workdir / "summary.json").read_text())
+  members = rundir.RunDir(workdir).read_members()
+  assert set(kept["material"]) == set(summary["models"])
+  ids = summary["references"]["ground_truth"]["material_ids"]
+  assert kept["material_ids"].tolist() == ids
+  for model, latents in kept["material"].items():
+    assert latents.shape == (len(members), len(ids),
+                             summary["models"][model]["latent_dim"]), model
+  np.testing.assert_array_equal(
+      kept["known"], [np.isin(ids, m.known) for m in members])
+  np.testing.assert_array_equal(kept["held_out"]["unknown"], [
+      np.isin(ids, m["unknown"]) for m in summary["run"]["members"]])
+  # The run pooled with itself is tested as the run was, model by model.
+  compare_runs = fakes.launch_module("compare_runs")
+  out = tmp_path / "out.json"
+  compare_runs.main(["--runs", "twice", str(workdir), str(workdir),
+                     "--json", str(out)])
+  assert "proposed (twice):" in capsys.readouterr().out
+  pooled = json.loads(out.read_text())["pooled_chance"]["twice"]
+  assert set(pooled) == set(summary["models"])
+  for model, parts in pooled.items():
+    for prop in report.HEADLINE:
+      assert parts["unknown"][prop] == pytest.approx(summary["models"][model][
+          "properties"]["unknown"]["ground_truth"][prop]["chance"][
+              "probe_rho"]), model
+  # A run evaluated before vtl kept its latents is compared, not tested.
+  old = tmp_path / "old"
+  old.mkdir()
+  for name in ("config.json", "summary.json", "run.json"):
+    shutil.copy(workdir / name, old / name)
+  compare_runs.main(["--runs", "old", str(old), "--json", str(out)])
+  assert (f"old: no pooled chance level: {old} kept no latents.npz"
+          in capsys.readouterr().out)
+  assert json.loads(out.read_text())["pooled_chance"] == {}
+
+
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():
   def model(values):
     stat = report.over_members(values)
@@ -613,6 +653,43 @@ def test_the_member_mean_is_tested_against_one_shared_null():
   for level in levels["probe_rho"]:
     assert abs(level["mean"]) < 0.1 and 0.2 < level["p95"] < 0.8
     assert level["p_value"] > 0.001
+
+
+def test_members_of_several_runs_are_tested_together_as_one_runs_are():
+  rng = np.random.default_rng(9)
+  props = rng.normal(size=(16, 3))
+  known = np.stack([np.arange(16) < 10, np.arange(16) >= 6])
+  refs = {"ground_truth": _reference(props)}
+  evaluation = defaults.evaluation_config()
+  evaluation.update(probe_alphas=(1e-3,), permutations=199)
+  # A run of 2 members whose latents carry the properties weakly.
+  run = 0.5 * props[None] + rng.normal(size=(2, 16, 3))
+  summary, _ = evaluate.score_model(run, run, known, refs, evaluation)
+  alone = evaluate.pooled_chance(run, known, refs, evaluation,
+                                 {"unknown": ~known})["ground_truth"]
+  for prop in report.HEADLINE:
+    assert alone["unknown"][prop] == (
+        summary["properties"]["unknown"]["ground_truth"][prop]["chance"])
+  # The run pooled with itself is the same ensemble, tested alike: members
+  # of two runs holding out the same materials are permuted together.
+  twice = evaluate.pooled_chance(
+      np.concatenate([run, run]), np.concatenate([known, known]), refs,
+      evaluation, {"unknown": ~np.concatenate([known, known])})
+  for prop, scores in twice["ground_truth"]["unknown"].items():
+    for score, level in scores.items():
+      assert level == pytest.approx(alone["unknown"][prop][score]), (prop,
+                                                                     score)
+  # Another run's members, pooled: the member mean over 4 is tested.
+  other = 0.5 * props[None] + rng.normal(size=(2, 16, 3))
+  both = np.concatenate([run, other])
+  pooled = evaluate.pooled_chance(
+      both, np.concatenate([known, known]), refs, evaluation,
+      {"unknown": ~np.concatenate([known, known])})["ground_truth"]
+  together, _ = evaluate.score_model(both, both, np.concatenate([known, known]),
+                                     refs, evaluation)
+  assert pooled["unknown"]["friction"] != alone["unknown"]["friction"]
+  assert pooled["unknown"]["friction"] == (
+      together["properties"]["unknown"]["ground_truth"]["friction"]["chance"])
 
 
 def test_probes_are_fitted_and_scored_in_each_propertys_fit_space():

@@ -9,6 +9,9 @@ command re-runs it on a finished run's workdir, writing:
   latents, what `vtl.predict` estimates new images with;
 - ``summary.json``: every metric per model, mean, std and 95% interval over
   the members (`vtl.report.SUMMARY_SCHEMA` documents and checks it);
+- ``latents.npz``: every model's material latents and the materials each
+  member knew and held out, so several runs' members can be tested together
+  (`pooled_chance`, ``launch/compare_runs.py``);
 - ``report.md``: the same in tables a reader understands, headline first;
 - ``plots/*.png``: the paper's Fig. 7 per property, all latent pairs, true vs
   reconstructed tactile sequences, training curves, and the headline metrics'
@@ -141,6 +144,14 @@ class Reference:
   def headline(self) -> np.ndarray:
     """(M, 3) roughness, hardness, friction."""
     return np.stack([self.column(p) for p in HEADLINE], axis=1)
+
+
+def recorded_references(summary: Mapping) -> dict[str, Reference]:
+  """The references a summary.json records (`run_summary`), as
+  `references` made them."""
+  return {name: Reference(name, tuple(ref["properties"]), dict(ref["units"]),
+                          np.asarray(ref["values"], np.float64))
+          for name, ref in summary["references"].items()}
 
 
 def proxy_values(data: data_lib.VisuoTactileData) -> np.ndarray:
@@ -334,13 +345,8 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
   """
   held_out = ({"unknown": ~np.asarray(known, bool)} if held_out is None
               else dict(held_out))
-  per_member = [{name: member_metrics(
-      material[e], known[e], ref, evaluation.probe_alphas,
-      evaluation.retrieval_k, {p: rows[e] for p, rows in held_out.items()})
-                 for name, ref in refs.items()} for e in range(len(material))]
-  permutations = {part: unknown_permutations(
-      known, evaluation.permutations, evaluation.permutation_seed, rows)
-                  for part, rows in held_out.items()}
+  per_member = _members_metrics(material, known, refs, evaluation, held_out)
+  levels = _model_chance(per_member, known, refs, evaluation, held_out)
   parts = (*held_out, "known")
   dead = [int(metrics.dead_units(sample[e]).sum()) for e in range(len(sample))]
   spread = [metrics.effective_dimension(m) for m in material]
@@ -352,9 +358,6 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
     of_ref = [m[name] for m in per_member]
     summary["retrieval"][name] = report.over_members(
         [m["retrieval"] for m in of_ref])
-    levels = {part: chance_levels(of_ref, ref.fit_values, known,
-                                  permutations[part], part, rows)
-              for part, rows in held_out.items()}
     for part in parts:
       summary["properties"][part][name] = {}
       for j, prop in enumerate(ref.property_names):
@@ -363,10 +366,64 @@ def score_model(material: np.ndarray, sample: np.ndarray, known: np.ndarray,
         entry.update(unit=[int(m["units"][j]) for m in of_ref],
                      sign=[int(m["signs"][j]) for m in of_ref],
                      alpha=[float(m["alpha"][j]) for m in of_ref])
-        if part in levels:
-          entry["chance"] = {score: levels[part][score][j] for score in SCORES}
+        if part in held_out:
+          entry["chance"] = levels[name][part][prop]
         summary["properties"][part][name][prop] = entry
   return summary, per_member
+
+
+def pooled_chance(material: np.ndarray, known: np.ndarray,
+                  refs: Mapping[str, Reference],
+                  evaluation: ml_collections.ConfigDict,
+                  held_out: Mapping[str, np.ndarray]) -> dict:
+  """{reference: {part: {property: {score: chance}}}}: the chance level of
+  the member mean of every member given, scored as `score_model` scores one
+  run's (the same probes, units and permutations), for members pooled from
+  several runs of one world (``launch/compare_runs.py``). A member's
+  permutations depend only on the materials it holds out and the
+  evaluation's seed, so members of different runs holding out the same
+  materials are permuted alike, as members of one run are.
+
+  Args:
+    material: (E, M, U) the pooled members' material latents; known: (E, M).
+    evaluation: the runs' evaluation settings (probe penalties, retrieval
+      neighbourhood, permutations and their seed), the same for every run.
+    held_out: {part: (E, M) bool}, "unknown" among them.
+  """
+  per_member = _members_metrics(material, known, refs, evaluation, held_out)
+  return _model_chance(per_member, known, refs, evaluation, held_out)
+
+
+def _members_metrics(material: np.ndarray, known: np.ndarray,
+                     refs: Mapping[str, Reference],
+                     evaluation: ml_collections.ConfigDict,
+                     held_out: Mapping[str, np.ndarray]) -> list[dict]:
+  """Each member's {reference: `member_metrics`}."""
+  return [{name: member_metrics(
+      material[e], known[e], ref, evaluation.probe_alphas,
+      evaluation.retrieval_k, {p: rows[e] for p, rows in held_out.items()})
+           for name, ref in refs.items()} for e in range(len(material))]
+
+
+def _model_chance(per_member: Sequence[Mapping], known: np.ndarray,
+                  refs: Mapping[str, Reference],
+                  evaluation: ml_collections.ConfigDict,
+                  held_out: Mapping[str, np.ndarray]) -> dict:
+  """{reference: {part: {property: {score: chance}}}} of the member mean,
+  every held-out part permuted by `unknown_permutations`."""
+  out = {}
+  for name, ref in refs.items():
+    of_ref = [m[name] for m in per_member]
+    out[name] = {}
+    for part, rows in held_out.items():
+      levels = chance_levels(of_ref, ref.fit_values, known,
+                             unknown_permutations(
+                                 known, evaluation.permutations,
+                                 evaluation.permutation_seed, rows),
+                             part, rows)
+      out[name][part] = {prop: {score: levels[score][j] for score in SCORES}
+                         for j, prop in enumerate(ref.property_names)}
+  return out
 
 
 # ----------------------------------------------------------------------------
@@ -522,6 +579,8 @@ def evaluate_run(workdir: str | pathlib.Path,
   if not distributed.is_main_process():
     return summary  # every process computes; process 0 writes
   run_dir.write_summary(summary, report.markdown(summary))
+  run_dir.write_latents({name: lat.material for name, lat in latents.items()},
+                        data.material_ids, known, held_out)
   if model_key == "proposed":  # what `vtl.predict` needs of the evaluation
     run_dir.write_predictor(rundir.predictor_record(
         epochs_done=run.epochs_done, material_ids=data.material_ids,

@@ -16,6 +16,7 @@ and carries the format's version; everyone else goes through `RunDir`.
 | ``best_losses.json`` | main job | the best parameters' losses per member |
 | ``summary.json``, ``report.md``, ``plots/`` | evaluation | the latent space's scores |
 | ``predictor.json`` | evaluation | each member's property probes, for `vtl.predict` |
+| ``latents.npz`` | evaluation | each model's material latents and each member's known and held-out materials, to test several runs' members together (`vtl.evaluate.pooled_chance`) |
 | ``baselines/NAME/`` | evaluation | a baseline's own run (a run directory itself) |
 | ``baselines/NAME_refitR/`` | the supervised and distilled baselines | refit R of ``evaluation.supervised_refits``, on its own keys (`vtl.baselines.refit`) |
 | ``cross_validation.json`` | the supervised and distilled baselines | its hyperparameters' cross-validation table, in ``baselines/supervised/`` (``distilled/``) |
@@ -89,6 +90,7 @@ BASELINES_DIR = "baselines"
 EVALUATION_TIMINGS_FILE = "evaluation_timings.json"
 CROSS_VALIDATION_FILE = "cross_validation.json"
 ESTIMATES_FILE = "cross_validation_estimates.npy"
+LATENTS_FILE = "latents.npz"
 TIMINGS_FILE = "timings.json"
 FINISHED_FILE = "finished.json"
 LEARNING_CURVE_FILE = "learning_curve.json"
@@ -785,6 +787,40 @@ class RunDir:
     """The estimates `write_estimates` kept; None if none."""
     path = self.path / ESTIMATES_FILE
     return np.load(path, allow_pickle=False) if path.is_file() else None
+
+  def write_latents(self, material: Mapping[str, np.ndarray],
+                    material_ids: np.ndarray, known: np.ndarray,
+                    held_out: Mapping[str, np.ndarray]) -> None:
+    """What the evaluation scored: each model's (E, M, U) material latents,
+    the (M,) material ids, the (E, M) known materials and each held-out
+    part's (E, M) materials, so members of several runs can be scored
+    together (`vtl.evaluate.pooled_chance`)."""
+    arrays = {"material_ids": np.asarray(material_ids),
+              "known": np.asarray(known, bool),
+              **{f"held_out/{part}": np.asarray(rows, bool)
+                 for part, rows in held_out.items()},
+              **{f"material/{model}": np.asarray(latents, np.float64)
+                 for model, latents in material.items()}}
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    write_atomic(self.path / LATENTS_FILE, buffer.getvalue())
+
+  def read_latents(self) -> dict | None:
+    """{"material": {model: (E, M, U)}, "material_ids", "known", "held_out":
+    {part: (E, M)}} as `write_latents` wrote them; None if the run was
+    evaluated before vtl kept them."""
+    path = self.path / LATENTS_FILE
+    if not path.is_file():
+      return None
+    out = {"material": {}, "held_out": {}}
+    with np.load(path, allow_pickle=False) as arrays:
+      for key in arrays.files:
+        group, _, name = key.partition("/")
+        if name:
+          out[group][name] = arrays[key]
+        else:
+          out[key] = arrays[key]
+    return out
 
   def write_evaluation_timings(self, timings: Mapping) -> None:
     write_atomic(self.path / EVALUATION_TIMINGS_FILE, _dumps(timings))
