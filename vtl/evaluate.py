@@ -411,16 +411,16 @@ def _model_chance(per_member: Sequence[Mapping], known: np.ndarray,
                   held_out: Mapping[str, np.ndarray]) -> dict:
   """{reference: {part: {property: {score: chance}}}} of the member mean,
   every held-out part permuted by `unknown_permutations`."""
+  permutations = {part: unknown_permutations(
+      known, evaluation.permutations, evaluation.permutation_seed, rows)
+                  for part, rows in held_out.items()}
   out = {}
   for name, ref in refs.items():
     of_ref = [m[name] for m in per_member]
     out[name] = {}
     for part, rows in held_out.items():
       levels = chance_levels(of_ref, ref.fit_values, known,
-                             unknown_permutations(
-                                 known, evaluation.permutations,
-                                 evaluation.permutation_seed, rows),
-                             part, rows)
+                             permutations[part], part, rows)
       out[name][part] = {prop: {score: levels[score][j] for score in SCORES}
                          for j, prop in enumerate(ref.property_names)}
   return out
