@@ -27,8 +27,8 @@ members' held-out materials is checked against them too.
 
 Each variant of `--runs` is also tested as one ensemble: the chance level
 of its member mean over all its runs' members, their held-out materials
-permuted together (`pooled_chance`, from each run's latents.npz), as
-`vtl.evaluate` tests one run's; a p-value no run reaches alone can need
+permuted together (`pooled_chance`, from each run's latents.npz; a
+variant of one run has its summary's), as `vtl.evaluate` tests one run's; a p-value no run reaches alone can need
 the members of two.
 
 Printed: each model's member means and the differences with their
@@ -149,7 +149,10 @@ def pooled_chance(runs: list[dict], score: str, reference: str
   mean of every member of `runs` together (`vtl.evaluate.pooled_chance`),
   `score` against `reference`, for each model and held-out part all the
   runs scored; or why it cannot be computed (a run evaluated before vtl kept
-  its latents, runs of other worlds or evaluation settings)."""
+  its latents, runs of other worlds or evaluation settings). One run's is
+  its summary's, which pooling its members alone reproduces."""
+  if len(runs) == 1:
+    return _summary_chance(runs[0]["summary"], score, reference)
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
   kept = [rundir.RunDir(pathlib.Path(r["path"])).read_latents() for r in runs]
   missing = [r["path"] for r, k in zip(runs, kept) if k is None]
@@ -188,6 +191,21 @@ def pooled_chance(runs: list[dict], score: str, reference: str
                          for prop in report.HEADLINE}
                   for part in parts}
   return out
+
+
+def _summary_chance(summary: dict, score: str, reference: str
+                    ) -> dict | str:
+  """`pooled_chance` of one run: its summary's chance levels."""
+  out = {}
+  for model, stats in summary["models"].items():
+    parts = {part: refs[reference] for part, refs in
+             stats.get("properties", {}).items()
+             if part != "known" and reference in refs}
+    if parts:
+      out[model] = {part: {prop: props[prop]["chance"][score]
+                           for prop in report.HEADLINE}
+                    for part, props in parts.items()}
+  return out or f"the run has no reference {reference!r}"
 
 
 def _interval(stat: dict) -> str:

@@ -577,12 +577,21 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
       assert parts["unknown"][prop] == pytest.approx(summary["models"][model][
           "properties"]["unknown"]["ground_truth"][prop]["chance"][
               "probe_rho"]), model
-  # A run evaluated before vtl kept its latents is compared, not tested.
+  # A run evaluated before vtl kept its latents has its own summary's
+  # chance alone; pooled with another run, it is compared, not tested.
   old = tmp_path / "old"
   old.mkdir()
   for name in ("config.json", "summary.json", "run.json"):
     shutil.copy(workdir / name, old / name)
   compare_runs.main(["--runs", "old", str(old), "--json", str(out)])
+  alone = json.loads(out.read_text())["pooled_chance"]["old"]
+  assert set(alone) == set(pooled)
+  for model, parts in alone.items():
+    for prop in report.HEADLINE:
+      assert parts["unknown"][prop] == pytest.approx(
+          pooled[model]["unknown"][prop]), model
+  compare_runs.main(["--runs", "old", str(old), str(workdir),
+                     "--json", str(out)])
   assert (f"old: no pooled chance level: {old} kept no latents.npz"
           in capsys.readouterr().out)
   assert json.loads(out.read_text())["pooled_chance"] == {}
