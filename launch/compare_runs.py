@@ -28,8 +28,8 @@ members' held-out materials is checked against them too.
 Each variant of `--runs` is also tested as one ensemble: the chance level
 of its member mean over all its runs' members, their held-out materials
 permuted together (`pooled_chance`, from each run's latents.npz; a
-variant of one run has its summary's), as `vtl.evaluate` tests one run's; a p-value no run reaches alone can need
-the members of two.
+variant of one run has its summary's), as `vtl.evaluate` tests one run's;
+a p-value no run reaches alone can need the members of two.
 
 Printed: each model's member means and the differences with their
 intervals, and each variant's pooled p-value. The JSON holds every member's
