@@ -143,15 +143,17 @@ CHANCE_SETTINGS = ("permutations", "permutation_seed", "probe_alphas",
                    "retrieval_k")
 
 
-def pooled_chance(runs: list[dict], score: str, reference: str
-                  ) -> dict | str:
+def pooled_chance(runs: list[dict], score: str, reference: str,
+                  permutations: int | None = None) -> dict | str:
   """{model: {part: {property: chance}}}: the chance level of the member
   mean of every member of `runs` together (`vtl.evaluate.pooled_chance`),
   `score` against `reference`, for each model and held-out part all the
   runs scored; or why it cannot be computed (a run evaluated before vtl kept
   its latents, runs of other worlds or evaluation settings). One run's is
-  its summary's, which pooling its members alone reproduces."""
-  if len(runs) == 1:
+  its summary's, which pooling its members alone reproduces.
+  `permutations`: that many draws instead of the runs' own (the first of
+  them the runs' draws), the p-value resolved to 1 / (permutations + 1)."""
+  if len(runs) == 1 and permutations is None:
     return _summary_chance(runs[0]["summary"], score, reference)
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
   kept = [rundir.RunDir(pathlib.Path(r["path"])).read_latents() for r in runs]
@@ -162,6 +164,9 @@ def pooled_chance(runs: list[dict], score: str, reference: str
             "writes it from the finished run")
   settings = [{k: r["config"]["evaluation"][k] for k in CHANCE_SETTINGS}
               for r in runs]
+  if permutations is not None:
+    for s in settings:
+      s["permutations"] = permutations
   if any(s != settings[0] for s in settings):
     return (f"the runs' evaluation settings ({', '.join(CHANCE_SETTINGS)}) "
             f"differ: {settings}")
@@ -229,6 +234,11 @@ def main(argv=None) -> None:
                       help="the first model of its variant minus the second")
   parser.add_argument("--score", default="probe_rho", choices=report.SCORES)
   parser.add_argument("--reference", default="ground_truth")
+  parser.add_argument("--permutations", type=int,
+                      help="draws of each variant's pooled chance level "
+                           "(default: the runs' own, evaluation."
+                           "permutations); a p-value is resolved to "
+                           "1 / (draws + 1)")
   parser.add_argument("--json", help="write every number here")
   parser.add_argument("--debug", action="store_true",
                       help="show the traceback of a user error too")
@@ -237,6 +247,9 @@ def main(argv=None) -> None:
     if any(len(r) < 2 for r in args.runs):
       raise errors.UserError("--runs takes a variant's name and at least "
                              "one workdir")
+    if args.permutations is not None and args.permutations < 1:
+      raise errors.UserError(f"--permutations {args.permutations}: must be "
+                             "at least 1")
     runs = {r[0]: [load(p) for p in r[1:]] for r in args.runs}
     first = runs[args.runs[0][0]]
     earlier = {}
@@ -252,7 +265,8 @@ def main(argv=None) -> None:
                           args.reference, earlier)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
-    chance = {r[0]: pooled_chance(runs[r[0]], args.score, args.reference)
+    chance = {r[0]: pooled_chance(runs[r[0]], args.score, args.reference,
+                                  args.permutations)
               for r in args.runs}
     out["pooled_chance"] = {k: v for k, v in chance.items()
                             if isinstance(v, dict)}

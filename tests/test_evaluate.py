@@ -577,6 +577,23 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
       assert parts["unknown"][prop] == pytest.approx(summary["models"][model][
           "properties"]["unknown"]["ground_truth"][prop]["chance"][
               "probe_rho"]), model
+  # More draws resolve the p-value finer, the run's own draws first among
+  # them: no fewer draws reach the observed value.
+  own = json.loads((workdir / "config.json").read_text())[
+      "evaluation"]["permutations"]
+  compare_runs.main(["--runs", "more", str(workdir), "--permutations",
+                     str(3 * own), "--json", str(out)])
+  finer = json.loads(out.read_text())["pooled_chance"]["more"]
+  assert set(finer) == set(summary["models"])
+  for model, parts in finer.items():
+    for prop in report.HEADLINE:
+      hits = parts["unknown"][prop]["p_value"] * (3 * own + 1)
+      assert hits == pytest.approx(round(hits)), (model, prop)
+      assert round(hits) >= round(pooled[model]["unknown"][prop][
+          "p_value"] * (own + 1)), (model, prop)
+  with pytest.raises(SystemExit):
+    compare_runs.main(["--runs", "more", str(workdir), "--permutations", "0"])
+  assert "--permutations 0: must be at least 1" in capsys.readouterr().err
   # A run evaluated before vtl kept its latents has its own summary's
   # chance alone; pooled with another run, it is compared, not tested.
   old = tmp_path / "old"
