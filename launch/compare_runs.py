@@ -273,12 +273,16 @@ def main(argv=None) -> None:
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
           f"{args.score}, {' / '.join(report.HEADLINE)}")
     for name, models in out["models"].items():
+      # Enough digits that 1 / (draws + 1) shows.
+      draws = args.permutations or runs[name][0]["config"][
+          "evaluation"].get("permutations", 1000)
+      digits = max(3, len(str(draws)) - 1)
       for model, parts in models.items():
         pooled = out["pooled_chance"].get(name, {}).get(model)
         print(f"  {model} ({name}):", " | ".join(
             _interval(parts["unknown"][p]["members"]) for p in report.HEADLINE)
             + ("" if pooled is None else "; p of the member mean " + " / ".join(
-                f"{pooled['unknown'][p]['p_value']:.3f}"
+                f"{pooled['unknown'][p]['p_value']:.{digits}f}"
                 for p in report.HEADLINE)))
     for name, reason in chance.items():
       if isinstance(reason, str):
