@@ -154,7 +154,8 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
   `permutations`: that many draws instead of the runs' own (the first of
   them the runs' draws), the p-value resolved to 1 / (permutations + 1)."""
   if len(runs) == 1 and permutations is None:
-    return _summary_chance(runs[0]["summary"], score, reference)
+    return (report.summary_chance(runs[0]["summary"], score, reference)
+            or f"the run has no reference {reference!r}")
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
   kept = [rundir.RunDir(pathlib.Path(r["path"])).read_latents() for r in runs]
   missing = [r["path"] for r, k in zip(runs, kept) if k is None]
@@ -196,21 +197,6 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
                          for prop in report.HEADLINE}
                   for part in parts}
   return out
-
-
-def _summary_chance(summary: dict, score: str, reference: str
-                    ) -> dict | str:
-  """`pooled_chance` of one run: its summary's chance levels."""
-  out = {}
-  for model, stats in summary["models"].items():
-    parts = {part: refs[reference] for part, refs in
-             stats.get("properties", {}).items()
-             if part != "known" and reference in refs}
-    if parts:
-      out[model] = {part: {prop: props[prop]["chance"][score]
-                           for prop in report.HEADLINE}
-                    for part, props in parts.items()}
-  return out or f"the run has no reference {reference!r}"
 
 
 def _interval(stat: dict) -> str:
@@ -272,17 +258,17 @@ def main(argv=None) -> None:
                             if isinstance(v, dict)}
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
           f"{args.score}, {' / '.join(report.HEADLINE)}")
+    # A pooled p to the digits its draws resolve, 1 / (draws + 1).
+    digits = {name: max(3, len(str(args.permutations or runs[name][0][
+        "config"]["evaluation"]["permutations"])) - 1)
+              for name in out["pooled_chance"]}
     for name, models in out["models"].items():
-      # Enough digits that 1 / (draws + 1) shows.
-      draws = args.permutations or runs[name][0]["config"][
-          "evaluation"].get("permutations", 1000)
-      digits = max(3, len(str(draws)) - 1)
       for model, parts in models.items():
         pooled = out["pooled_chance"].get(name, {}).get(model)
         print(f"  {model} ({name}):", " | ".join(
             _interval(parts["unknown"][p]["members"]) for p in report.HEADLINE)
             + ("" if pooled is None else "; p of the member mean " + " / ".join(
-                f"{pooled['unknown'][p]['p_value']:.{digits}f}"
+                f"{pooled['unknown'][p]['p_value']:.{digits[name]}f}"
                 for p in report.HEADLINE)))
     for name, reason in chance.items():
       if isinstance(reason, str):

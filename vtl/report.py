@@ -351,6 +351,23 @@ def comparisons(models: Mapping, proposed: str, reference: str,
   return out
 
 
+def summary_chance(summary: Mapping, score: str, reference: str) -> dict:
+  """{model: {part: {property: chance}}}: a run's summary's chance level of
+  the member mean (mean, p95, p-value) of `score` against `reference`, for
+  each held-out part ("unknown", "unknown_catalogue", ...) and headline
+  property of every model that scores them."""
+  out = {}
+  for model, stats in summary["models"].items():
+    parts = {part: refs[reference] for part, refs in
+             stats.get("properties", {}).items()
+             if part.startswith("unknown") and reference in refs}
+    if parts:
+      out[model] = {part: {prop: props[prop]["chance"][score]
+                           for prop in HEADLINE}
+                    for part, props in parts.items()}
+  return out
+
+
 def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
                        reference: str) -> dict:
   """A variant of runs' summaries as `pooled` reads it: every member's held-out
@@ -360,6 +377,7 @@ def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
     raise ValueError(f"variant {name!r} has no runs")
   common = set.intersection(*(set(s["models"]) for s in summaries))
   scores, chance = {}, {}
+  levels = [summary_chance(s, score, reference) for s in summaries]
   for model in sorted(common):
     parts = [p for p in summaries[0]["models"][model]["properties"]
              if p.startswith("unknown")]
@@ -367,10 +385,9 @@ def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
         v for s in summaries for v in s["models"][model]["properties"][part]
         [reference][prop][score]["per_member"]] for prop in HEADLINE}
         for part in parts}
-    chance[model] = [
-        {prop: {k: s["models"][model]["properties"]["unknown"][reference]
-                [prop]["chance"][score][k] for k in ("p95", "p_value")}
-         for prop in HEADLINE} for s in summaries]
+    chance[model] = [{prop: {k: run[model]["unknown"][prop][k]
+                             for k in ("p95", "p_value")} for prop in HEADLINE}
+                     for run in levels]
   return {"held_out": [list(m["unknown"]) for s in summaries
                        for m in s["run"]["members"]],
           "scores": scores, "chance": chance}
