@@ -31,6 +31,11 @@ permuted together (`pooled_chance`, from each run's latents.npz; a
 variant of one run has its summary's), as `vtl.evaluate` tests one run's;
 a p-value no run reaches alone can need the members of two.
 
+`--members 20-23` keeps those of the pooled members alone (from 0, in the
+order of the runs and of each run's members.json), in every variant, for
+their scores, differences and pooled p-value: e.g. the members of a third
+run that hold out materials the first two runs' members do not.
+
 Printed: each model's member means and the differences with their
 intervals, and each variant's pooled p-value. The JSON holds every member's
 scores, each run's chance level and each variant's pooled one
@@ -144,7 +149,8 @@ CHANCE_SETTINGS = ("permutations", "permutation_seed", "probe_alphas",
 
 
 def pooled_chance(runs: list[dict], score: str, reference: str,
-                  permutations: int | None = None) -> dict | str:
+                  permutations: int | None = None,
+                  members: list[int] | None = None) -> dict | str:
   """{model: {part: {property: chance}}}: the chance level of the member
   mean of every member of `runs` together (`vtl.evaluate.pooled_chance`),
   `score` against `reference`, for each model and held-out part all the
@@ -152,8 +158,9 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
   its latents, runs of other worlds or evaluation settings). One run's is
   its summary's, which pooling its members alone reproduces.
   `permutations`: that many draws instead of the runs' own (the first of
-  them the runs' draws), the p-value resolved to 1 / (permutations + 1)."""
-  if len(runs) == 1 and permutations is None:
+  them the runs' draws), the p-value resolved to 1 / (permutations + 1).
+  `members`: of the runs' members (in order), these alone."""
+  if len(runs) == 1 and permutations is None and members is None:
     return (report.summary_chance(runs[0]["summary"], score, reference)
             or f"the run has no reference {reference!r}")
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
@@ -183,19 +190,42 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
             if all(m in k["material"] for k in kept)]
   parts = [p for p in kept[0]["held_out"] if all(p in k["held_out"]
                                                  for k in kept)]
-  known = np.concatenate([k["known"] for k in kept])
-  held_out = {p: np.concatenate([k["held_out"][p] for k in kept])
+  rows = (slice(None) if members is None else np.asarray(members))
+  known = np.concatenate([k["known"] for k in kept])[rows]
+  held_out = {p: np.concatenate([k["held_out"][p] for k in kept])[rows]
               for p in parts}
   evaluation = ml_collections.ConfigDict(settings[0])
   out = {}
   for model in models:
-    material = np.concatenate([k["material"][model] for k in kept])
+    material = np.concatenate([k["material"][model] for k in kept])[rows]
     levels = evaluate.pooled_chance(material, known,
                                     {reference: refs[0][reference]},
                                     evaluation, held_out)[reference]
     out[model] = {part: {prop: levels[part][prop][score]
                          for prop in report.HEADLINE}
                   for part in parts}
+  return out
+
+
+def parse_members(spec: str) -> list[int]:
+  """Member indices from "4-7", "0,2" or "0,4-7" (ranges inclusive).
+
+  Raises:
+    vtl.errors.UserError: a spec that is not such a list.
+  """
+  out = []
+  try:
+    for part in spec.split(","):
+      low, _, high = part.strip().partition("-")
+      low, high = int(low), int(high or low)
+      if high < low:
+        raise ValueError(part)
+      out.extend(range(low, high + 1))
+  except ValueError:
+    out = []
+  if not out:
+    raise errors.UserError(f"--members {spec!r}: give member indices, from "
+                           "0, as a list of numbers and ranges: 4-7 or 0,4-7")
   return out
 
 
@@ -225,6 +255,11 @@ def main(argv=None) -> None:
                            "(default: the runs' own, evaluation."
                            "permutations); a p-value is resolved to "
                            "1 / (draws + 1)")
+  parser.add_argument("--members",
+                      help="of the pooled members (from 0, in the order of "
+                           "the runs and of each run's members.json), these "
+                           "alone, e.g. 20-23: a run's members that hold out "
+                           "new materials")
   parser.add_argument("--json", help="write every number here")
   parser.add_argument("--debug", action="store_true",
                       help="show the traceback of a user error too")
@@ -236,6 +271,7 @@ def main(argv=None) -> None:
     if args.permutations is not None and args.permutations < 1:
       raise errors.UserError(f"--permutations {args.permutations}: must be "
                              "at least 1")
+    members = None if args.members is None else parse_members(args.members)
     runs = {r[0]: [load(p) for p in r[1:]] for r in args.runs}
     first = runs[args.runs[0][0]]
     earlier = {}
@@ -248,11 +284,11 @@ def main(argv=None) -> None:
       out = report.pooled({k: [r["summary"] for r in runs[k]]
                            for k in (r[0] for r in args.runs)},
                           [tuple(d) for d in args.difference], args.score,
-                          args.reference, earlier)
+                          args.reference, earlier, members)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
     chance = {r[0]: pooled_chance(runs[r[0]], args.score, args.reference,
-                                  args.permutations)
+                                  args.permutations, out.get("kept_members"))
               for r in args.runs}
     out["pooled_chance"] = {k: v for k, v in chance.items()
                             if isinstance(v, dict)}

@@ -612,6 +612,32 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
   assert (f"old: no pooled chance level: {old} kept no latents.npz"
           in capsys.readouterr().out)
   assert json.loads(out.read_text())["pooled_chance"] == {}
+  # Some of the pooled members alone: the run's second copy is the run, its
+  # scores and its chance level; its first member alone is that member.
+  n = len(members)
+  compare_runs.main(["--runs", "twice", str(workdir), str(workdir),
+                     "--members", f"{n}-{2 * n - 1}", "--json", str(out)])
+  second = json.loads(out.read_text())
+  assert second["members"] == n
+  assert second["kept_members"] == list(range(n, 2 * n))
+  for model, parts in second["pooled_chance"]["twice"].items():
+    for prop in report.HEADLINE:
+      assert parts["unknown"][prop] == pytest.approx(pooled[model]["unknown"][
+          prop]), model
+  compare_runs.main(["--runs", "one", str(workdir), "--members", "0",
+                     "--json", str(out)])
+  first = json.loads(out.read_text())
+  for model, stats in summary["models"].items():
+    for prop in report.HEADLINE:
+      kept = first["models"]["one"][model]["unknown"][prop]["members"]
+      assert kept["per_member"] == [stats["properties"]["unknown"][
+          "ground_truth"][prop]["probe_rho"]["per_member"][0]], model
+  assert first["pooled_chance"]["one"] != pooled
+  for spec, message in ((str(n), f"[{n}] are not among them"),
+                        ("1-0", "give member indices, from 0")):
+    with pytest.raises(SystemExit):
+      compare_runs.main(["--runs", "one", str(workdir), "--members", spec])
+    assert message in capsys.readouterr().err, spec
 
 
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():

@@ -441,10 +441,27 @@ def recorded_variant(record: Mapping, variant: str, score: str = "probe_rho",
           "scores": scores, "chance": chance}
 
 
+def keep_members(variant: Mapping, members: Sequence[int]) -> dict:
+  """A variant as `pooled` reads it (`recorded_variant`), of the members
+  `members` alone (indices into its members, in their order): their held-out
+  materials, held-out sets and per-member scores. The chance levels stay
+  those of the whole runs."""
+  out = dict(variant)
+  for key in ("held_out", "sets"):
+    if variant.get(key) is not None:
+      out[key] = [variant[key][i] for i in members]
+  out["scores"] = {model: {part: {prop: [values[i] for i in members]
+                                  for prop, values in props.items()}
+                           for part, props in parts.items()}
+                   for model, parts in variant["scores"].items()}
+  return out
+
+
 def pooled(variants: Mapping[str, Sequence[Mapping]],
            differences: Sequence[tuple[str, str, str, str]],
            score: str = "probe_rho", reference: str = "ground_truth",
-           recorded: Mapping[str, Mapping] | None = None) -> dict:
+           recorded: Mapping[str, Mapping] | None = None,
+           members: Sequence[int] | None = None) -> dict:
   """Runs pooled member by member and compared across variants.
 
   `variants` maps a name to the summaries (summary.json) of its runs, in
@@ -457,10 +474,15 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
   and headline property is given over the members and over their held-out
   sets (`over_sets`), with each run's chance level (p95 and p-value of its
   member mean) beside it; ``held_out`` is each member's held-out materials.
+  `members`: those of the pooled members alone (indices in their order, the
+  same in every variant; ``kept_members`` then lists them), e.g. the members
+  of one run that hold out new materials; the chance levels stay the whole
+  runs'.
 
   Raises:
-    ValueError: variants whose members hold out other materials, or a
-      difference naming a model or variant that is not there.
+    ValueError: variants whose members hold out other materials, a
+      difference naming a model or variant that is not there, or `members`
+      naming none or one the variants do not have.
   """
   if not variants:
     raise ValueError("pooling needs the runs of at least one variant")
@@ -486,6 +508,17 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
           f"{names[0]!r} member by member (its held-out sets "
           f"{variant['sets']}, against {sets})")
     every[name] = variant
+  if members is not None:
+    wrong = sorted({int(i) for i in members if not 0 <= i < len(first)})
+    if not members or wrong or len(set(members)) != len(members):
+      raise ValueError(
+          f"members {list(members)}: the variants have {len(first)} members "
+          f"(0-{len(first) - 1}); keep each of them once, at least one"
+          + (f"; {wrong} are not among them" if wrong else ""))
+    every = {name: keep_members(variant, members)
+             for name, variant in every.items()}
+    first = [first[i] for i in members]
+    sets = held_out_sets([{"unknown": u} for u in first])
 
   def stat(values):
     return {"members": over_members(values), "sets": over_sets(values, sets)}
@@ -509,7 +542,8 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
         for part in sorted(set(first_scores) & set(second_scores))}
   return {"score": score, "reference": reference, "members": len(first),
           "sets": sets, "held_out": first, "models": models, "chance": chance,
-          "differences": out}
+          "differences": out,
+          **({} if members is None else {"kept_members": list(members)})}
 
 
 def _mean_std(stat: Mapping | None, digits: int = 2) -> str:
