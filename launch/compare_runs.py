@@ -31,6 +31,11 @@ permuted together (`pooled_chance`, from each run's latents.npz; a
 variant of one run has its summary's), as `vtl.evaluate` tests one run's;
 a p-value no run reaches alone can need the members of two.
 
+`--join VARIANT FILE RECORDED` puts the members of variant RECORDED of an
+earlier record first in VARIANT, their scores as recorded: a run that adds
+members to a recorded study is pooled with them whose workdirs are gone (a
+record keeps no latents, so such a variant has no pooled p-value).
+
 `--members 20-23` keeps those of the pooled members alone (from 0, in the
 order of the runs and of each run's members.json), in every variant, for
 their scores, differences and pooled p-value: e.g. the members of a third
@@ -120,11 +125,12 @@ def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
   return out
 
 
-def recorded(name: str, path: str, variant: str, runs: list[dict],
+def recorded(name: str, path: str, variant: str, runs: list[dict] | None,
              score: str, reference: str) -> tuple[dict, list[dict]]:
   """The variant `variant` of the record at `path` (`report.recorded_variant`)
   paired with `runs`: of its runs, those with `runs`' members, in their
-  order (by their configs, `match_recorded_runs`), and those runs.
+  order (by their configs, `match_recorded_runs`), and those runs; `runs`
+  None: all its runs' members.
 
   Raises:
     vtl.errors.UserError: a missing or other record, or other members.
@@ -132,8 +138,10 @@ def recorded(name: str, path: str, variant: str, runs: list[dict],
   try:
     record = json.loads(pathlib.Path(path).read_text())
     old_runs = record.get("runs", {}).get(variant, [])
-    chosen = match_recorded_runs(name, old_runs, runs)
-    out = report.recorded_variant(record, variant, score, reference, chosen)
+    chosen = (list(range(len(old_runs))) if runs is None
+              else match_recorded_runs(name, old_runs, runs))
+    out = report.recorded_variant(record, variant, score, reference,
+                                  None if runs is None else chosen)
   except (OSError, json.JSONDecodeError) as e:
     raise errors.UserError(f"--recorded {name}: cannot read the record "
                            f"{path}: {e}") from e
@@ -245,6 +253,11 @@ def main(argv=None) -> None:
                       metavar=("NAME", "FILE", "VARIANT"),
                       help="a variant of an earlier record of this command, "
                            "named NAME here")
+  parser.add_argument("--join", nargs=3, action="append", default=[],
+                      metavar=("VARIANT", "FILE", "RECORDED"),
+                      help="the members of variant RECORDED of an earlier "
+                           "record, as recorded, before the runs' members "
+                           "of VARIANT")
   parser.add_argument("--difference", nargs=4, action="append", default=[],
                       metavar=("MODEL", "VARIANT", "MODEL", "VARIANT"),
                       help="the first model of its variant minus the second")
@@ -280,16 +293,31 @@ def main(argv=None) -> None:
         raise errors.UserError(f"variant {name!r} is given twice")
       earlier[name], runs[name] = recorded(name, path, variant, first,
                                            args.score, args.reference)
+    before, joined = {}, {}
+    for name, path, variant in args.join:
+      if name not in {r[0] for r in args.runs}:
+        raise errors.UserError(f"--join {name}: no --runs variant is named "
+                               f"{name!r}; join a record to one of them")
+      members_of, runs_of = recorded(name, path, variant, None, args.score,
+                                     args.reference)
+      before.setdefault(name, []).append(members_of)
+      joined.setdefault(name, []).extend(runs_of)
     try:
       out = report.pooled({k: [r["summary"] for r in runs[k]]
                            for k in (r[0] for r in args.runs)},
                           [tuple(d) for d in args.difference], args.score,
-                          args.reference, earlier, members)
+                          args.reference, earlier, members, before)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
-    chance = {r[0]: pooled_chance(runs[r[0]], args.score, args.reference,
-                                  args.permutations, out.get("kept_members"))
-              for r in args.runs}
+    chance = {}
+    for name in (r[0] for r in args.runs):
+      records = sorted({run["recorded"] for run in joined.get(name, [])})
+      chance[name] = (
+          f"it holds members of {', '.join(records)}, and a record keeps "
+          "their scores, not their latents" if records else pooled_chance(
+              runs[name], args.score, args.reference, args.permutations,
+              out.get("kept_members")))
+    runs.update({name: [*old, *runs[name]] for name, old in joined.items()})
     out["pooled_chance"] = {k: v for k, v in chance.items()
                             if isinstance(v, dict)}
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "

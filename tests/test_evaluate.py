@@ -633,6 +633,24 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
       assert kept["per_member"] == [stats["properties"]["unknown"][
           "ground_truth"][prop]["probe_rho"]["per_member"][0]], model
   assert first["pooled_chance"]["one"] != pooled
+  # A record's members before a run's: scored as recorded, then the run's;
+  # the record keeps no latents, so the variant gets no pooled p.
+  record = tmp_path / "first.json"
+  shutil.copy(out, record)
+  compare_runs.main(["--runs", "one", str(workdir), "--join", "one",
+                     str(record), "one", "--json", str(out)])
+  assert f"one: no pooled chance level: it holds members of {record}" in (
+      capsys.readouterr().out)
+  joined = json.loads(out.read_text())
+  assert joined["members"] == n + 1 and joined["pooled_chance"] == {}
+  assert [r.get("recorded") for r in joined["runs"]["one"]] == [
+      str(record), None]
+  for model, stats in summary["models"].items():
+    for prop in report.HEADLINE:
+      values = stats["properties"]["unknown"]["ground_truth"][prop][
+          "probe_rho"]["per_member"]
+      assert joined["models"]["one"][model]["unknown"][prop]["members"][
+          "per_member"] == [values[0], *values], model
   for spec, message in ((str(n), f"[{n}] are not among them"),
                         ("1-0", "give member indices, from 0")):
     with pytest.raises(SystemExit):

@@ -457,11 +457,39 @@ def keep_members(variant: Mapping, members: Sequence[int]) -> dict:
   return out
 
 
+def join_members(name: str, variants: Sequence[Mapping]) -> dict:
+  """Variants as `pooled` reads them (`recorded_variant`), each of other
+  members, as one variant of all their members in order: the models and
+  held-out parts all of them score, each run's chance level.
+
+  Raises:
+    ValueError: a variant of a record that does not list its members'
+      held-out materials (written before records did): its members could
+      not be told from the others'.
+  """
+  if any(v["held_out"] is None for v in variants):
+    raise ValueError(f"variant {name!r}: a record that does not list its "
+                     "members' held-out materials cannot give it members; "
+                     "write the record again with launch/compare_runs.py")
+  common = set.intersection(*(set(v["scores"]) for v in variants))
+  scores, chance = {}, {}
+  for model in sorted(common):
+    parts = [p for p in variants[0]["scores"][model]
+             if all(p in v["scores"][model] for v in variants)]
+    scores[model] = {part: {prop: [x for v in variants
+                                   for x in v["scores"][model][part][prop]]
+                            for prop in HEADLINE} for part in parts}
+    chance[model] = [level for v in variants for level in v["chance"][model]]
+  return {"held_out": [h for v in variants for h in v["held_out"]],
+          "scores": scores, "chance": chance}
+
+
 def pooled(variants: Mapping[str, Sequence[Mapping]],
            differences: Sequence[tuple[str, str, str, str]],
            score: str = "probe_rho", reference: str = "ground_truth",
            recorded: Mapping[str, Mapping] | None = None,
-           members: Sequence[int] | None = None) -> dict:
+           members: Sequence[int] | None = None,
+           earlier: Mapping[str, Sequence[Mapping]] | None = None) -> dict:
   """Runs pooled member by member and compared across variants.
 
   `variants` maps a name to the summaries (summary.json) of its runs, in
@@ -474,7 +502,9 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
   and headline property is given over the members and over their held-out
   sets (`over_sets`), with each run's chance level (p95 and p-value of its
   member mean) beside it; ``held_out`` is each member's held-out materials.
-  `members`: those of the pooled members alone (indices in their order, the
+  `earlier` maps a name of `variants` to variants of earlier records whose
+  members come before its runs' (`join_members`): runs that add members to
+  a recorded study. `members`: those of the pooled members alone (indices in their order, the
   same in every variant; ``kept_members`` then lists them), e.g. the members
   of one run that hold out new materials; the chance levels stay the whole
   runs'.
@@ -488,6 +518,11 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
     raise ValueError("pooling needs the runs of at least one variant")
   every = {name: _summaries_variant(name, summaries, score, reference)
            for name, summaries in variants.items()}
+  for name, before in (earlier or {}).items():
+    if name not in every:
+      raise ValueError(f"members recorded for variant {name!r}, which has "
+                       f"no runs; the variants are {sorted(every)}")
+    every[name] = join_members(name, [*before, every[name]])
   names = list(every)
   first = every[names[0]]["held_out"]
   sets = held_out_sets([{"unknown": u} for u in first])
