@@ -126,11 +126,12 @@ def match_recorded_runs(name: str, recorded: list[dict], runs: list[dict]
 
 
 def recorded(name: str, path: str, variant: str, runs: list[dict] | None,
-             score: str, reference: str) -> tuple[dict, list[dict]]:
+             score: str, reference: str, option: str = "--recorded"
+             ) -> tuple[dict, list[dict]]:
   """The variant `variant` of the record at `path` (`report.recorded_variant`)
   paired with `runs`: of its runs, those with `runs`' members, in their
   order (by their configs, `match_recorded_runs`), and those runs; `runs`
-  None: all its runs' members.
+  None: all its runs' members. `option` names the option in an error.
 
   Raises:
     vtl.errors.UserError: a missing or other record, or other members.
@@ -143,10 +144,10 @@ def recorded(name: str, path: str, variant: str, runs: list[dict] | None,
     out = report.recorded_variant(record, variant, score, reference,
                                   None if runs is None else chosen)
   except (OSError, json.JSONDecodeError) as e:
-    raise errors.UserError(f"--recorded {name}: cannot read the record "
+    raise errors.UserError(f"{option} {name}: cannot read the record "
                            f"{path}: {e}") from e
   except ValueError as e:
-    raise errors.UserError(f"--recorded {name}: {path}: {e}") from e
+    raise errors.UserError(f"{option} {name}: {path}: {e}") from e
   return out, [{**old_runs[i], "recorded": path} for i in chosen]
 
 
@@ -299,7 +300,7 @@ def main(argv=None) -> None:
         raise errors.UserError(f"--join {name}: no --runs variant is named "
                                f"{name!r}; join a record to one of them")
       members_of, runs_of = recorded(name, path, variant, None, args.score,
-                                     args.reference)
+                                     args.reference, "--join")
       before.setdefault(name, []).append(members_of)
       joined.setdefault(name, []).extend(runs_of)
     try:

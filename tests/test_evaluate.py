@@ -651,6 +651,11 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
           "probe_rho"]["per_member"]
       assert joined["models"]["one"][model]["unknown"][prop]["members"][
           "per_member"] == [values[0], *values], model
+  with pytest.raises(SystemExit):
+    compare_runs.main(["--runs", "one", str(workdir), "--join", "one",
+                       str(record), "other"])
+  assert (f"--join one: {record}: the record has no variant 'other'"
+          in capsys.readouterr().err)
   for spec, message in ((str(n), f"[{n}] are not among them"),
                         ("1-0", "give member indices, from 0")):
     with pytest.raises(SystemExit):

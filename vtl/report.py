@@ -504,10 +504,10 @@ def pooled(variants: Mapping[str, Sequence[Mapping]],
   member mean) beside it; ``held_out`` is each member's held-out materials.
   `earlier` maps a name of `variants` to variants of earlier records whose
   members come before its runs' (`join_members`): runs that add members to
-  a recorded study. `members`: those of the pooled members alone (indices in their order, the
-  same in every variant; ``kept_members`` then lists them), e.g. the members
-  of one run that hold out new materials; the chance levels stay the whole
-  runs'.
+  a recorded study. `members`: those of the pooled members alone (indices
+  in their order, the same in every variant; ``kept_members`` then lists
+  them), e.g. the members of one run that hold out new materials; the
+  chance levels stay the whole runs'.
 
   Raises:
     ValueError: variants whose members hold out other materials, a
