@@ -372,25 +372,26 @@ def _summaries_variant(name: str, summaries: Sequence[Mapping], score: str,
                        reference: str) -> dict:
   """A variant of runs' summaries as `pooled` reads it: every member's held-out
   materials, and of each model all the runs score, each held-out part's and
-  headline property's per-member scores and each run's chance level."""
+  headline property's per-member scores and each run's chance level (the
+  runs' members in order, `join_members`)."""
   if not summaries:
     raise ValueError(f"variant {name!r} has no runs")
-  common = set.intersection(*(set(s["models"]) for s in summaries))
-  scores, chance = {}, {}
-  levels = [summary_chance(s, score, reference) for s in summaries]
-  for model in sorted(common):
-    parts = [p for p in summaries[0]["models"][model]["properties"]
-             if p.startswith("unknown")]
-    scores[model] = {part: {prop: [
-        v for s in summaries for v in s["models"][model]["properties"][part]
-        [reference][prop][score]["per_member"]] for prop in HEADLINE}
-        for part in parts}
-    chance[model] = [{prop: {k: run[model]["unknown"][prop][k]
-                             for k in ("p95", "p_value")} for prop in HEADLINE}
-                     for run in levels]
-  return {"held_out": [list(m["unknown"]) for s in summaries
-                       for m in s["run"]["members"]],
-          "scores": scores, "chance": chance}
+  runs = []
+  for summary in summaries:
+    levels = summary_chance(summary, score, reference)
+    runs.append({
+        "held_out": [list(m["unknown"]) for m in summary["run"]["members"]],
+        "scores": {model: {part: {prop: refs[reference][prop][score][
+            "per_member"] for prop in HEADLINE}
+                           for part, refs in stats["properties"].items()
+                           if part.startswith("unknown")}
+                   for model, stats in summary["models"].items()
+                   if model in levels},
+        "chance": {model: [{prop: {k: level["unknown"][prop][k]
+                                   for k in ("p95", "p_value")}
+                            for prop in HEADLINE}]
+                   for model, level in levels.items()}})
+  return join_members(name, runs)
 
 
 def recorded_variant(record: Mapping, variant: str, score: str = "probe_rho",
