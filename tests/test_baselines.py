@@ -308,11 +308,17 @@ def test_fold_rank_scores_read_each_members_own_fold_in_order():
   for k in range(folds):
     estimates[1, k * candidates + 0] = truth
     estimates[1, k * candidates + 1] = -truth
+  # One target of candidate 0 after epoch 3 estimated too: that target
+  # alone scores 1, where the mean over targets would hide which.
+  for k in range(folds):
+    estimates[2, k * candidates + 0, :, 1] = truth[:, 1]
   scores = baselines.fold_rank_scores(cv, folds, seeds, candidates, estimates)
-  assert scores.shape == (candidates, epochs, 1, folds)
+  assert scores.shape == (candidates, epochs, 1, folds, 3)
   np.testing.assert_allclose(scores[0, 1], 1.0)
   np.testing.assert_allclose(scores[1, 1], -1.0)
-  assert np.abs(scores[:, [0, 2]]).max() < 1.0
+  np.testing.assert_allclose(scores[0, 2, ..., 1], 1.0)
+  assert np.abs(scores[0, 2, ..., [0, 2]]).max() < 1.0
+  assert np.abs(scores[:, 0]).max() < 1.0
   # Only each fold's held-out known materials are read: the held-out
   # materials' values and estimates change nothing.
   hidden = dataclasses.replace(cv, properties=np.where(
@@ -335,7 +341,7 @@ def test_fold_scores_lay_members_out_by_candidate_epoch_member_and_fold():
   k, s, c = 1, 0, 2
   estimates[0, (k * seeds + s) * candidates + c] = truth
   scores = baselines.fold_rank_scores(cv, folds, seeds, candidates, estimates)
-  assert scores.shape == (candidates, 1, seeds, folds)
+  assert scores.shape == (candidates, 1, seeds, folds, 3)
   expected = np.full(scores.shape, -1.0)
   expected[c, 0, s, k] = 1.0
   np.testing.assert_allclose(scores, expected)
@@ -362,6 +368,11 @@ def test_the_ceiling_takes_the_best_setting_of_its_recorded_table(main_job):
   scores = np.array(table["candidates"][c]["fold_scores"])
   assert scores.shape == (means.shape[1], 2, config.evaluation.supervised_folds)
   np.testing.assert_allclose(means[c], scores.mean(axis=(1, 2)))
+  # Each property's mean beside it, of which the criterion is the mean.
+  properties = table["candidates"][c]["property_mean"]
+  assert list(properties) == ["roughness", "hardness", "friction"]
+  np.testing.assert_allclose(np.mean(list(properties.values()), axis=0),
+                             means[c])
   # It may train as long as the proposed model did, and refits as chosen.
   assert means.shape[1] >= config.train.epochs
   refit = supervised_dir.read_config()
@@ -784,8 +795,9 @@ def test_fold_probe_scores_fit_on_each_members_training_materials():
   estimates[0, member, rows] = truth[rows] @ mixing
   scores = baselines.fold_probe_scores(cv, folds, seeds, candidates,
                                        estimates, alpha=1e-9)
-  assert scores.shape == (candidates, 1, seeds, folds)
-  assert scores[c, 0, s, k] == pytest.approx(1.0)
-  others = np.delete(scores.ravel(), np.ravel_multi_index(
-      (c, 0, s, k), scores.shape))
+  assert scores.shape == (candidates, 1, seeds, folds, 3)
+  assert scores[c, 0, s, k] == pytest.approx(np.ones(3))
+  means = scores.mean(axis=-1)
+  others = np.delete(means.ravel(), np.ravel_multi_index(
+      (c, 0, s, k), means.shape))
   assert np.all(others < 0.99)

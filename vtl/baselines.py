@@ -261,15 +261,18 @@ SUPERVISED_CRITERIA = {
 
 def _fold_table(per_member: np.ndarray, folds: int, seeds: int,
                 candidates: int) -> np.ndarray:
-  """(cross-validation members, epochs) scores -> (C, epochs, E, folds).
+  """(cross-validation members, epochs, ...) scores -> (C, epochs, E,
+  folds, ...), any trailing axes (e.g. targets) kept.
 
   Member ``((j * folds + k) * seeds + s) * C + c`` (`train.with_candidates`
   over `cross_validation_data`'s splits) is candidate c on fold k of member
   ``j * seeds + s``.
   """
-  epochs = per_member.shape[1]
-  table = per_member.reshape(-1, folds, seeds, candidates, epochs)
-  return table.transpose(3, 4, 0, 2, 1).reshape(candidates, epochs, -1, folds)
+  epochs, rest = per_member.shape[1], per_member.shape[2:]
+  table = per_member.reshape(-1, folds, seeds, candidates, epochs, *rest)
+  trailing = tuple(range(5, 5 + len(rest)))
+  return table.transpose(3, 4, 0, 2, 1, *trailing).reshape(
+      candidates, epochs, -1, folds, *rest)
 
 
 def _split_of(member: int, seeds: int, candidates: int) -> int:
@@ -308,48 +311,50 @@ def fold_scores(cv_data: data_lib.VisuoTactileData, folds: int, seeds: int,
 def fold_rank_scores(cv_data: data_lib.VisuoTactileData, folds: int,
                      seeds: int, candidates: int,
                      estimates: np.ndarray) -> np.ndarray:
-  """(C, epochs, E, folds) out-of-fold Spearman rho of a cross-validation
-  run, the score the ceiling is judged by on the held-out materials.
+  """(C, epochs, E, folds, T) out-of-fold Spearman rho of a cross-validation
+  run, per target, the score the ceiling is judged by on the held-out
+  materials (its criterion is their mean over targets).
 
   `estimates` is (epochs, members, M, T): each cross-validation member's
   material-mean estimates of `defaults.SUPERVISED_TARGETS` after each
   epoch (members numbered as `_fold_table` says). A member's score at an
-  epoch is the mean over targets of the rank correlation between its
-  estimates and the ground truth on its fold's held-out materials (a
-  standardised or logged target ranks as the raw one does).
+  epoch is the rank correlation of each target's estimates with its ground
+  truth on its fold's held-out materials (a standardised or logged target
+  ranks as the raw one does).
   """
   estimates = np.asarray(estimates, np.float64)
   columns = [list(cv_data.property_names).index(n)
              for n in defaults.SUPERVISED_TARGETS]
   truth = np.asarray(cv_data.properties, np.float64)[:, columns]
-  per_member = np.empty(estimates.shape[1::-1])  # (members, epochs)
+  per_member = np.empty((*estimates.shape[1::-1], truth.shape[1]))
   for member in range(len(per_member)):
     split = cv_data.splits[_split_of(member, seeds, candidates)]
     rows = np.flatnonzero(split.unknown)
     for e in range(len(estimates)):
-      per_member[member, e] = np.mean([
+      per_member[member, e] = [
           metrics.spearman(estimates[e, member, rows, t], truth[rows, t])
-          for t in range(truth.shape[1])])
+          for t in range(truth.shape[1])]
   return _fold_table(per_member, folds, seeds, candidates)
 
 
 def fold_probe_scores(cv_data: data_lib.VisuoTactileData, folds: int,
                       seeds: int, candidates: int, estimates: np.ndarray,
                       alpha: float = 1.0) -> np.ndarray:
-  """(C, epochs, E, folds) out-of-fold Spearman rho of a ridge probe from a
-  cross-validation member's estimates to the properties, for heads whose
-  outputs are not the properties (the distilled code).
+  """(C, epochs, E, folds, T) out-of-fold Spearman rho of a ridge probe
+  from a cross-validation member's estimates to each of the T properties,
+  for heads whose outputs are not the properties (the distilled code).
 
   `estimates` as `fold_rank_scores` takes them. At each epoch a member's
   probe (`metrics.fit_probe`, penalty `alpha`) is fitted on its training
   materials' estimates (those of them other folds hold out, whose
   estimates `cross_validation_estimates` computes) against their
-  `train.regression_targets`, and scored by the mean over targets of the
-  rank correlation on its fold's held-out materials: labels of known
-  materials only, as the evaluation's probe reads them.
+  `train.regression_targets`, and scored by each target's rank
+  correlation on its fold's held-out materials: labels of known materials
+  only, as the evaluation's probe reads them.
   """
   estimates = np.asarray(estimates, np.float64)
-  per_member = np.empty(estimates.shape[1::-1])  # (members, epochs)
+  per_member = np.empty((*estimates.shape[1::-1],
+                         len(defaults.SUPERVISED_TARGETS)))
   for member in range(len(per_member)):
     split = cv_data.splits[_split_of(member, seeds, candidates)]
     truth = train_lib.regression_targets(cv_data.properties,
@@ -360,9 +365,9 @@ def fold_probe_scores(cv_data: data_lib.VisuoTactileData, folds: int,
     for e in range(len(estimates)):
       probe = metrics.fit_probe(estimates[e, member, fit], truth[fit], alpha)
       guess = probe.predict(estimates[e, member, scored])
-      per_member[member, e] = np.mean([
+      per_member[member, e] = [
           metrics.spearman(guess[:, t], truth[scored, t])
-          for t in range(truth.shape[1])])
+          for t in range(truth.shape[1])]
   return _fold_table(per_member, folds, seeds, candidates)
 
 
@@ -526,11 +531,12 @@ def regression_baseline(run_dir: rundir.RunDir,
   r2 = fold_scores(cv_data, evaluation.supervised_folds, run.config.seeds,
                    len(settings), cv_dir.read_metrics(),
                    train_lib.regression_code(cv_config))
-  scores = r2
+  scores, per_target = r2, None
   if criterion == "rho":
     rank = fold_rank_scores if target == "properties" else fold_probe_scores
-    scores = rank(cv_data, evaluation.supervised_folds, run.config.seeds,
-                  len(settings), _estimates(cv_dir, cv.run, cv_data))
+    per_target = rank(cv_data, evaluation.supervised_folds, run.config.seeds,
+                      len(settings), _estimates(cv_dir, cv.run, cv_data))
+    scores = per_target.mean(axis=-1)
   cv_seconds = time.perf_counter() - tick
   mean = scores.mean(axis=(2, 3))  # (C, epochs)
   c, epoch = np.unravel_index(np.argmax(mean), mean.shape)
@@ -554,7 +560,8 @@ def regression_baseline(run_dir: rundir.RunDir,
                 for s in cv_data.splits],
       "candidates": [dict(setting, mean=[float(v) for v in mean[i]],
                           fold_scores=scores[i].tolist(),
-                          r2_mean=[float(v) for v in r2[i].mean(axis=(1, 2))])
+                          r2_mean=[float(v) for v in r2[i].mean(axis=(1, 2))],
+                          **_target_means(per_target, i))
                      for i, setting in enumerate(settings)],
       "chosen": dict(chosen, mean=float(mean[c, epoch])),
       # The same batch as the proposed model's, so the same steps per epoch
@@ -568,6 +575,22 @@ def regression_baseline(run_dir: rundir.RunDir,
       "wall_s": {"cross_validation": cv_seconds,
                  "refit": time.perf_counter() - tick}})
   return latents
+
+
+def _target_means(per_target: np.ndarray | None, candidate: int) -> dict:
+  """Candidate `candidate`'s ``property_mean`` in a cross-validation table:
+  for each property (`defaults.SUPERVISED_TARGETS`), per epoch, the mean
+  over members and folds of its out-of-fold rho, of which the "rho"
+  criterion's score is the mean, so that a property the others hide
+  shows. `per_target` is `fold_rank_scores`' (C, epochs, E, folds, T)
+  table, or None (the "r2" criterion, which scores no property: no field).
+  """
+  if per_target is None:
+    return {}
+  means = per_target[candidate].mean(axis=(1, 2))  # (epochs, T)
+  return {"property_mean": {name: [float(v) for v in means[:, t]]
+                            for t, name in
+                            enumerate(defaults.SUPERVISED_TARGETS)}}
 
 
 def refit_dir_name(name: str, refit: int) -> str:
