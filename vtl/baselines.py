@@ -561,7 +561,7 @@ def regression_baseline(run_dir: rundir.RunDir,
       "candidates": [dict(setting, mean=[float(v) for v in mean[i]],
                           fold_scores=scores[i].tolist(),
                           r2_mean=[float(v) for v in r2[i].mean(axis=(1, 2))],
-                          **_target_means(per_target, i))
+                          **_property_means(per_target, i))
                      for i, setting in enumerate(settings)],
       "chosen": dict(chosen, mean=float(mean[c, epoch])),
       # The same batch as the proposed model's, so the same steps per epoch
@@ -577,7 +577,7 @@ def regression_baseline(run_dir: rundir.RunDir,
   return latents
 
 
-def _target_means(per_target: np.ndarray | None, candidate: int) -> dict:
+def _property_means(per_target: np.ndarray | None, candidate: int) -> dict:
   """Candidate `candidate`'s ``property_mean`` in a cross-validation table:
   for each property (`defaults.SUPERVISED_TARGETS`), per epoch, the mean
   over members and folds of its out-of-fold rho, of which the "rho"
