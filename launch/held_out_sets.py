@@ -26,6 +26,10 @@ the known materials, unknown probe rho per held-out part):
   leave-one-out), a linear stand-in for the distilled encoder: what of the
   images' hardness, say, survives being learnt through the tactile code.
 
+`--trials N` averages each material's texture features over its first N
+trials' photos only (the tactile code is unchanged): how the image-only
+scores grow with the photos a material has.
+
 Printed: each seed's mean over its splits, and where the config's own seed
 falls among them (its rank, 1 = the lowest). The JSON holds every split's
 scores, the config and the commit.
@@ -76,6 +80,26 @@ def seed_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray
   return out
 
 
+def photo_texture(data: data_lib.VisuoTactileData, highlights: bool,
+                  trials: int = 0) -> np.ndarray:
+  """(M, F) each material's mean texture features (`baselines.crop_texture`)
+  over the crops of its first `trials` trials (0: all of them, the texture
+  baseline's `baselines.material_texture`): how the image-only scores grow
+  with the photos a material has."""
+  if not 0 <= trials:
+    raise ValueError(f"--trials must be >= 0, got {trials}")
+  counts = np.bincount(data.material, minlength=len(data.material_ids))
+  if trials > counts.min():
+    raise ValueError(f"--trials {trials}: some materials have only "
+                     f"{counts.min()} trial(s)")
+  rows = data.trial < trials if trials else np.ones(len(data.trial), bool)
+  # Trial indices from 0 in each material (`vtl.data.load`), so every
+  # material keeps exactly `trials` of them.
+  return baselines.material_latents(
+      baselines.texture_latents(data, highlights)[rows], data.material[rows],
+      len(data.material_ids))
+
+
 def rank_of(values: np.ndarray, own: int) -> int:
   """1 + how many of `values` are below `values[own]` (1: the lowest)."""
   return 1 + int(np.sum(values < values[own]))
@@ -88,6 +112,10 @@ def main() -> None:
                       metavar="FIELD=VALUE")
   parser.add_argument("--seeds", type=int, default=21,
                       help="split seeds 0..SEEDS-1 (default 21)")
+  parser.add_argument("--trials", type=int, default=0,
+                      help="average each material's texture features over "
+                           "its first TRIALS trials' photos only (default 0: "
+                           "all of them)")
   parser.add_argument("--json", help="write every split's scores here")
   args = parser.parse_args()
   config = configuration.apply_overrides(configuration.load_config(args.config),
@@ -98,8 +126,8 @@ def main() -> None:
     parser.error(f"the config's data.split.seed ({own}) must be among the "
                  f"seeds 0..{args.seeds - 1}")
   data = train.load_data(config)
-  features = baselines.material_texture(
-      data, config.evaluation.texture_highlights)
+  features = photo_texture(data, config.evaluation.texture_highlights,
+                           args.trials)
   names = [n for n in evaluate.references(data)["ground_truth"].property_names
            if n in evaluate.HEADLINE]
   per_seed = {}
@@ -131,6 +159,7 @@ def main() -> None:
           f"rank {v['own_rank']})" for n, v in summary[s][part].items()))
   if args.json:
     out = {"what": __doc__.split("\n\n")[0], "own_seed": own,
+           "trials": args.trials,
            "properties": names, "summary": summary,
            "per_seed": {str(k): v for k, v in per_seed.items()},
            "config": configuration.to_dict(config), **provenance.git_state()}

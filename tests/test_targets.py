@@ -6,6 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 
+from vtl import baselines
 from vtl import configuration
 from vtl import errors
 from vtl import preprocess
@@ -168,6 +169,22 @@ def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
         assert scores["texture"]["unknown"][1] == pytest.approx(expected)
         assert scores["texture_code"]["unknown"][1] == pytest.approx(expected)
   assert held_out_sets.rank_of(np.array([0.3, 0.1, 0.5]), 0) == 2
+
+
+def test_held_out_sets_averages_each_materials_first_photos(smoke_data):
+  held_out_sets = fakes.launch_module("held_out_sets")
+  every = baselines.texture_latents(smoke_data)  # (N, crops, F)
+  np.testing.assert_allclose(held_out_sets.photo_texture(smoke_data, False),
+                             baselines.material_texture(smoke_data))
+  first = held_out_sets.photo_texture(smoke_data, False, trials=1)
+  for m in range(len(smoke_data.material_ids)):
+    row = (smoke_data.material == m) & (smoke_data.trial == 0)
+    assert row.sum() == 1
+    np.testing.assert_allclose(first[m], every[row].mean(axis=(0, 1)))
+  assert not np.allclose(first, baselines.material_texture(smoke_data))
+  most = np.bincount(smoke_data.material).min()
+  with pytest.raises(ValueError, match=f"only {most} trial"):
+    held_out_sets.photo_texture(smoke_data, False, trials=most + 1)
 
 
 def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
