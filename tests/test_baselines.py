@@ -587,6 +587,46 @@ def test_the_proxy_code_is_the_known_materials_standardised_log_proxies(
       out[:, [2, 0]])
 
 
+def test_a_proxy_weight_scales_its_column_and_only_the_distilled_codes(
+    smoke_data):
+  """A weight w on a proxy multiplies its standardised column by sqrt(w),
+  so its squared error counts w times; the ceiling's targets never follow
+  the distilled encoder's weights."""
+  split = smoke_data.splits[0]
+  rows = split.known | split.unknown
+  out = train.split_regression_targets(smoke_data, split, "proxies", 0)
+  weighted = train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                            weights=(1, 1, 4, 1))
+  np.testing.assert_allclose(weighted[rows], out[rows] * [1, 1, 2, 1],
+                             rtol=1e-6)
+  assert np.isnan(weighted[~rows]).all()
+  with pytest.raises(ValueError, match=r"train.regression_weights=\(1.0, "
+                     r"4.0\): must be one finite number > 0 per regression "
+                     r"target, and there are 4"):
+    train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                   weights=(1, 4))
+  with pytest.raises(ValueError, match="must be one finite number > 0"):
+    train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                   weights=(1, 1, 0, 1))
+  config = smoke.get_config()
+  config.evaluation.update(distilled_target="proxies",
+                           distilled_proxy_weights=(1, 1, 4, 1))
+  configuration.validate(config)
+  distilled = defaults.supervised_config(config, target="proxies")
+  assert tuple(distilled.train.regression_weights) == (1, 1, 4, 1)
+  assert train.regression_code(distilled)["weights"] == (1, 1, 4, 1)
+  assert tuple(defaults.supervised_config(
+      config).train.regression_weights) == ()
+  # One weight per kept proxy, each > 0.
+  config.evaluation.distilled_proxies = ("friction",)
+  with pytest.raises(ValueError, match=r"evaluation.distilled_proxy_weights="
+                     r"\(1, 1, 4, 1\): must be empty \(all 1\) or 1 finite"):
+    configuration.validate(config)
+  config.evaluation.distilled_proxy_weights = (-2,)
+  with pytest.raises(ValueError, match="distilled_proxy_weights=\\(-2,\\)"):
+    configuration.validate(config)
+
+
 def test_the_distilled_encoder_can_regress_the_proxies_instead():
   config = smoke.get_config()
   assert baselines.distilled_target(config) == config.model.tactile_target

@@ -358,6 +358,22 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
     if names and any(v not in names for v in values):
       bad.append(f"{field}={values!r}: must name channels of the "
                  f"{target!r} target, of {list(names)}")
+  # A weight per regression target: the distilled encoder's per kept proxy,
+  # a regression model's per output.
+  for field, size in (
+      ("evaluation.distilled_proxy_weights",
+       len(flat.get("evaluation.distilled_proxies", ()))
+       or defaults.PROXY_CODE_SIZE),
+      ("train.regression_weights",
+       flat.get("model.num_targets")
+       if flat.get("model.name") == "regression" else None)):
+    values = tuple(flat.get(field, ()))
+    if values and (any(_out_of_range(v, "positive", None, None)
+                       for v in values)
+                   or (size is not None and len(values) != size)):
+      what = f"{size} " if size is not None else ""
+      bad.append(f"{field}={values!r}: must be empty (all 1) or {what}"
+                 "finite numbers > 0, one per target")
   # Refits are averaged output by output; a distilled code wider than its
   # units has the units as its latents, which refits do not share.
   refits = flat.get("evaluation.supervised_refits", 1)

@@ -236,6 +236,12 @@ def train_config() -> ml_collections.ConfigDict:
       # (`TARGET_CHANNELS`' names; empty: all); for "proxies", these of
       # the proxies (`PROXY_NAMES`).
       regression_channels=(),
+      # The weight of each target's squared error (empty: all 1), one per
+      # target in their order: each standardised target is scaled by the
+      # square root of its weight, so a probe or a rank of the estimates
+      # reads the same scale-free code. The distilled encoder's
+      # (`evaluation.distilled_proxy_weights`); the ceiling's are all 1.
+      regression_weights=(),
       # What each training batch's images go through first (`AUGMENTATIONS`):
       # "none" (the paper's) or "dihedral", each crop turned by a multiple
       # of 90 degrees and mirrored or not, at random (seeded per member,
@@ -322,6 +328,12 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # all four), e.g. ("friction",) alone: one unit that the others do
       # not share the encoder with.
       distilled_proxies=(),
+      # The weight of each kept proxy's squared error in its loss (empty: all
+      # 1; `train.regression_weights`), e.g. (1, 1, 4, 1): the friction
+      # proxy counts four times as much, so the encoder spends more of what
+      # it learns on what predicts it. Label-free: the weights are chosen,
+      # the proxies are the recordings'.
+      distilled_proxy_weights=(),
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -475,6 +487,8 @@ def supervised_config(config: ml_collections.ConfigDict,
       regression_channels=(() if target == "properties" else proxies
                            if target == PROXIES
                            else tuple(parent.get("distilled_channels", ()))),
+      regression_weights=(tuple(parent.get("distilled_proxy_weights", ()))
+                          if target == PROXIES else ()),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))
   if learning_rate is not None:

@@ -210,7 +210,8 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
                              components: int,
                              channel_weighting: str = "uniform",
                              whiten: bool = True,
-                             channels: Sequence[str] = ()) -> np.ndarray:
+                             channels: Sequence[str] = (),
+                             weights: Sequence[float] = ()) -> np.ndarray:
   """(M, T) float32 what a regression member of split `split` fits
   (`train.regression_target`), NaN outside its known and unknown materials.
 
@@ -223,11 +224,13 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   standard deviation over the known materials, as the properties are
   (`whiten`);
   else all divided by the first's, so the squared error weighs them as the
-  target's own reconstruction error does.
+  target's own reconstruction error does. Then each column is scaled by
+  the square root of its entry of `weights` (empty: none), so its squared
+  error counts that many times (`train.regression_weights`).
   """
   if target == "properties":
-    return regression_targets(data.properties, data.property_names,
-                              split.known, split.unknown)
+    return _weighted(regression_targets(data.properties, data.property_names,
+                                        split.known, split.unknown), weights)
   if target == defaults.PROXIES:
     code = proxy_code(data)
     if channels:
@@ -242,7 +245,26 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
   out = np.full(code.shape, np.nan, np.float32)
   rows = split.known | split.unknown
   out[rows] = code[rows] / np.where(std > 0, std, 1.0)
-  return out
+  return _weighted(out, weights)
+
+
+def _weighted(targets: np.ndarray, weights: Sequence[float]) -> np.ndarray:
+  """(M, T) `targets` with column t scaled by sqrt(weights[t]), so its
+  squared error counts weights[t] times (empty `weights`: as they are).
+
+  Raises:
+    ConfigError: `weights` not one finite number > 0 per column.
+  """
+  if not len(weights):
+    return targets
+  weights = np.asarray(weights, np.float64)
+  if (weights.shape != (targets.shape[1],) or not np.all(np.isfinite(weights))
+      or np.any(weights <= 0)):
+    raise ConfigError(
+        f"train.regression_weights={tuple(weights.tolist())!r}: must be one "
+        f"finite number > 0 per regression target, and there are "
+        f"{targets.shape[1]}")
+  return (targets * np.sqrt(weights)).astype(np.float32)
 
 
 # `split_regression_targets`' arguments of the supervised ceiling's members.
@@ -260,7 +282,8 @@ def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
               channel_weighting=config.train.get("channel_weighting",
                                                  "uniform"),
               whiten=bool(config.train.get("regression_whiten", True)),
-              channels=tuple(config.train.get("regression_channels", ())))
+              channels=tuple(config.train.get("regression_channels", ())),
+              weights=tuple(config.train.get("regression_weights", ())))
 
 
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
