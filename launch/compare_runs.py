@@ -41,6 +41,12 @@ order of the runs and of each run's members.json), in every variant, for
 their scores, differences and pooled p-value: e.g. the members of a third
 run that hold out materials the first two runs' members do not.
 
+`--bootstrap 2000` gives each difference a second interval, over the
+held-out materials: the members' interval covers their seeds and known
+sets, never which materials were held out, and the catalogue's 10 are
+held out by every member alike (`vtl.evaluate.material_bootstrap`, from
+both variants' latents.npz; none for recorded or joined members).
+
 Printed: each model's member means and the differences with their
 intervals, and each variant's pooled p-value. The JSON holds every member's
 scores, each run's chance level and each variant's pooled one
@@ -173,6 +179,33 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
     return (report.summary_chance(runs[0]["summary"], score, reference)
             or f"the run has no reference {reference!r}")
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
+  kept = pooled_latents(runs, reference, members)
+  if isinstance(kept, str):
+    return kept
+  evaluation = kept["evaluation"]
+  if permutations is not None:
+    evaluation.permutations = permutations
+  out = {}
+  for model, material in kept["material"].items():
+    levels = evaluate.pooled_chance(material, kept["known"],
+                                    {reference: kept["reference"]},
+                                    evaluation, kept["held_out"])[reference]
+    out[model] = {part: {prop: levels[part][prop][score]
+                         for prop in report.HEADLINE}
+                  for part in kept["held_out"]}
+  return out
+
+
+def pooled_latents(runs: list[dict], reference: str,
+                   members: list[int] | None = None) -> dict | str:
+  """The kept latents of every member of `runs` together (each run's
+  latents.npz, `members` of them alone): {"material": {model: (E, M, U)}
+  for the models all the runs scored, "known": (E, M), "held_out": {part:
+  (E, M)} for the parts all scored, "reference": `reference`'s values,
+  "evaluation": the runs' `CHANCE_SETTINGS`}; or why there are none (a run
+  evaluated before vtl kept its latents, runs of other worlds or settings).
+  """
+  from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
   kept = [rundir.RunDir(pathlib.Path(r["path"])).read_latents() for r in runs]
   missing = [r["path"] for r, k in zip(runs, kept) if k is None]
   if missing:
@@ -181,9 +214,6 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
             "writes it from the finished run")
   settings = [{k: r["config"]["evaluation"][k] for k in CHANCE_SETTINGS}
               for r in runs]
-  if permutations is not None:
-    for s in settings:
-      s["permutations"] = permutations
   if any(s != settings[0] for s in settings):
     return (f"the runs' evaluation settings ({', '.join(CHANCE_SETTINGS)}) "
             f"differ: {settings}")
@@ -200,19 +230,45 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
   parts = [p for p in kept[0]["held_out"] if all(p in k["held_out"]
                                                  for k in kept)]
   rows = (slice(None) if members is None else np.asarray(members))
-  known = np.concatenate([k["known"] for k in kept])[rows]
-  held_out = {p: np.concatenate([k["held_out"][p] for k in kept])[rows]
-              for p in parts}
-  evaluation = ml_collections.ConfigDict(settings[0])
+  return {
+      "material": {m: np.concatenate([k["material"][m] for k in kept])[rows]
+                   for m in models},
+      "known": np.concatenate([k["known"] for k in kept])[rows],
+      "held_out": {p: np.concatenate([k["held_out"][p] for k in kept])[rows]
+                   for p in parts},
+      "reference": refs[0][reference],
+      "evaluation": ml_collections.ConfigDict(settings[0])}
+
+
+def material_intervals(runs: dict[str, list[dict]],
+                       differences: list[tuple[str, str, str, str]],
+                       reference: str, draws: int, seed: int,
+                       members: list[int] | None = None) -> dict:
+  """{difference: {part: {property: interval}} | reason}: each difference's
+  interval over the held-out materials (`vtl.evaluate.material_bootstrap`,
+  `draws` resamples from `seed`), from both variants' kept latents; the
+  reason where they have none (a recorded or joined variant, a run
+  evaluated before vtl kept its latents)."""
+  from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
   out = {}
-  for model in models:
-    material = np.concatenate([k["material"][model] for k in kept])[rows]
-    levels = evaluate.pooled_chance(material, known,
-                                    {reference: refs[0][reference]},
-                                    evaluation, held_out)[reference]
-    out[model] = {part: {prop: levels[part][prop][score]
-                         for prop in report.HEADLINE}
-                  for part in parts}
+  for a, va, b, vb in differences:
+    key = f"{a} ({va}) - {b} ({vb})"
+    kept = [pooled_latents(runs[v], reference, members)
+            if all("recorded" not in r for r in runs[v])
+            else f"variant {v!r} holds recorded members, whose latents a "
+                 "record does not keep" for v in (va, vb)]
+    reasons = [k for k in kept if isinstance(k, str)]
+    if reasons:
+      out[key] = reasons[0]
+      continue
+    first, second = kept
+    parts = [p for p in first["held_out"] if p in second["held_out"]
+             and np.array_equal(first["held_out"][p], second["held_out"][p])]
+    out[key] = {part: evaluate.material_bootstrap(
+        first["material"][a], second["material"][b], first["known"],
+        first["reference"], first["evaluation"], first["held_out"][part],
+        draws, seed) for part in parts
+                if first["held_out"][part].any(axis=1).all()}
   return out
 
 
@@ -269,6 +325,11 @@ def main(argv=None) -> None:
                            "(default: the runs' own, evaluation."
                            "permutations); a p-value is resolved to "
                            "1 / (draws + 1)")
+  parser.add_argument("--bootstrap", type=int, default=0, metavar="DRAWS",
+                      help="also each difference's interval over the "
+                           "held-out materials: DRAWS resamples of them "
+                           "(from the runs' evaluation.permutation_seed), "
+                           "the members fixed; 0: none")
   parser.add_argument("--members",
                       help="of the pooled members (from 0, in the order of "
                            "the runs and of each run's members.json), these "
@@ -282,6 +343,9 @@ def main(argv=None) -> None:
     if any(len(r) < 2 for r in args.runs):
       raise errors.UserError("--runs takes a variant's name and at least "
                              "one workdir")
+    if args.bootstrap < 0:
+      raise errors.UserError(f"--bootstrap {args.bootstrap}: must be 0 "
+                             "(none) or a number of draws")
     if args.permutations is not None and args.permutations < 1:
       raise errors.UserError(f"--permutations {args.permutations}: must be "
                              "at least 1")
@@ -321,6 +385,11 @@ def main(argv=None) -> None:
     runs.update({name: [*old, *runs[name]] for name, old in joined.items()})
     out["pooled_chance"] = {k: v for k, v in chance.items()
                             if isinstance(v, dict)}
+    if args.bootstrap:
+      out["material_intervals"] = material_intervals(
+          runs, [tuple(d) for d in args.difference], args.reference,
+          args.bootstrap, int(first[0]["config"]["evaluation"][
+              "permutation_seed"]), out.get("kept_members"))
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
           f"{args.score}, {' / '.join(report.HEADLINE)}")
     # A pooled p to the digits its draws resolve, 1 / (draws + 1).
@@ -343,6 +412,14 @@ def main(argv=None) -> None:
           f"{_interval(parts['unknown'][p]['members'])}, sets "
           f"{_interval(parts['unknown'][p]['sets'])}"
           for p in report.HEADLINE))
+      bootstrap = out.get("material_intervals", {}).get(key)
+      if isinstance(bootstrap, str):
+        print(f"    no interval over materials: {bootstrap}")
+      for part, props in (bootstrap or {}).items() if isinstance(
+          bootstrap, dict) else ():
+        print(f"    over {part} materials:", " | ".join(
+            f"{props[p]['mean']:+.3f} [{props[p]['ci95'][0]:+.3f}, "
+            f"{props[p]['ci95'][1]:+.3f}]" for p in report.HEADLINE))
     if args.json:
       record = {"command": shlex.join(
                     ["python", "launch/compare_runs.py",

@@ -651,6 +651,30 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
           "probe_rho"]["per_member"]
       assert joined["models"]["one"][model]["unknown"][prop]["members"][
           "per_member"] == [values[0], *values], model
+  # An interval over the held-out materials beside the members': from the
+  # latents, the members' own difference as its point; none for a variant
+  # holding recorded members.
+  a, b = sorted(summary["models"])[:2]
+  compare_runs.main(["--runs", "one", str(workdir), "--difference", a, "one",
+                     b, "one", "--bootstrap", "200", "--json", str(out)])
+  assert "over unknown materials:" in capsys.readouterr().out
+  boot = json.loads(out.read_text())
+  key = f"{a} (one) - {b} (one)"
+  assert set(boot["material_intervals"][key]) >= {"unknown"}
+  for prop in report.HEADLINE:
+    interval = boot["material_intervals"][key]["unknown"][prop]
+    assert interval["mean"] == pytest.approx(
+        boot["differences"][key]["unknown"][prop]["members"]["mean"])
+    assert interval["ci95"][0] <= interval["mean"] <= interval["ci95"][1]
+    assert interval["draws"] == 200
+  compare_runs.main(["--runs", "one", str(workdir), "--join", "one",
+                     str(record), "one", "--difference", a, "one", b, "one",
+                     "--bootstrap", "20", "--json", str(out)])
+  assert ("no interval over materials: variant 'one' holds recorded members"
+          in capsys.readouterr().out)
+  with pytest.raises(SystemExit):
+    compare_runs.main(["--runs", "one", str(workdir), "--bootstrap", "-1"])
+  assert "--bootstrap -1: must be 0 (none)" in capsys.readouterr().err
   with pytest.raises(SystemExit):
     compare_runs.main(["--runs", "one", str(workdir), "--join", "one",
                        str(record), "other"])
@@ -765,6 +789,54 @@ def test_members_of_several_runs_are_tested_together_as_one_runs_are():
   assert pooled["unknown"]["friction"] != alone["unknown"]["friction"]
   assert pooled["unknown"]["friction"] == (
       together["properties"]["unknown"]["ground_truth"]["friction"]["chance"])
+
+
+def test_the_interval_over_materials_resamples_them_for_every_member_alike():
+  rng = np.random.default_rng(5)
+  props = rng.normal(size=(80, 3))
+  known = np.stack([np.arange(80) < 40, np.arange(80) < 40])
+  held_out = ~known
+  ref = _reference(props)
+  evaluation = defaults.evaluation_config()
+  evaluation.update(probe_alphas=(1e-3,))
+  good = np.repeat((props + 0.3 * rng.normal(size=(80, 3)))[None], 2, axis=0)
+  noise = rng.normal(size=(2, 80, 3))
+  out = evaluate.material_bootstrap(good, noise, known, ref, evaluation,
+                                    held_out, 500, 0)
+  assert set(out) == set(ref.property_names)
+  for prop, j in zip(ref.property_names, range(3)):
+    observed = np.mean([evaluate.member_metrics(
+        latents[e], known[e], ref, (1e-3,))["unknown"]["probe_rho"][j]
+        for latents in (good,) for e in range(2)]) - np.mean([
+            evaluate.member_metrics(noise[e], known[e], ref, (1e-3,))[
+                "unknown"]["probe_rho"][j] for e in range(2)])
+    assert out[prop]["mean"] == pytest.approx(observed)
+    low, high = out[prop]["ci95"]
+    assert 0 < low < out[prop]["mean"] < high, prop  # excludes 0
+    assert out[prop]["draws"] == 500
+  # A model against itself: every draw's difference is 0.
+  same = evaluate.material_bootstrap(good, good, known, ref, evaluation,
+                                     held_out, 50, 0)
+  assert all(v["ci95"] == [0.0, 0.0] for v in same.values())
+  # Identical members resampled alike: the interval of one member alone.
+  one = evaluate.material_bootstrap(good[:1], noise[:1], known[:1], ref,
+                                    evaluation, held_out[:1], 500, 0)
+  twin = evaluate.material_bootstrap(good[:1].repeat(2, 0),
+                                     noise[:1].repeat(2, 0), known, ref,
+                                     evaluation, held_out, 500, 0)
+  for prop in ref.property_names:
+    assert twin[prop]["ci95"] == pytest.approx(one[prop]["ci95"])
+  # The same seed, the same draws; fewer materials, a wider interval.
+  assert evaluate.material_bootstrap(good, noise, known, ref, evaluation,
+                                     held_out, 500, 0) == out
+  few = held_out & (np.arange(80) < 55)
+  narrow = out["roughness"]["ci95"][1] - out["roughness"]["ci95"][0]
+  wide = evaluate.material_bootstrap(good, noise, known, ref, evaluation,
+                                     few, 500, 0)["roughness"]["ci95"]
+  assert wide[1] - wide[0] > narrow
+  with pytest.raises(ValueError, match="holding out \\[0, 40\\]"):
+    evaluate.material_bootstrap(good, noise, known, ref, evaluation,
+                                held_out & np.array([[False], [True]]), 5, 0)
 
 
 def test_probes_are_fitted_and_scored_in_each_propertys_fit_space():

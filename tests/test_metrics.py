@@ -159,6 +159,25 @@ def test_the_penalty_is_chosen_by_leave_one_out_on_the_given_rows():
     metrics.choose_alpha(latents[:2], clean[:2], (1.0,))
 
 
+def test_a_weighted_rho_is_the_rho_of_the_items_repeated():
+  rng = np.random.default_rng(3)
+  prediction = rng.normal(size=12)
+  truth = np.round(rng.normal(size=12))  # ties among distinct items
+  weights = rng.integers(0, 3, size=(6, 12))
+  weights[0] = 1
+  weights[1] = 0
+  weights[1, :2] = [3, 0]  # one item drawn 3 times: constant, rho 0
+  got = metrics.weighted_spearman(prediction, truth, weights)
+  assert got.shape == (6,)
+  assert got[0] == pytest.approx(metrics.spearman(prediction, truth))
+  assert got[1] == 0.0
+  for w, rho in zip(weights[2:], got[2:]):
+    assert rho == pytest.approx(metrics.spearman(np.repeat(prediction, w),
+                                                 np.repeat(truth, w)))
+  with pytest.raises(ValueError, match=r"\(12,\) predictions, \(11,\)"):
+    metrics.weighted_spearman(prediction, truth[:11], weights)
+
+
 def test_permutation_scores_are_the_scores_of_permuted_truths():
   rng = np.random.default_rng(5)
   prediction, truth = rng.normal(size=(10, 3)), rng.normal(size=(10, 3))

@@ -394,6 +394,61 @@ def pooled_chance(material: np.ndarray, known: np.ndarray,
   return _model_chance(per_member, known, refs, evaluation, held_out)
 
 
+def material_bootstrap(first: np.ndarray, second: np.ndarray,
+                       known: np.ndarray, reference: Reference,
+                       evaluation: ml_collections.ConfigDict,
+                       held_out: np.ndarray, draws: int, seed: int
+                       ) -> dict[str, dict]:
+  """{property: {"mean", "ci95", "draws"}}: the member-mean probe rho of
+  one model minus another's on the materials `held_out`, and its interval
+  over those materials, which the members' interval never covers (the
+  catalogue's 10 are held out by every member alike).
+
+  Every draw resamples, with replacement, the materials any member holds
+  out there (rng `seed`); each member is scored on the draw's copies of its
+  own (`metrics.weighted_spearman`), the same draw for both models and
+  every member, its probes left as fitted on its known materials. "ci95" is
+  the draws' 2.5th and 97.5th percentiles; "mean" the difference on the
+  materials as they are.
+
+  Args:
+    first, second: (E, M, U) the two models' material latents, the same
+      members (their `known` (E, M) and `held_out` (E, M) bool).
+    evaluation: the probe's penalties (`probe_alphas`).
+
+  Raises:
+    ValueError: members that hold out nothing there, or draws < 1.
+  """
+  held_out = np.asarray(held_out, bool)
+  if draws < 1 or not held_out.any(axis=1).all():
+    raise ValueError(f"material_bootstrap: {draws} draws over members "
+                     f"holding out {held_out.sum(axis=1).tolist()} materials")
+  pool = np.flatnonzero(held_out.any(axis=0))
+  picks = np.random.default_rng(seed).integers(len(pool),
+                                               size=(draws, len(pool)))
+  counts = np.zeros((draws, held_out.shape[1]))
+  np.add.at(counts, (np.arange(draws)[:, None], pool[picks]), 1)
+  values = reference.fit_values
+  observed = np.zeros(values.shape[1])
+  resampled = np.zeros((draws, values.shape[1]))
+  for e, rows in enumerate(held_out):
+    truth = values[rows]
+    for sign, latents in ((1, first), (-1, second)):
+      prediction = member_metrics(
+          latents[e], known[e], reference, evaluation.probe_alphas,
+          evaluation.retrieval_k, {"unknown": rows})["unknown"]["prediction"]
+      for p in range(values.shape[1]):
+        observed[p] += sign * metrics.spearman(prediction[:, p], truth[:, p])
+        resampled[:, p] += sign * metrics.weighted_spearman(
+            prediction[:, p], truth[:, p], counts[:, rows])
+  members = len(held_out)
+  return {name: {"mean": float(observed[p] / members),
+                 "ci95": [float(q) for q in np.percentile(
+                     resampled[:, p] / members, [2.5, 97.5])],
+                 "draws": int(draws)}
+          for p, name in enumerate(reference.property_names)}
+
+
 def _members_metrics(material: np.ndarray, known: np.ndarray,
                      refs: Mapping[str, Reference],
                      evaluation: ml_collections.ConfigDict,

@@ -14,6 +14,8 @@ latent units or properties:
   fitting materials alone;
 - `permutation_scores`: the same scores against permuted truths, the null
   distribution a score's chance level and p-value come from;
+  `weighted_spearman`: rho of items drawn with multiplicities, a bootstrap
+  resample's, without expanding them;
 - `retrieval_hits`: whether each query's nearest neighbour in latent space is
   among its nearest in property space;
 - `dead_units`: latent units that do not vary over the inputs;
@@ -231,6 +233,42 @@ def permutation_scores(prediction: np.ndarray, truth: np.ndarray,
   with np.errstate(divide="ignore", invalid="ignore"):
     r2 = np.where(total > 0, 1 - residual / np.where(total > 0, total, 1), 0.0)
   return {"rho": rho, "r2": r2}
+
+
+def weighted_spearman(prediction: np.ndarray, truth: np.ndarray,
+                      weights: np.ndarray) -> np.ndarray:
+  """Spearman's rho of n items, each counted with a multiplicity per draw:
+  what `spearman` gives of the items repeated that many times (ties take
+  their average rank), e.g. a bootstrap resample's.
+
+  Args:
+    prediction, truth: (n,) the items' values.
+    weights: (D, n) counts >= 0 of each item in draw d.
+
+  Returns:
+    (D,) rho per draw; 0 where either side is constant over the items drawn.
+  """
+  prediction = np.asarray(prediction, np.float64)
+  truth = np.asarray(truth, np.float64)
+  weights = np.asarray(weights, np.float64)
+  if prediction.shape != truth.shape or weights.shape[-1:] != truth.shape:
+    raise ValueError(f"weighted_spearman: {prediction.shape} predictions, "
+                     f"{truth.shape} truths, {weights.shape} weights")
+
+  def ranks(x):  # (D, n): items below, plus the middle of the tied block
+    below = weights @ (x[None, :] < x[:, None]).T.astype(np.float64)
+    tied = weights @ (x[None, :] == x[:, None]).T.astype(np.float64)
+    return below + (tied + 1) / 2
+
+  total = weights.sum(axis=1, keepdims=True)
+  centred = [r - (weights * r).sum(axis=1, keepdims=True)
+             / np.where(total > 0, total, 1) for r in (ranks(prediction),
+                                                        ranks(truth))]
+  cov = (weights * centred[0] * centred[1]).sum(axis=1)
+  var = [(weights * c**2).sum(axis=1) for c in centred]
+  scale = np.sqrt(var[0] * var[1])
+  with np.errstate(divide="ignore", invalid="ignore"):
+    return np.where(scale > 1e-12, cov / np.where(scale > 0, scale, 1), 0.0)
 
 
 def chance(null: np.ndarray, observed: float) -> dict[str, float]:
