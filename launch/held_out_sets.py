@@ -118,6 +118,8 @@ def main() -> None:
                            "all of them)")
   parser.add_argument("--json", help="write every split's scores here")
   args = parser.parse_args()
+  if args.trials < 0:
+    parser.error(f"--trials must be >= 0 (0: every photo), got {args.trials}")
   config = configuration.apply_overrides(configuration.load_config(args.config),
                                          args.set)
   configuration.validate(config)
@@ -126,8 +128,11 @@ def main() -> None:
     parser.error(f"the config's data.split.seed ({own}) must be among the "
                  f"seeds 0..{args.seeds - 1}")
   data = train.load_data(config)
-  features = photo_texture(data, config.evaluation.texture_highlights,
-                           args.trials)
+  try:
+    features = photo_texture(data, config.evaluation.texture_highlights,
+                             args.trials)
+  except ValueError as e:  # more trials than a material has
+    parser.error(str(e))
   names = [n for n in evaluate.references(data)["ground_truth"].property_names
            if n in evaluate.HEADLINE]
   per_seed = {}

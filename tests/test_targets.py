@@ -2,6 +2,7 @@
 
 import dataclasses
 import pathlib
+import sys
 
 import numpy as np
 import pytest
@@ -171,7 +172,8 @@ def test_held_out_sets_scores_the_code_as_vtl_targets_does(smoke_data):
   assert held_out_sets.rank_of(np.array([0.3, 0.1, 0.5]), 0) == 2
 
 
-def test_held_out_sets_averages_each_materials_first_photos(smoke_data):
+def test_held_out_sets_averages_each_materials_first_photos(
+    smoke_data, monkeypatch, capsys):
   held_out_sets = fakes.launch_module("held_out_sets")
   every = baselines.texture_latents(smoke_data)  # (N, crops, F)
   np.testing.assert_allclose(held_out_sets.photo_texture(smoke_data, False),
@@ -185,6 +187,14 @@ def test_held_out_sets_averages_each_materials_first_photos(smoke_data):
   most = np.bincount(smoke_data.material).min()
   with pytest.raises(ValueError, match=f"only {most} trial"):
     held_out_sets.photo_texture(smoke_data, False, trials=most + 1)
+  # From the command line: a usage error that says what was wrong.
+  monkeypatch.setattr(sys, "argv", ["held_out_sets.py", "--config",
+                                    str(CONFIGS / "smoke.py"), "--trials",
+                                    "-1"])
+  with pytest.raises(SystemExit):
+    held_out_sets.main()
+  assert "--trials must be >= 0 (0: every photo), got -1" in (
+      capsys.readouterr().err)
 
 
 def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
