@@ -250,13 +250,21 @@ def material_intervals(runs: dict[str, list[dict]],
   reason where they have none (a recorded or joined variant, a run
   evaluated before vtl kept its latents)."""
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
+  latents = {}  # each variant's, read once
+
+  def of(variant):
+    if variant not in latents:
+      latents[variant] = (
+          pooled_latents(runs[variant], reference, members)
+          if all("recorded" not in r for r in runs[variant])
+          else f"variant {variant!r} holds recorded members, whose latents "
+               "a record does not keep")
+    return latents[variant]
+
   out = {}
   for a, va, b, vb in differences:
     key = f"{a} ({va}) - {b} ({vb})"
-    kept = [pooled_latents(runs[v], reference, members)
-            if all("recorded" not in r for r in runs[v])
-            else f"variant {v!r} holds recorded members, whose latents a "
-                 "record does not keep" for v in (va, vb)]
+    kept = [of(va), of(vb)]
     reasons = [k for k in kept if isinstance(k, str)]
     if reasons:
       out[key] = reasons[0]
