@@ -12,7 +12,10 @@ A code is what the distilled encoder regresses from the images, no labels:
 ``components``, the first model.latent_dim principal components of the
 known materials' mean tactile target (the run's target and weighting), or
 ``proxies``, the paper's tactile proxies (`vtl.train.split_regression_targets`
-of `evaluation.distilled_target`); ``A+B`` is the two side by side.
+of `evaluation.distilled_target`), with the hardness proxy read off the
+pad's mean force (``proxies_pad``), every recording of a material averaged
+(``proxies_all_trials``) or both (``proxies_pad_all_trials``); ``A+B`` is
+two side by side.
 ``properties`` (the ground truth: the ceiling's stand-in, labels used) and
 ``texture`` (the texture features themselves, no code) are references.
 
@@ -52,8 +55,19 @@ from vtl import train
 # ground truth (labels: the supervised ceiling's stand-in).
 TEXTURE, PROPERTIES = "texture", "properties"
 REFERENCES = (TEXTURE, PROPERTIES)
-# The label-free codes the distilled encoder can be given.
-CODES = {"components": "", "proxies": defaults.PROXIES}
+# The label-free codes the distilled encoder can be given: the evaluation
+# fields that make each.
+_PROXIES = {"distilled_target": defaults.PROXIES}
+CODES = {
+    "components": {"distilled_target": ""},
+    "proxies": _PROXIES,
+    # The hardness proxy read off the pad's mean force, not each taxel's.
+    "proxies_pad": {**_PROXIES, "distilled_proxy_hardness": "pad"},
+    # Every recording of a material averaged, not its training trials only.
+    "proxies_all_trials": {**_PROXIES, "distilled_proxy_trials": "all"},
+    "proxies_pad_all_trials": {**_PROXIES, "distilled_proxy_hardness": "pad",
+                               "distilled_proxy_trials": "all"},
+}
 
 
 def code_kwargs(config, name: str) -> dict:
@@ -65,7 +79,7 @@ def code_kwargs(config, name: str) -> dict:
     raise ValueError(f"unknown code {name!r}; choose from "
                      f"{sorted([*CODES, *REFERENCES])} or A+B of two codes")
   distilled = config.copy_and_resolve_references()
-  distilled.evaluation.distilled_target = CODES[name]
+  distilled.evaluation.update(CODES[name])
   return train.regression_code(defaults.supervised_config(
       distilled, target=baselines.distilled_target(distilled)))
 

@@ -275,6 +275,10 @@ FIELD_CHOICES = (
     ("evaluation.supervised_criterion", defaults.SUPERVISED_CRITERIA),
     ("evaluation.distilled_criterion", defaults.SUPERVISED_CRITERIA),
     ("evaluation.distilled_target", defaults.DISTILLED_TARGETS),
+    ("evaluation.distilled_proxy_hardness", defaults.PROXY_HARDNESS_READINGS),
+    ("evaluation.distilled_proxy_trials", defaults.PROXY_TRIALS),
+    ("train.regression_proxy_hardness", defaults.PROXY_HARDNESS_READINGS),
+    ("train.regression_proxy_trials", defaults.PROXY_TRIALS),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )
 

@@ -101,6 +101,12 @@ REGRESSION_TARGETS = ("properties", PROXIES) + TACTILE_TARGETS
 # The proxies, each named by the property it stands for.
 PROXY_NAMES = ("roughness", "hardness", "friction", "roughness_x_hardness")
 PROXY_CODE_SIZE = len(PROXY_NAMES)
+# Where the hardness proxy's largest |z| is read (`vtl.properties.paper_proxies`):
+# each taxel's, averaged (the paper's), or the whole pad's mean force's.
+PROXY_HARDNESS_READINGS = ("taxels", "pad")
+# Which of each material's recordings its proxies' code averages
+# (`vtl.train.proxy_code`): its training-role trials, or all of them.
+PROXY_TRIALS = ("train", "all")
 # What the distilled encoder regresses (`evaluation.distilled_target`): ""
 # the principal components of the run's own model.tactile_target, or the
 # tactile proxies.
@@ -242,6 +248,11 @@ def train_config() -> ml_collections.ConfigDict:
       # reads the same scale-free code. The distilled encoder's
       # (`evaluation.distilled_proxy_weights`); the ceiling's are all 1.
       regression_weights=(),
+      # For "proxies": where the hardness proxy's largest |z| is read
+      # (`PROXY_HARDNESS_READINGS`) and which of each material's recordings
+      # the code averages (`PROXY_TRIALS`; `vtl.train.proxy_code`).
+      regression_proxy_hardness="taxels",
+      regression_proxy_trials="train",
       # What each training batch's images go through first (`AUGMENTATIONS`):
       # "none" (the paper's) or "dihedral", each crop turned by a multiple
       # of 90 degrees and mirrored or not, at random (seeded per member,
@@ -334,6 +345,16 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # it learns on what predicts it. Label-free: the weights are chosen,
       # the proxies are the recordings'.
       distilled_proxy_weights=(),
+      # Where its hardness proxy's largest |z| is read: "taxels", each
+      # taxel's, averaged (the paper's), or "pad", that of the taxels'
+      # mean, the pad's pressing force, which the relief under each taxel
+      # and its drift move less (`PROXY_HARDNESS_READINGS`).
+      distilled_proxy_hardness="taxels",
+      # Which of each known material's recordings its proxies average:
+      # "train", its training-role trials, or "all" of them (`PROXY_TRIALS`;
+      # still no labels, and the folds of its cross-validation are
+      # materials, not trials).
+      distilled_proxy_trials="train",
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -489,6 +510,11 @@ def supervised_config(config: ml_collections.ConfigDict,
                            else tuple(parent.get("distilled_channels", ()))),
       regression_weights=(tuple(parent.get("distilled_proxy_weights", ()))
                           if target == PROXIES else ()),
+      regression_proxy_hardness=(parent.get("distilled_proxy_hardness",
+                                            "taxels")
+                                 if target == PROXIES else "taxels"),
+      regression_proxy_trials=(parent.get("distilled_proxy_trials", "train")
+                               if target == PROXIES else "train"),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))
   if learning_rate is not None:

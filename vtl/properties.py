@@ -55,6 +55,14 @@ PROXY_UNITS = {
     "roughness_x_hardness": "oscillations x counts",
 }
 NOISE_BAND = 3.0  # peak-count hysteresis, in noise standard deviations
+# Where the hardness proxy's largest |z| is read (`paper_proxies`): "taxels",
+# the paper's, each taxel's largest |z| from its baseline, averaged over the
+# taxels; or "pad", the largest |z| of the taxels' mean, the whole pad's
+# pressing force. What tells stiff from soft is how much the force changes
+# as the pad travels over a plate that is not quite level; each taxel's
+# largest |z| adds the relief passing under it and its own drift, which the
+# pad's mean averages out.
+HARDNESS_READINGS = defaults.PROXY_HARDNESS_READINGS
 
 
 def count_peaks(signal: np.ndarray, band: float) -> int:
@@ -82,12 +90,15 @@ def sequence_noise(raw, calibration_steps: int = preprocess.CALIBRATION_STEPS,
   return calibrated[:calibration_steps].std(axis=0) / np.sqrt(max(window, 1.0))
 
 
-def paper_proxies(sequence, noise) -> np.ndarray:
+def paper_proxies(sequence, noise, hardness: str = "taxels") -> np.ndarray:
   """The paper's proxies of one prepared recording, in `PROXY_NAMES` order.
 
   Args:
     sequence: (T, taxels, 3) calibrated, resampled counts (`prepare_tactile`).
     noise: (taxels, 3) noise std of each step of `sequence` (`sequence_noise`).
+    hardness: where the largest |z| is read (`HARDNESS_READINGS`): each
+      taxel's, averaged ("taxels", the paper's), or the taxels' mean's
+      ("pad").
 
   Returns:
     (4,) float64: roughness, hardness, friction, roughness x hardness.
@@ -97,6 +108,8 @@ def paper_proxies(sequence, noise) -> np.ndarray:
   if seq.ndim != 3 or seq.shape[-1] != 3 or noise.shape != seq.shape[1:]:
     raise ValueError("sequence must be (time, taxels, 3) and noise (taxels, 3), "
                      f"got {seq.shape} and {noise.shape}")
+  if hardness not in HARDNESS_READINGS:
+    raise ValueError(f"hardness={hardness!r}: choose from {HARDNESS_READINGS}")
   t = np.arange(seq.shape[0])
   z = seq[..., 2]
   trend = np.polynomial.polynomial.polyfit(t, z, 1)  # (2, taxels)
@@ -104,15 +117,18 @@ def paper_proxies(sequence, noise) -> np.ndarray:
   bands = NOISE_BAND * noise[:, 2]
   roughness = np.mean([count_peaks(detrended[:, i], bands[i])
                        for i in range(seq.shape[1])])
-  hardness = np.abs(z).max(axis=0).mean()
+  largest = (np.abs(z).max(axis=0).mean() if hardness == "taxels"
+             else np.abs(z.mean(axis=1)).max())
   friction = np.abs(seq[..., 1]).max(axis=0).mean()
-  return np.array([roughness, hardness, friction, roughness * hardness])
+  return np.array([roughness, largest, friction, roughness * largest])
 
 
 def material_proxies(tactile, noise, material: np.ndarray, materials: int,
-                     trials: np.ndarray | None = None) -> np.ndarray:
-  """(materials, 4) each material's `paper_proxies`, the mean over its
-  trials (those of `trials`, (N,) bool, where given) of each trial's.
+                     trials: np.ndarray | None = None,
+                     hardness: str = "taxels") -> np.ndarray:
+  """(materials, 4) each material's `paper_proxies` (hardness read as
+  `hardness` says), the mean over its trials (those of `trials`, (N,) bool,
+  where given) of each trial's.
 
   Args:
     tactile: (N, T, taxels, 3) prepared recordings; noise: (N, taxels, 3).
@@ -120,7 +136,7 @@ def material_proxies(tactile, noise, material: np.ndarray, materials: int,
   """
   trials = (np.ones(len(material), bool) if trials is None
             else np.asarray(trials, bool))
-  per_trial = np.stack([paper_proxies(tactile[i], noise[i])
+  per_trial = np.stack([paper_proxies(tactile[i], noise[i], hardness)
                         for i in np.flatnonzero(trials)])
   chosen = np.asarray(material)[trials]
   missing = sorted(set(range(materials)) - set(chosen.tolist()))

@@ -188,20 +188,27 @@ def target_latents(data: data_lib.VisuoTactileData,
   return (means - mean) @ axes.T
 
 
-def proxy_code(data: data_lib.VisuoTactileData) -> np.ndarray:
+def proxy_code(data: data_lib.VisuoTactileData, hardness: str = "taxels",
+               trials: str = "train") -> np.ndarray:
   """(M, 4) the paper's tactile proxies of each material's recordings
   (`vtl.properties.PROXY_NAMES`: z oscillations, largest |z|, largest |y|
-  and their product), the mean over its training-role trials, in the fit
+  and their product), the mean over its training-role trials (`trials`
+  "train") or all its trials ("all"; `defaults.PROXY_TRIALS`), the largest
+  |z| read as `hardness` says (`vtl.properties.paper_proxies`), in the fit
   space the evaluation's proxy reference has (`vtl.properties.TRANSFORMS`:
   log1p, each a count or a magnitude >= 0 spread over orders of
   magnitude). No labels: computed from the recordings, as a tactile
   target's code is."""
-  train = data.role == splits_lib.TRAIN
+  if trials not in defaults.PROXY_TRIALS:
+    raise ConfigError(f"proxy trials={trials!r}: choose from "
+                      f"{defaults.PROXY_TRIALS}")
+  rows = (data.role == splits_lib.TRAIN if trials == "train"
+          else np.ones(len(data.role), bool))
   names = properties_lib.PROXY_NAMES
   return properties_lib.to_fit_space(
       [properties_lib.transform_for("proxies", n) for n in names],
       properties_lib.material_proxies(data.tactile, data.noise, data.material,
-                                      len(data.material_ids), train),
+                                      len(data.material_ids), rows, hardness),
       [f"proxy {n}" for n in names])
 
 
@@ -211,13 +218,16 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
                              channel_weighting: str = "uniform",
                              whiten: bool = True,
                              channels: Sequence[str] = (),
-                             weights: Sequence[float] = ()) -> np.ndarray:
+                             weights: Sequence[float] = (),
+                             proxy_hardness: str = "taxels",
+                             proxy_trials: str = "train") -> np.ndarray:
   """(M, T) float32 what a regression member of split `split` fits
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
-  ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code` (its
-  `channels`, proxies' names, only; empty: all), each standardised on the
+  ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code` (of
+  `proxy_hardness` and `proxy_trials`; its `channels`, proxies' names,
+  only; empty: all), each standardised on the
   known materials (`components` and `channel_weighting` do not apply). A tactile target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
   its `channels`, fitted on the known materials), each standardised by its
@@ -232,7 +242,7 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
     return _weighted(regression_targets(data.properties, data.property_names,
                                         split.known, split.unknown), weights)
   if target == defaults.PROXIES:
-    code = proxy_code(data)
+    code = proxy_code(data, proxy_hardness, proxy_trials)
     if channels:
       code = code[:, [properties_lib.PROXY_NAMES.index(c) for c in channels]]
     code = code - code[split.known].mean(axis=0)
@@ -275,7 +285,8 @@ def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
   """`split_regression_targets`' arguments after `split` for a run's
   `config`: what its regression members fit (`train.regression_target`,
   model.num_targets components, train.channel_weighting,
-  train.regression_whiten, train.regression_channels), defaults for fields
+  train.regression_whiten, train.regression_channels,
+  train.regression_weights and the proxies' reading), defaults for fields
   a run written before them lacks."""
   return dict(target=config.train.get("regression_target", "properties"),
               components=int(config.model.get("num_targets", 0)),
@@ -283,7 +294,11 @@ def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
                                                  "uniform"),
               whiten=bool(config.train.get("regression_whiten", True)),
               channels=tuple(config.train.get("regression_channels", ())),
-              weights=tuple(config.train.get("regression_weights", ())))
+              weights=tuple(config.train.get("regression_weights", ())),
+              proxy_hardness=config.train.get("regression_proxy_hardness",
+                                              "taxels"),
+              proxy_trials=config.train.get("regression_proxy_trials",
+                                            "train"))
 
 
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
