@@ -587,6 +587,54 @@ def test_the_proxy_code_is_the_known_materials_standardised_log_proxies(
       out[:, [2, 0]])
 
 
+def test_the_proxy_code_can_read_the_pad_and_every_recording(smoke_data):
+  """`distilled_proxy_hardness="pad"` reads the largest |z| of the taxels'
+  mean; `distilled_proxy_trials="all"` averages every trial of a material,
+  so a trial of another role moves the code; the ceiling never follows."""
+  split = smoke_data.splits[0]
+  rows = split.known | split.unknown
+  materials = len(smoke_data.material_ids)
+  expected = properties.material_proxies(
+      smoke_data.tactile, smoke_data.noise, smoke_data.material, materials,
+      hardness="pad")
+  expected = np.log1p(expected)
+  expected = (expected - expected[split.known].mean(axis=0)) / expected[
+      split.known].std(axis=0)
+  out = train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                       proxy_hardness="pad",
+                                       proxy_trials="all")
+  np.testing.assert_allclose(out[rows], expected[rows], rtol=1e-5, atol=1e-5)
+  paper = train.split_regression_targets(smoke_data, split, "proxies", 0)
+  assert not np.allclose(out[rows][:, 1], paper[rows][:, 1])
+  # Every trial counts: a validation trial's recording moves its material.
+  tactile = smoke_data.tactile.copy()
+  other = smoke_data.role != splits.TRAIN
+  tactile[other] *= 2.0
+  moved = dataclasses.replace(smoke_data, tactile=tactile)
+  assert not np.allclose(train.split_regression_targets(
+      moved, split, "proxies", 0, proxy_trials="all")[rows], out[rows])
+  with pytest.raises(ValueError, match=r"proxy trials='test': choose from "
+                     r"\('train', 'all'\)"):
+    train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                   proxy_trials="test")
+  # The config's fields reach the distilled encoder's code, not the ceiling's.
+  config = smoke.get_config()
+  config.evaluation.update(distilled_target="proxies",
+                           distilled_proxy_hardness="pad",
+                           distilled_proxy_trials="all")
+  configuration.validate(config)
+  code = train.regression_code(defaults.supervised_config(config,
+                                                          target="proxies"))
+  assert (code["proxy_hardness"], code["proxy_trials"]) == ("pad", "all")
+  ceiling = train.regression_code(defaults.supervised_config(config))
+  assert (ceiling["proxy_hardness"], ceiling["proxy_trials"]) == ("taxels",
+                                                                  "train")
+  config.evaluation.distilled_proxy_hardness = "taxel"
+  with pytest.raises(ValueError, match=r"evaluation.distilled_proxy_hardness="
+                     r"'taxel': must be one of 'taxels', 'pad'"):
+    configuration.validate(config)
+
+
 def test_a_proxy_weight_scales_its_column_and_only_the_distilled_codes(
     smoke_data):
   """A weight w on a proxy multiplies its standardised column by sqrt(w),

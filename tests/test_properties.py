@@ -36,6 +36,28 @@ def test_paper_proxies_of_a_constructed_sequence():
   assert properties.paper_proxies(sequence, np.full((16, 3), 30.0))[0] == 0
 
 
+def test_the_pad_reading_takes_the_largest_z_of_the_taxels_mean():
+  """Each taxel's largest |z| counts relief that passes under the taxels at
+  different phases; the pad's mean force averages it out and keeps what
+  all taxels share (a plate's tilt)."""
+  t = np.arange(90)
+  phases = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+  sequence = np.zeros((90, 16, 3))
+  sequence[..., 2] = (100 * np.sin(2 * np.pi * 4 * t[:, None] / 90 + phases)
+                      + 1.5 * t[:, None])  # relief out of phase, a ramp
+  noise = np.full((16, 3), 2.0)
+  taxels = properties.paper_proxies(sequence, noise)
+  pad = properties.paper_proxies(sequence, noise, hardness="pad")
+  assert pad[1] == pytest.approx(1.5 * 89, rel=1e-6)  # the ramp's end
+  assert taxels[1] > 1.5 * 89 + 50  # each taxel's crest adds to it
+  # Only the hardness proxy and its product change.
+  np.testing.assert_array_equal(pad[[0, 2]], taxels[[0, 2]])
+  assert pad[3] == pytest.approx(pad[0] * pad[1])
+  with pytest.raises(ValueError, match=r"hardness='mean': choose from "
+                     r"\('taxels', 'pad'\)"):
+    properties.paper_proxies(sequence, noise, hardness="mean")
+
+
 def test_recording_proxies_use_the_calibration_noise():
   rng = np.random.default_rng(1)
   raw = 30000 + rng.normal(0, 5, (950, 16, 3))

@@ -209,7 +209,7 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
   log_hardness = np.log(data.properties[:, [data.property_names.index(
       "hardness")]])
   names = ["texture", "properties", "components", "proxies",
-           "proxies+components"]
+           "proxies_pad_all_trials", "proxies+components"]
   seed = config.data.split.seed
   scores = choose_code.fold_scores(data, config, log_hardness, names, seed)
   for name in names:
@@ -243,7 +243,10 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
 def test_choose_code_refuses_an_unknown_code():
   choose_code = fakes.launch_module("choose_code")
   config = configuration.load_config(str(CONFIGS / "smoke.py"))
-  choose_code.check_codes(config, ["texture", "proxies+components"])
+  choose_code.check_codes(config, ["texture", "proxies+components",
+                                   "proxies_pad"])
   with pytest.raises(ValueError, match=r"unknown code 'proxy'; choose from "
-                     r"\['components', 'properties', 'proxies', 'texture'\]"):
+                     r"\['components', 'properties', 'proxies', "
+                     r"'proxies_all_trials', 'proxies_pad', "
+                     r"'proxies_pad_all_trials', 'texture'\]"):
     choose_code.check_codes(config, ["proxies+proxy"])
