@@ -35,7 +35,10 @@ Printed: each code's out-of-fold probe rho per property and their mean,
 means over folds and splits, per split seed and over all; each code's mean
 minus the best's, with its 95% interval over the splits (a code whose
 interval includes 0 is tied with the best: the stand-in cannot tell them
-apart). The JSON holds every fold's scores, the config and the commit.
+apart). `--code_itself` scores each code as it is, no stand-in: what an
+encoder that reproduced it exactly would give, how much of each property
+the code carries. The JSON holds every fold's scores, the config and the
+commit.
 """
 
 import argparse
@@ -105,10 +108,13 @@ def fold_code(data: data_lib.VisuoTactileData, split, config,
 
 
 def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
-                names, split_seed: int) -> dict[str, np.ndarray]:
+                names, split_seed: int, stand_in: bool = True
+                ) -> dict[str, np.ndarray]:
   """{code: (splits x folds, P) out-of-fold probe rho of the headline
   properties} of every split of `data` (drawn by `split_seed`), the
-  stand-in of each code, on the folds a run with that split seed deals."""
+  stand-in of each code (`stand_in` False: the code itself, as an encoder
+  that reproduced it exactly would give it), on the folds a run with that
+  split seed deals."""
   reference = evaluate.references(data)["ground_truth"]
   headline = [i for i, n in enumerate(reference.property_names)
               if n in evaluate.HEADLINE]
@@ -118,9 +124,12 @@ def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
   out = {name: [] for name in names}
   for split in cv_data.splits:
     for name in names:
-      latents = (features if name == TEXTURE else baselines.texture_code(
-          features, fold_code(cv_data, split, config, name), split.known,
-          alphas))
+      if name == TEXTURE:
+        latents = features
+      else:
+        code = fold_code(cv_data, split, config, name)
+        latents = (baselines.texture_code(features, code, split.known, alphas)
+                   if stand_in else code)
       member = evaluate.member_metrics(latents, split.known, reference,
                                        alphas, held_out={"unknown":
                                                          split.unknown})
@@ -141,6 +150,10 @@ def main() -> None:
   parser.add_argument("--split_seeds", type=int, nargs="+",
                       help="split seeds whose known sets to use (default: "
                            "the config's data.split.seed)")
+  parser.add_argument("--code_itself", action="store_true",
+                      help="score each code itself, as an encoder that "
+                           "reproduced it exactly would (no stand-in): how "
+                           "much of each property the code carries")
   parser.add_argument("--json", help="write every fold's scores here")
   args = parser.parse_args()
   config = configuration.apply_overrides(configuration.load_config(args.config),
@@ -161,7 +174,8 @@ def main() -> None:
   for seed in seeds:
     seed_data = (data if seed == int(config.data.split.seed)
                  else data_lib.resplit(data, seed=seed))
-    per_seed[seed] = fold_scores(seed_data, config, features, names, seed)
+    per_seed[seed] = fold_scores(seed_data, config, features, names, seed,
+                                 stand_in=not args.code_itself)
     print(f"split seed {seed}:", flush=True)
     for name in names:
       mean = per_seed[seed][name].mean(axis=0)
@@ -201,6 +215,8 @@ def main() -> None:
              "include 0)" if tied else ""))
   if args.json:
     out = {"what": __doc__.split("\n\n")[0], "properties": properties,
+           "scored": "the codes themselves" if args.code_itself
+                     else "the stand-in of each code",
            "split_seeds": seeds, "folds": int(config.evaluation.supervised_folds),
            "summary": summary, "best": best, "tied": tied,
            "per_seed": {str(s): {n: v.tolist() for n, v in scores.items()}

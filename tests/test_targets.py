@@ -217,6 +217,15 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
     # on every fold: the features are it, and every code is monotone in it.
     assert scores[name].shape == (6, 3)
     np.testing.assert_allclose(scores[name][:, 1], 1.0)
+  # The codes themselves, no stand-in: the features are not read (zeros
+  # here), and the ground truth, through the ridge probe on a fold's 5
+  # materials, orders every property all but exactly.
+  itself = choose_code.fold_scores(data, config, np.zeros_like(log_hardness),
+                                   ["properties", "proxies"], seed,
+                                   stand_in=False)
+  assert itself["proxies"].shape == (6, 3)
+  assert itself["properties"].mean() > 0.9
+  assert itself["properties"].mean() > itself["proxies"].mean()
   # Nothing of a split's held-out materials is read: their recordings and
   # labels scrambled, its scores stay (the first split's; its folds are
   # dealt as they were with both).
