@@ -165,7 +165,8 @@ CHANCE_SETTINGS = ("permutations", "permutation_seed", "probe_alphas",
 
 def pooled_chance(runs: list[dict], score: str, reference: str,
                   permutations: int | None = None,
-                  members: list[int] | None = None) -> dict | str:
+                  members: list[int] | None = None,
+                  cache: dict | None = None) -> dict | str:
   """{model: {part: {property: chance}}}: the chance level of the member
   mean of every member of `runs` together (`vtl.evaluate.pooled_chance`),
   `score` against `reference`, for each model and held-out part all the
@@ -174,12 +175,13 @@ def pooled_chance(runs: list[dict], score: str, reference: str,
   its summary's, which pooling its members alone reproduces.
   `permutations`: that many draws instead of the runs' own (the first of
   them the runs' draws), the p-value resolved to 1 / (permutations + 1).
-  `members`: of the runs' members (in order), these alone."""
+  `members`: of the runs' members (in order), these alone. `cache`: the
+  latents already read (`cached_latents`)."""
   if len(runs) == 1 and permutations is None and members is None:
     return (report.summary_chance(runs[0]["summary"], score, reference)
             or f"the run has no reference {reference!r}")
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
-  kept = pooled_latents(runs, reference, members)
+  kept = cached_latents(runs, reference, members, cache)
   if isinstance(kept, str):
     return kept
   evaluation = kept["evaluation"]
@@ -240,26 +242,41 @@ def pooled_latents(runs: list[dict], reference: str,
       "evaluation": ml_collections.ConfigDict(settings[0])}
 
 
+def cached_latents(runs: list[dict], reference: str,
+                   members: list[int] | None = None,
+                   cache: dict | None = None) -> dict | str:
+  """`pooled_latents` of `runs`, read once per `cache` (a dict the caller
+  keeps; None: read now): the pooled chance and the materials' intervals
+  read the same files."""
+  key = (tuple(r["path"] for r in runs), reference,
+         None if members is None else tuple(members))
+  if cache is None:
+    return pooled_latents(runs, reference, members)
+  if key not in cache:
+    cache[key] = pooled_latents(runs, reference, members)
+  return cache[key]
+
+
 def material_intervals(runs: dict[str, list[dict]],
                        differences: list[tuple[str, str, str, str]],
                        reference: str, draws: int, seed: int,
-                       members: list[int] | None = None) -> dict:
-  """{difference: {part: {property: interval}} | reason}: each difference's
-  interval over the held-out materials (`vtl.evaluate.material_bootstrap`,
-  `draws` resamples from `seed`), from both variants' kept latents; the
-  reason where they have none (a recorded or joined variant, a run
-  evaluated before vtl kept its latents)."""
+                       members: list[int] | None = None,
+                       cache: dict | None = None) -> dict:
+  """{difference: {part: {property: interval} | reason} | reason}: each
+  difference's interval over the held-out materials
+  (`vtl.evaluate.material_bootstrap`, `draws` resamples from `seed`), from
+  both variants' kept latents (`cache`: those already read); the reason
+  where they have none (a recorded or joined variant, a run evaluated
+  before vtl kept its latents), and for a part the two variants hold out
+  differently or where a member holds out none of its materials."""
   from vtl import evaluate  # noqa: PLC0415  JAX only when pooling
-  latents = {}  # each variant's, read once
+  cache = {} if cache is None else cache  # each variant's, read once
 
   def of(variant):
-    if variant not in latents:
-      latents[variant] = (
-          pooled_latents(runs[variant], reference, members)
-          if all("recorded" not in r for r in runs[variant])
-          else f"variant {variant!r} holds recorded members, whose latents "
-               "a record does not keep")
-    return latents[variant]
+    if any("recorded" in r for r in runs[variant]):
+      return (f"variant {variant!r} holds recorded members, whose latents "
+              "a record does not keep")
+    return cached_latents(runs[variant], reference, members, cache)
 
   out = {}
   for a, va, b, vb in differences:
@@ -270,13 +287,20 @@ def material_intervals(runs: dict[str, list[dict]],
       out[key] = reasons[0]
       continue
     first, second = kept
-    parts = [p for p in first["held_out"] if p in second["held_out"]
-             and np.array_equal(first["held_out"][p], second["held_out"][p])]
-    out[key] = {part: evaluate.material_bootstrap(
-        first["material"][a], second["material"][b], first["known"],
-        first["reference"], first["evaluation"], first["held_out"][part],
-        draws, seed) for part in parts
-                if first["held_out"][part].any(axis=1).all()}
+    out[key] = {}
+    for part, rows in first["held_out"].items():
+      if part not in second["held_out"]:
+        continue  # a part only one variant scores: no difference to take
+      empty = np.flatnonzero(~rows.any(axis=1))
+      if not np.array_equal(rows, second["held_out"][part]):
+        out[key][part] = "the two variants hold out other materials here"
+      elif len(empty):
+        out[key][part] = (f"member(s) {', '.join(map(str, empty))} hold out "
+                          "none of these materials")
+      else:
+        out[key][part] = evaluate.material_bootstrap(
+            first["material"][a], second["material"][b], first["known"],
+            first["reference"], first["evaluation"], rows, draws, seed)
   return out
 
 
@@ -382,14 +406,14 @@ def main(argv=None) -> None:
                           args.reference, earlier, members, before)
     except ValueError as e:
       raise errors.UserError(str(e)) from e
-    chance = {}
+    chance, cache = {}, {}  # the latents read, for the bootstrap too
     for name in (r[0] for r in args.runs):
       records = sorted({run["recorded"] for run in joined.get(name, [])})
       chance[name] = (
           f"it holds members of {', '.join(records)}, and a record keeps "
           "their scores, not their latents" if records else pooled_chance(
               runs[name], args.score, args.reference, args.permutations,
-              out.get("kept_members")))
+              out.get("kept_members"), cache))
     runs.update({name: [*old, *runs[name]] for name, old in joined.items()})
     out["pooled_chance"] = {k: v for k, v in chance.items()
                             if isinstance(v, dict)}
@@ -397,7 +421,7 @@ def main(argv=None) -> None:
       out["material_intervals"] = material_intervals(
           runs, [tuple(d) for d in args.difference], args.reference,
           args.bootstrap, int(first[0]["config"]["evaluation"][
-              "permutation_seed"]), out.get("kept_members"))
+              "permutation_seed"]), out.get("kept_members"), cache)
     print(f"{out['members']} members, {len(set(out['sets']))} held-out sets; "
           f"{args.score}, {' / '.join(report.HEADLINE)}")
     # A pooled p to the digits its draws resolve, 1 / (draws + 1).
@@ -425,9 +449,10 @@ def main(argv=None) -> None:
         print(f"    no interval over materials: {bootstrap}")
       for part, props in (bootstrap or {}).items() if isinstance(
           bootstrap, dict) else ():
-        print(f"    over {part} materials:", " | ".join(
-            f"{props[p]['mean']:+.3f} [{props[p]['ci95'][0]:+.3f}, "
-            f"{props[p]['ci95'][1]:+.3f}]" for p in report.HEADLINE))
+        print(f"    over {part} materials:", f"none: {props}" if isinstance(
+            props, str) else " | ".join(
+                f"{props[p]['mean']:+.3f} [{props[p]['ci95'][0]:+.3f}, "
+                f"{props[p]['ci95'][1]:+.3f}]" for p in report.HEADLINE))
     if args.json:
       record = {"command": shlex.join(
                     ["python", "launch/compare_runs.py",

@@ -687,6 +687,34 @@ def test_compare_runs_tests_a_variants_runs_as_one_ensemble(main_job,
     assert message in capsys.readouterr().err, spec
 
 
+def test_material_intervals_say_why_a_part_has_none():
+  """A part the two variants hold out differently, or where a member holds
+  out none of its materials, gets its reason, not silence; each variant's
+  latents are read once however many differences name it."""
+  compare_runs = fakes.launch_module("compare_runs")
+  rows = np.array([[True, True, False], [True, False, True]])
+  none_in_one = np.array([[True, False, False], [False, False, False]])
+
+  def kept(other):
+    return {"material": {"m": np.zeros((2, 3, 4))}, "known": ~rows,
+            "held_out": {"moved": other, "sparse": none_in_one},
+            "reference": None, "evaluation": None}
+
+  runs = {"A": [{"path": "a"}], "B": [{"path": "b"}]}
+  cache = {(("a",), "ground_truth", None): kept(rows),
+           (("b",), "ground_truth", None): kept(~rows)}
+  out = compare_runs.material_intervals(
+      runs, [("m", "A", "m", "B"), ("m", "B", "m", "A")], "ground_truth",
+      draws=10, seed=0, cache=cache)
+  assert out["m (A) - m (B)"] == {
+      "moved": "the two variants hold out other materials here",
+      "sparse": "member(s) 1 hold out none of these materials"}
+  assert len(cache) == 2  # nothing read beyond what the cache held
+  assert compare_runs.cached_latents([{"path": "a"}], "ground_truth",
+                                     cache=cache) is cache[
+                                         (("a",), "ground_truth", None)]
+
+
 def test_members_that_share_held_out_sets_are_judged_over_the_sets():
   def model(values):
     stat = report.over_members(values)
