@@ -248,10 +248,10 @@ def cached_latents(runs: list[dict], reference: str,
   """`pooled_latents` of `runs`, read once per `cache` (a dict the caller
   keeps; None: read now): the pooled chance and the materials' intervals
   read the same files."""
-  key = (tuple(r["path"] for r in runs), reference,
-         None if members is None else tuple(members))
   if cache is None:
     return pooled_latents(runs, reference, members)
+  key = (tuple(r["path"] for r in runs), reference,
+         None if members is None else tuple(members))
   if key not in cache:
     cache[key] = pooled_latents(runs, reference, members)
   return cache[key]
@@ -291,7 +291,7 @@ def material_intervals(runs: dict[str, list[dict]],
     for part, rows in first["held_out"].items():
       if part not in second["held_out"]:
         continue  # a part only one variant scores: no difference to take
-      empty = np.flatnonzero(~rows.any(axis=1))
+      empty = np.flatnonzero(~rows.any(axis=1))  # members holding none
       if not np.array_equal(rows, second["held_out"][part]):
         out[key][part] = "the two variants hold out other materials here"
       elif len(empty):
