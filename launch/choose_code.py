@@ -14,8 +14,9 @@ known materials' mean tactile target (the run's target and weighting), or
 ``proxies``, the paper's tactile proxies (`vtl.train.split_regression_targets`
 of `evaluation.distilled_target`), with the hardness proxy read off the
 pad's mean force (``proxies_pad``), every recording of a material averaged
-(``proxies_all_trials``) or both (``proxies_pad_all_trials``); ``A+B`` is
-two side by side.
+(``proxies_all_trials``) or both (``proxies_pad_all_trials``), and with
+the fourth proxy the relief's z range (``proxies_range``,
+``proxies_pad_all_trials_range``); ``A+B`` is two side by side.
 ``properties`` (the ground truth: the ceiling's stand-in, labels used) and
 ``texture`` (the texture features themselves, no code) are references.
 
@@ -35,7 +36,11 @@ Printed: each code's out-of-fold probe rho per property and their mean,
 means over folds and splits, per split seed and over all; each code's mean
 minus the best's, with its 95% interval over the splits (a code whose
 interval includes 0 is tied with the best: the stand-in cannot tell them
-apart). `--code_itself` scores each code as it is, no stand-in: what an
+apart). In a world beyond the catalogue the same for the catalogue's
+materials alone, on the folds that hold out at least
+`vtl.evaluate.MIN_PART_MATERIALS` of them (the choice stays the one made
+on every fold's materials). `--code_itself` scores each code as it is, no
+stand-in: what an
 encoder that reproduced it exactly would give, how much of each property
 the code carries. The JSON holds every fold's scores, the config and the
 commit.
@@ -58,6 +63,9 @@ from vtl import train
 # ground truth (labels: the supervised ceiling's stand-in).
 TEXTURE, PROPERTIES = "texture", "properties"
 REFERENCES = (TEXTURE, PROPERTIES)
+# The part of each fold's materials scored apart where a world has more than
+# the catalogue: the catalogue's own (`vtl.evaluate.WORLD_PARTS`).
+CATALOGUE = evaluate.WORLD_PARTS[0]
 # The label-free codes the distilled encoder can be given: the evaluation
 # fields that make each.
 _PROXIES = {"distilled_target": defaults.PROXIES}
@@ -70,6 +78,12 @@ CODES = {
     "proxies_all_trials": {**_PROXIES, "distilled_proxy_trials": "all"},
     "proxies_pad_all_trials": {**_PROXIES, "distilled_proxy_hardness": "pad",
                                "distilled_proxy_trials": "all"},
+    # The fourth proxy the relief's z range, not roughness x hardness.
+    "proxies_range": {**_PROXIES, "distilled_proxy_relief": "range"},
+    "proxies_pad_all_trials_range": {**_PROXIES,
+                                     "distilled_proxy_hardness": "pad",
+                                     "distilled_proxy_trials": "all",
+                                     "distilled_proxy_relief": "range"},
 }
 
 
@@ -109,20 +123,27 @@ def fold_code(data: data_lib.VisuoTactileData, split, config,
 
 def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
                 names, split_seed: int, stand_in: bool = True
-                ) -> dict[str, np.ndarray]:
-  """{code: (splits x folds, P) out-of-fold probe rho of the headline
-  properties} of every split of `data` (drawn by `split_seed`), the
-  stand-in of each code (`stand_in` False: the code itself, as an encoder
-  that reproduced it exactly would give it), on the folds a run with that
-  split seed deals."""
+                ) -> dict[str, dict[str, np.ndarray]]:
+  """{part: {code: (splits x folds, P) out-of-fold probe rho of the
+  headline properties}} of every split of `data` (drawn by `split_seed`),
+  the stand-in of each code (`stand_in` False: the code itself, as an
+  encoder that reproduced it exactly would give it), on the folds a run
+  with that split seed deals. Parts: "unknown", each fold's materials;
+  in a world beyond the catalogue also "unknown_catalogue", its catalogue
+  materials, where a fold holds out `vtl.evaluate.MIN_PART_MATERIALS` of
+  them (`evaluate.split_held_out_parts`), NaN on the other folds."""
   reference = evaluate.references(data)["ground_truth"]
   headline = [i for i, n in enumerate(reference.property_names)
               if n in evaluate.HEADLINE]
   alphas = tuple(config.evaluation.probe_alphas)
   cv_data = baselines.cross_validation_data(
       data, config.evaluation.supervised_folds, split_seed)
-  out = {name: [] for name in names}
-  for split in cv_data.splits:
+  fold_parts = [evaluate.split_held_out_parts(cv_data, [j])
+                for j in range(len(cv_data.splits))]
+  parts = ["unknown"] + ([CATALOGUE] if any(CATALOGUE in p
+                                             for p in fold_parts) else [])
+  out = {part: {name: [] for name in names} for part in parts}
+  for split, held_out in zip(cv_data.splits, fold_parts):
     for name in names:
       if name == TEXTURE:
         latents = features
@@ -130,11 +151,16 @@ def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
         code = fold_code(cv_data, split, config, name)
         latents = (baselines.texture_code(features, code, split.known, alphas)
                    if stand_in else code)
-      member = evaluate.member_metrics(latents, split.known, reference,
-                                       alphas, held_out={"unknown":
-                                                         split.unknown})
-      out[name].append(member["unknown"]["probe_rho"][headline])
-  return {name: np.array(rows) for name, rows in out.items()}
+      member = evaluate.member_metrics(
+          latents, split.known, reference, alphas,
+          held_out={p: rows[0] for p, rows in held_out.items()})
+      for part in parts:
+        out[part][name].append(
+            member[part]["probe_rho"][headline] if part in member
+            else np.full(len(headline), np.nan))
+  return {part: {name: np.array(rows) for name, rows in scores.items()}
+          for part, scores in out.items()}
+
 
 
 def main() -> None:
@@ -178,37 +204,44 @@ def main() -> None:
                                  stand_in=not args.code_itself)
     print(f"split seed {seed}:", flush=True)
     for name in names:
-      mean = per_seed[seed][name].mean(axis=0)
-      print(f"  {name:24s} " + " / ".join(f"{v:+.2f}" for v in mean)
-            + f"  (mean {mean.mean():+.3f})", flush=True)
+      _print_scores(name, per_seed[seed]["unknown"][name].mean(axis=0))
+  parts = [p for p in ("unknown", CATALOGUE)
+           if all(p in scores for scores in per_seed.values())]
   # Per split (its folds' mean): the splits are the units the intervals
-  # count, folds of one split sharing its materials.
-  per_split = {name: np.concatenate([
-      per_seed[s][name].reshape(len(data.splits), -1, len(properties)).mean(
-          axis=1) for s in seeds]) for name in names}
-  summary = {}
-  print(f"over split seeds {seeds} ({len(seeds)} x {len(data.splits)} splits "
-        f"x {config.evaluation.supervised_folds} folds):")
-  for name in names:
-    mean = per_split[name].mean(axis=0)
-    summary[name] = {"per_property": dict(zip(properties, mean.tolist())),
-                     "mean": float(mean.mean())}
-    print(f"  {name:24s} " + " / ".join(f"{v:+.2f}" for v in mean)
-          + f"  (mean {mean.mean():+.3f})")
+  # count, folds of one split sharing its materials. The catalogue's: the
+  # mean of the folds that score it.
+  per_split = {part: {name: np.concatenate([
+      np.nanmean(per_seed[s][part][name].reshape(
+          len(data.splits), -1, len(properties)), axis=1) for s in seeds])
+      for name in names} for part in parts}
   codes = [n for n in names if n not in REFERENCES]
-  best = max(codes, key=lambda n: summary[n]["mean"]) if codes else None
-  tied = []
-  for name in codes:
-    if name == best:
-      continue
-    gap = metrics.interval(per_split[name].mean(axis=1)
-                           - per_split[best].mean(axis=1))
-    summary[name]["minus_best"] = {"mean": gap.mean, "ci95": [gap.low,
-                                                              gap.high]}
-    if gap.high >= 0:
-      tied.append(name)
-    print(f"  {name} - {best}: {gap.mean:+.3f} [{gap.low:+.3f}, "
-          f"{gap.high:+.3f}] over {len(per_split[name])} splits")
+  summary, best, tied = {}, None, []
+  for part in parts:
+    summary[part] = {}
+    print(f"{part}, over split seeds {seeds} ({len(seeds)} x "
+          f"{len(data.splits)} splits x {config.evaluation.supervised_folds} "
+          "folds):")
+    for name in names:
+      mean = per_split[part][name].mean(axis=0)
+      summary[part][name] = {"per_property": dict(zip(properties,
+                                                      mean.tolist())),
+                             "mean": float(mean.mean())}
+      _print_scores(name, mean)
+    # The choice is made on every fold's materials; the catalogue's part
+    # is reported against the same code.
+    if part == "unknown" and codes:
+      best = max(codes, key=lambda n: summary[part][n]["mean"])
+    for name in codes:
+      if name == best:
+        continue
+      gap = metrics.interval(per_split[part][name].mean(axis=1)
+                             - per_split[part][best].mean(axis=1))
+      summary[part][name]["minus_best"] = {"mean": gap.mean,
+                                           "ci95": [gap.low, gap.high]}
+      if gap.high >= 0 and part == "unknown":
+        tied.append(name)
+      print(f"  {name} - {best}: {gap.mean:+.3f} [{gap.low:+.3f}, "
+            f"{gap.high:+.3f}] over {len(per_split[part][name])} splits")
   if best:
     print(f"highest mean of the label-free codes: {best}"
           + (f"; tied with {', '.join(tied)} (their differences' intervals "
@@ -218,12 +251,25 @@ def main() -> None:
            "scored": "the codes themselves" if args.code_itself
                      else "the stand-in of each code",
            "split_seeds": seeds, "folds": int(config.evaluation.supervised_folds),
-           "summary": summary, "best": best, "tied": tied,
-           "per_seed": {str(s): {n: v.tolist() for n, v in scores.items()}
+           "summary": summary["unknown"], "best": best, "tied": tied,
+           "per_seed": {str(s): {n: v.tolist() for n, v in
+                                 scores["unknown"].items()}
                         for s, scores in per_seed.items()},
            "config": configuration.to_dict(config), **provenance.git_state()}
+    if CATALOGUE in parts:
+      # NaN (a fold with too few catalogue materials) as null.
+      out[CATALOGUE] = {
+          "summary": summary[CATALOGUE],
+          "per_seed": {str(s): {n: [[None if np.isnan(v) else v for v in row]
+                                    for row in a.tolist()]
+                                for n, a in scores[CATALOGUE].items()}
+                       for s, scores in per_seed.items()}}
     provenance.write_record(args.json, out)
 
+
+def _print_scores(name: str, mean: np.ndarray) -> None:
+  print(f"  {name:28s} " + " / ".join(f"{v:+.2f}" for v in mean)
+        + f"  (mean {mean.mean():+.3f})", flush=True)
 
 if __name__ == "__main__":
   main()

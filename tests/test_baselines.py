@@ -635,6 +635,45 @@ def test_the_proxy_code_can_read_the_pad_and_every_recording(smoke_data):
     configuration.validate(config)
 
 
+def test_the_proxy_code_can_read_the_reliefs_range_for_its_fourth(smoke_data):
+  """`distilled_proxy_relief="range"` puts the relief's detrended z range
+  where roughness x hardness was, named so in the code and the config;
+  the other three and the ceiling stay as they were."""
+  split = smoke_data.splits[0]
+  rows = split.known | split.unknown
+  expected = np.log1p(properties.material_proxies(
+      smoke_data.tactile, smoke_data.noise, smoke_data.material,
+      len(smoke_data.material_ids), smoke_data.role == splits.TRAIN,
+      relief="range"))
+  expected = (expected - expected[split.known].mean(axis=0)) / expected[
+      split.known].std(axis=0)
+  out = train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                       proxy_relief="range")
+  np.testing.assert_allclose(out[rows], expected[rows], rtol=1e-5, atol=1e-5)
+  paper = train.split_regression_targets(smoke_data, split, "proxies", 0)
+  np.testing.assert_allclose(out[rows][:, :3], paper[rows][:, :3], rtol=1e-6)
+  assert not np.allclose(out[rows][:, 3], paper[rows][:, 3])
+  only = train.split_regression_targets(smoke_data, split, "proxies", 0,
+                                        channels=("relief_range",),
+                                        proxy_relief="range")
+  np.testing.assert_allclose(only[rows], out[rows][:, 3:], rtol=1e-6)
+  config = smoke.get_config()
+  config.evaluation.update(distilled_target="proxies",
+                           distilled_proxy_relief="range")
+  configuration.validate(config)
+  distilled = defaults.supervised_config(config, target="proxies")
+  assert baselines.target_names(distilled)[3] == "log1p proxy relief_range"
+  assert train.regression_code(defaults.supervised_config(config))[
+      "proxy_relief"] == "product"
+  # The range's name is a proxy only where the fourth reads it.
+  config.evaluation.update(distilled_proxies=("relief_range",))
+  configuration.validate(config)
+  config.evaluation.distilled_proxy_relief = "product"
+  with pytest.raises(ValueError, match=r"evaluation.distilled_proxies="
+                     r"\('relief_range',\): must name channels"):
+    configuration.validate(config)
+
+
 def test_a_proxy_weight_scales_its_column_and_only_the_distilled_codes(
     smoke_data):
   """A weight w on a proxy multiplies its standardised column by sqrt(w),

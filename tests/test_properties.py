@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from vtl import defaults
 from vtl import properties
 from vtl.data import simulation
 
@@ -58,6 +59,31 @@ def test_the_pad_reading_takes_the_largest_z_of_the_taxels_mean():
     properties.paper_proxies(sequence, noise, hardness="mean")
 
 
+def test_the_range_reading_takes_the_reliefs_z_range_not_the_tilt():
+  """The fourth proxy read as "range" is each taxel's z range about its own
+  straight-line trend, averaged: the relief's whatever the plate's tilt;
+  the other three stay as they were."""
+  t = np.arange(90)
+  # Even about the stroke's middle: no trend of its own to remove.
+  relief = np.repeat(100 * np.cos(2 * np.pi * 4 * (t[:, None] - 44.5) / 90),
+                     16, axis=1)
+
+  def proxies(amplitude, slope, **kwargs):
+    sequence = np.zeros((90, 16, 3))
+    sequence[..., 2] = amplitude * relief + slope * t[:, None]
+    return properties.paper_proxies(sequence, np.full((16, 3), 2.0), **kwargs)
+
+  ranged = proxies(1.0, 1.5, relief="range")
+  assert ranged[3] == pytest.approx(np.ptp(relief[:, 0]))
+  assert proxies(1.0, 6.0, relief="range")[3] == pytest.approx(ranged[3])
+  assert proxies(0.5, 1.5, relief="range")[3] == pytest.approx(ranged[3] / 2)
+  np.testing.assert_array_equal(ranged[:3], proxies(1.0, 1.5)[:3])
+  assert defaults.proxy_names("range")[3] == "relief_range"
+  with pytest.raises(ValueError, match=r"relief='rms': choose from "
+                     r"\('product', 'range'\)"):
+    proxies(1.0, 1.5, relief="rms")
+
+
 def test_recording_proxies_use_the_calibration_noise():
   rng = np.random.default_rng(1)
   raw = 30000 + rng.normal(0, 5, (950, 16, 3))
@@ -78,7 +104,9 @@ def test_bad_shapes_raise():
 def test_every_property_the_references_have_has_a_fit_space():
   assert set(properties.TRANSFORMS["ground_truth"]) == set(
       simulation.PROPERTY_NAMES)
-  assert set(properties.TRANSFORMS["proxies"]) == set(properties.PROXY_NAMES)
+  assert set(properties.TRANSFORMS["proxies"]) == {
+      n for relief in properties.RELIEF_READINGS
+      for n in defaults.proxy_names(relief)}
   assert properties.transform_for("ground_truth", "hardness").kind == "log"
   assert properties.transform_for("ground_truth", "friction").kind == "log"
   assert properties.transform_for("ground_truth", "roughness").kind == "log1p"

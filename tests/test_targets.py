@@ -212,17 +212,37 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
            "proxies_pad_all_trials", "proxies+components"]
   seed = config.data.split.seed
   scores = choose_code.fold_scores(data, config, log_hardness, names, seed)
+  assert list(scores) == ["unknown"]  # the catalogue alone: no part apart
   for name in names:
     # 2 splits x 3 folds; hardness (second of the headline) ordered exactly
     # on every fold: the features are it, and every code is monotone in it.
-    assert scores[name].shape == (6, 3)
-    np.testing.assert_allclose(scores[name][:, 1], 1.0)
+    assert scores["unknown"][name].shape == (6, 3)
+    np.testing.assert_allclose(scores["unknown"][name][:, 1], 1.0)
+  # A world beyond the catalogue (its last 5 materials named as random
+  # ones): the catalogue's materials are scored apart on the folds that
+  # hold out 4 of them, NaN on the others.
+  ids = np.where(np.arange(len(data.material_ids)) < 20, data.material_ids,
+                 data.material_ids + 1000)
+  wider = dataclasses.replace(data, material_ids=ids)
+  parted = choose_code.fold_scores(wider, config, log_hardness,
+                                   ["proxies"], seed)
+  catalogue = parted[choose_code.CATALOGUE]["proxies"]
+  cv_data = baselines.cross_validation_data(
+      wider, config.evaluation.supervised_folds, seed)
+  enough = np.array([(s.unknown & (ids < 1000)).sum() >= 4
+                     for s in cv_data.splits])
+  assert 0 < enough.sum() < len(enough)
+  np.testing.assert_allclose(catalogue[enough, 1], 1.0)
+  assert np.isnan(catalogue[~enough]).all()
+  np.testing.assert_array_equal(parted["unknown"]["proxies"],
+                                scores["unknown"]["proxies"])
   # The codes themselves, no stand-in: the features are not read (zeros
   # here), and the ground truth, through the ridge probe on a fold's 5
   # materials, orders every property all but exactly.
   itself = choose_code.fold_scores(data, config, np.zeros_like(log_hardness),
                                    ["properties", "proxies"], seed,
                                    stand_in=False)
+  itself = itself["unknown"]
   assert itself["proxies"].shape == (6, 3)
   assert itself["properties"].mean() > 0.9
   assert itself["properties"].mean() > itself["proxies"].mean()
@@ -245,8 +265,9 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
                           splits=data.splits[:1]), config, features, names,
       seed)
   for name in names:
-    assert np.all(np.isfinite(before[name]))
-    np.testing.assert_array_equal(before[name][:3], after[name])
+    assert np.all(np.isfinite(before["unknown"][name]))
+    np.testing.assert_array_equal(before["unknown"][name][:3],
+                                  after["unknown"][name])
 
 
 def test_choose_code_refuses_an_unknown_code():
@@ -257,5 +278,7 @@ def test_choose_code_refuses_an_unknown_code():
   with pytest.raises(ValueError, match=r"unknown code 'proxy'; choose from "
                      r"\['components', 'properties', 'proxies', "
                      r"'proxies_all_trials', 'proxies_pad', "
-                     r"'proxies_pad_all_trials', 'texture'\]"):
+                     r"'proxies_pad_all_trials', "
+                     r"'proxies_pad_all_trials_range', 'proxies_range', "
+                     r"'texture'\]"):
     choose_code.check_codes(config, ["proxies+proxy"])

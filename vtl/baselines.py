@@ -643,7 +643,8 @@ def target_names(config: ml_collections.ConfigDict) -> list[str]:
     return list(defaults.SUPERVISED_TARGETS)
   if code["target"] == defaults.PROXIES:
     return [f"log1p proxy {n}"
-            for n in code["channels"] or properties_lib.PROXY_NAMES]
+            for n in code["channels"]
+            or defaults.proxy_names(code["proxy_relief"])]
   return [f"{code['target']} principal component {i + 1}"
           for i in range(config.model.num_targets)]
 

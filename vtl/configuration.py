@@ -279,6 +279,8 @@ FIELD_CHOICES = (
     ("evaluation.distilled_proxy_trials", defaults.PROXY_TRIALS),
     ("train.regression_proxy_hardness", defaults.PROXY_HARDNESS_READINGS),
     ("train.regression_proxy_trials", defaults.PROXY_TRIALS),
+    ("evaluation.distilled_proxy_relief", defaults.PROXY_RELIEF_READINGS),
+    ("train.regression_proxy_relief", defaults.PROXY_RELIEF_READINGS),
     ("model.encoder_pooling", defaults.ENCODER_POOLINGS),
 )
 
@@ -352,11 +354,16 @@ def validate(config: ml_collections.ConfigDict | Mapping) -> None:
                    f"data.edges.operator={flat['data.edges.operator']!r}")
   # Channels of a tactile target the code is built from: its own names;
   # the proxies the proxies' code keeps: theirs.
-  for field, target in (
-      ("evaluation.distilled_channels", flat.get("model.tactile_target")),
-      ("evaluation.distilled_proxies", defaults.PROXIES),
-      ("train.regression_channels", flat.get("train.regression_target"))):
-    names = (defaults.PROXY_NAMES if target == defaults.PROXIES
+  for field, target, relief in (
+      ("evaluation.distilled_channels", flat.get("model.tactile_target"),
+       None),
+      ("evaluation.distilled_proxies", defaults.PROXIES,
+       flat.get("evaluation.distilled_proxy_relief", "product")),
+      ("train.regression_channels", flat.get("train.regression_target"),
+       flat.get("train.regression_proxy_relief", "product"))):
+    names = (defaults.proxy_names(relief)
+             if target == defaults.PROXIES
+             and relief in defaults.PROXY_RELIEF_READINGS
              else defaults.TARGET_CHANNELS.get(target))
     values = tuple(flat.get(field, ()))
     if names and any(v not in names for v in values):

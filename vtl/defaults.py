@@ -107,6 +107,21 @@ PROXY_HARDNESS_READINGS = ("taxels", "pad")
 # Which of each material's recordings its proxies' code averages
 # (`vtl.train.proxy_code`): its training-role trials, or all of them.
 PROXY_TRIALS = ("train", "all")
+# What the fourth proxy reads (`vtl.properties.paper_proxies`): "product",
+# the roughness proxy times the hardness proxy (the paper's), or "range",
+# each taxel's detrended z range, averaged: the relief's amplitude under the
+# pad (times its stiffness), which the product carried only through the
+# taxels' hardness reading.
+PROXY_RELIEF_READINGS = ("product", "range")
+
+
+def proxy_names(relief: str = "product") -> tuple[str, ...]:
+  """The proxies' names, in order, with the fourth read as `relief` says
+  (`PROXY_RELIEF_READINGS`)."""
+  if relief not in PROXY_RELIEF_READINGS:
+    raise ValueError(f"relief={relief!r}: choose from {PROXY_RELIEF_READINGS}")
+  return PROXY_NAMES if relief == "product" else (*PROXY_NAMES[:3],
+                                                  "relief_range")
 # What the distilled encoder regresses (`evaluation.distilled_target`): ""
 # the principal components of the run's own model.tactile_target, or the
 # tactile proxies.
@@ -249,10 +264,12 @@ def train_config() -> ml_collections.ConfigDict:
       # (`evaluation.distilled_proxy_weights`); the ceiling's are all 1.
       regression_weights=(),
       # For "proxies": where the hardness proxy's largest |z| is read
-      # (`PROXY_HARDNESS_READINGS`) and which of each material's recordings
-      # the code averages (`PROXY_TRIALS`; `vtl.train.proxy_code`).
+      # (`PROXY_HARDNESS_READINGS`), which of each material's recordings
+      # the code averages (`PROXY_TRIALS`) and what its fourth proxy reads
+      # (`PROXY_RELIEF_READINGS`; `vtl.train.proxy_code`).
       regression_proxy_hardness="taxels",
       regression_proxy_trials="train",
+      regression_proxy_relief="product",
       # What each training batch's images go through first (`AUGMENTATIONS`):
       # "none" (the paper's) or "dihedral", each crop turned by a multiple
       # of 90 degrees and mirrored or not, at random (seeded per member,
@@ -355,6 +372,11 @@ def evaluation_config() -> ml_collections.ConfigDict:
       # still no labels, and the folds of its cross-validation are
       # materials, not trials).
       distilled_proxy_trials="train",
+      # What its fourth proxy reads: "product", roughness times hardness
+      # (the paper's), or "range", each taxel's detrended z range averaged,
+      # the relief's amplitude under the pad (`PROXY_RELIEF_READINGS`; its
+      # name in distilled_proxies: "relief_range").
+      distilled_proxy_relief="product",
       # What its cross-validation chooses by: "r2", the out-of-fold R^2 of
       # the code (no labels), or "rho", the out-of-fold Spearman rho of a
       # ridge probe from its estimates onto the properties, fitted on the
@@ -515,6 +537,9 @@ def supervised_config(config: ml_collections.ConfigDict,
                                  if target == PROXIES else "taxels"),
       regression_proxy_trials=(parent.get("distilled_proxy_trials", "train")
                                if target == PROXIES else "train"),
+      regression_proxy_relief=(parent.get("distilled_proxy_relief",
+                                          "product")
+                               if target == PROXIES else "product"),
       channel_weighting=config.train.get("channel_weighting", "uniform"),
       augment=parent.get("supervised_augment", "none"))
   if learning_rate is not None:

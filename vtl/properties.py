@@ -63,6 +63,12 @@ NOISE_BAND = 3.0  # peak-count hysteresis, in noise standard deviations
 # largest |z| adds the relief passing under it and its own drift, which the
 # pad's mean averages out.
 HARDNESS_READINGS = defaults.PROXY_HARDNESS_READINGS
+# What the fourth proxy reads (`paper_proxies`): "product", roughness times
+# hardness (the paper's), or "range", each taxel's z range about its own
+# straight-line trend, averaged over the taxels: how far the relief passing
+# under a taxel moves its force (its amplitude times the stiffness), which
+# the taxels' hardness reading, and so the product, carried with it.
+RELIEF_READINGS = defaults.PROXY_RELIEF_READINGS
 
 
 def count_peaks(signal: np.ndarray, band: float) -> int:
@@ -90,8 +96,10 @@ def sequence_noise(raw, calibration_steps: int = preprocess.CALIBRATION_STEPS,
   return calibrated[:calibration_steps].std(axis=0) / np.sqrt(max(window, 1.0))
 
 
-def paper_proxies(sequence, noise, hardness: str = "taxels") -> np.ndarray:
-  """The paper's proxies of one prepared recording, in `PROXY_NAMES` order.
+def paper_proxies(sequence, noise, hardness: str = "taxels",
+                  relief: str = "product") -> np.ndarray:
+  """The paper's proxies of one prepared recording, in `PROXY_NAMES` order
+  (`defaults.proxy_names(relief)`).
 
   Args:
     sequence: (T, taxels, 3) calibrated, resampled counts (`prepare_tactile`).
@@ -99,9 +107,13 @@ def paper_proxies(sequence, noise, hardness: str = "taxels") -> np.ndarray:
     hardness: where the largest |z| is read (`HARDNESS_READINGS`): each
       taxel's, averaged ("taxels", the paper's), or the taxels' mean's
       ("pad").
+    relief: what the fourth reads (`RELIEF_READINGS`): "product", the
+      first times the second (the paper's), or "range", each taxel's
+      detrended z range, averaged.
 
   Returns:
-    (4,) float64: roughness, hardness, friction, roughness x hardness.
+    (4,) float64: roughness, hardness, friction, and roughness x hardness
+    or the relief's range.
   """
   seq = np.asarray(sequence, np.float64)
   noise = np.asarray(noise, np.float64)
@@ -110,6 +122,8 @@ def paper_proxies(sequence, noise, hardness: str = "taxels") -> np.ndarray:
                      f"got {seq.shape} and {noise.shape}")
   if hardness not in HARDNESS_READINGS:
     raise ValueError(f"hardness={hardness!r}: choose from {HARDNESS_READINGS}")
+  if relief not in RELIEF_READINGS:
+    raise ValueError(f"relief={relief!r}: choose from {RELIEF_READINGS}")
   t = np.arange(seq.shape[0])
   z = seq[..., 2]
   trend = np.polynomial.polynomial.polyfit(t, z, 1)  # (2, taxels)
@@ -120,15 +134,18 @@ def paper_proxies(sequence, noise, hardness: str = "taxels") -> np.ndarray:
   largest = (np.abs(z).max(axis=0).mean() if hardness == "taxels"
              else np.abs(z.mean(axis=1)).max())
   friction = np.abs(seq[..., 1]).max(axis=0).mean()
-  return np.array([roughness, largest, friction, roughness * largest])
+  fourth = (roughness * largest if relief == "product"
+            else np.ptp(detrended, axis=0).mean())
+  return np.array([roughness, largest, friction, fourth])
 
 
 def material_proxies(tactile, noise, material: np.ndarray, materials: int,
                      trials: np.ndarray | None = None,
-                     hardness: str = "taxels") -> np.ndarray:
-  """(materials, 4) each material's `paper_proxies` (hardness read as
-  `hardness` says), the mean over its trials (those of `trials`, (N,) bool,
-  where given) of each trial's.
+                     hardness: str = "taxels",
+                     relief: str = "product") -> np.ndarray:
+  """(materials, 4) each material's `paper_proxies` (hardness and the
+  fourth read as `hardness` and `relief` say), the mean over its trials
+  (those of `trials`, (N,) bool, where given) of each trial's.
 
   Args:
     tactile: (N, T, taxels, 3) prepared recordings; noise: (N, taxels, 3).
@@ -136,7 +153,7 @@ def material_proxies(tactile, noise, material: np.ndarray, materials: int,
   """
   trials = (np.ones(len(material), bool) if trials is None
             else np.asarray(trials, bool))
-  per_trial = np.stack([paper_proxies(tactile[i], noise[i], hardness)
+  per_trial = np.stack([paper_proxies(tactile[i], noise[i], hardness, relief)
                         for i in np.flatnonzero(trials)])
   chosen = np.asarray(material)[trials]
   missing = sorted(set(range(materials)) - set(chosen.tolist()))
@@ -240,8 +257,10 @@ TRANSFORMS = {
         "relief_frequency": _LOG,  # cycles per mm
         "friction_kinetic": _LOG,
     },
-    # The paper's proxies (`PROXY_NAMES`): counts, each 0 on a still sensor.
-    "proxies": {name: Transform("log1p", 1.0) for name in PROXY_NAMES},
+    # The proxies (`PROXY_NAMES`, and the fourth's other reading,
+    # `defaults.proxy_names`): counts, each 0 on a still sensor.
+    "proxies": {name: Transform("log1p", 1.0) for name in dict.fromkeys(
+        (*PROXY_NAMES, *defaults.proxy_names("range")))},
 }
 
 

@@ -189,12 +189,13 @@ def target_latents(data: data_lib.VisuoTactileData,
 
 
 def proxy_code(data: data_lib.VisuoTactileData, hardness: str = "taxels",
-               trials: str = "train") -> np.ndarray:
+               trials: str = "train", relief: str = "product") -> np.ndarray:
   """(M, 4) the paper's tactile proxies of each material's recordings
-  (`vtl.properties.PROXY_NAMES`: z oscillations, largest |z|, largest |y|
-  and their product), the mean over its training-role trials (`trials`
-  "train") or all its trials ("all"; `defaults.PROXY_TRIALS`), the largest
-  |z| read as `hardness` says (`vtl.properties.paper_proxies`), in the fit
+  (`defaults.proxy_names(relief)`: z oscillations, largest |z|, largest
+  |y| and the product of the first two, or the relief's z range), the
+  mean over its training-role trials (`trials` "train") or all its trials
+  ("all"; `defaults.PROXY_TRIALS`), the largest |z| and the fourth read as
+  `hardness` and `relief` say (`vtl.properties.paper_proxies`), in the fit
   space the evaluation's proxy reference has (`vtl.properties.TRANSFORMS`:
   log1p, each a count or a magnitude >= 0 spread over orders of
   magnitude). No labels: computed from the recordings, as a tactile
@@ -204,11 +205,12 @@ def proxy_code(data: data_lib.VisuoTactileData, hardness: str = "taxels",
                       f"{defaults.PROXY_TRIALS}")
   rows = (data.role == splits_lib.TRAIN if trials == "train"
           else np.ones(len(data.role), bool))
-  names = properties_lib.PROXY_NAMES
+  names = defaults.proxy_names(relief)
   return properties_lib.to_fit_space(
       [properties_lib.transform_for("proxies", n) for n in names],
       properties_lib.material_proxies(data.tactile, data.noise, data.material,
-                                      len(data.material_ids), rows, hardness),
+                                      len(data.material_ids), rows, hardness,
+                                      relief),
       [f"proxy {n}" for n in names])
 
 
@@ -220,15 +222,17 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
                              channels: Sequence[str] = (),
                              weights: Sequence[float] = (),
                              proxy_hardness: str = "taxels",
-                             proxy_trials: str = "train") -> np.ndarray:
+                             proxy_trials: str = "train",
+                             proxy_relief: str = "product") -> np.ndarray:
   """(M, T) float32 what a regression member of split `split` fits
   (`train.regression_target`), NaN outside its known and unknown materials.
 
   "properties": `regression_targets`, the ground truth (the supervised
   ceiling). "proxies" (`defaults.PROXIES`): no labels, `proxy_code` (of
-  `proxy_hardness` and `proxy_trials`; its `channels`, proxies' names,
-  only; empty: all), each standardised on the
-  known materials (`components` and `channel_weighting` do not apply). A tactile target's name: no labels, the first `components`
+  `proxy_hardness`, `proxy_trials` and `proxy_relief`; its `channels`,
+  proxies' names, only; empty: all), each standardised on the known
+  materials (`components` and `channel_weighting` do not apply). A tactile
+  target's name: no labels, the first `components`
   principal components of the materials' mean target (`target_latents` of
   its `channels`, fitted on the known materials), each standardised by its
   standard deviation over the known materials, as the properties are
@@ -242,9 +246,10 @@ def split_regression_targets(data: data_lib.VisuoTactileData,
     return _weighted(regression_targets(data.properties, data.property_names,
                                         split.known, split.unknown), weights)
   if target == defaults.PROXIES:
-    code = proxy_code(data, proxy_hardness, proxy_trials)
+    code = proxy_code(data, proxy_hardness, proxy_trials, proxy_relief)
     if channels:
-      code = code[:, [properties_lib.PROXY_NAMES.index(c) for c in channels]]
+      names = defaults.proxy_names(proxy_relief)
+      code = code[:, [names.index(c) for c in channels]]
     code = code - code[split.known].mean(axis=0)
   else:  # principal components, centred on the known materials
     code = target_latents(data, split, target, components,
@@ -298,7 +303,9 @@ def regression_code(config: ml_collections.ConfigDict) -> dict[str, Any]:
               proxy_hardness=config.train.get("regression_proxy_hardness",
                                               "taxels"),
               proxy_trials=config.train.get("regression_proxy_trials",
-                                            "train"))
+                                            "train"),
+              proxy_relief=config.train.get("regression_proxy_relief",
+                                            "product"))
 
 
 def make_members(data: data_lib.VisuoTactileData, seeds: int, seed: int,
