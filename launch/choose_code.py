@@ -36,10 +36,10 @@ Printed: each code's out-of-fold probe rho per property and their mean,
 means over folds and splits, per split seed and over all; each code's mean
 minus the best's, with its 95% interval over the splits (a code whose
 interval includes 0 is tied with the best: the stand-in cannot tell them
-apart). In a world beyond the catalogue the same for the catalogue's
-materials alone, on the folds that hold out at least
-`vtl.evaluate.MIN_PART_MATERIALS` of them (the choice stays the one made
-on every fold's materials). `--code_itself` scores each code as it is, no
+apart). In a world beyond the catalogue also the catalogue's materials
+that no split holds out, scored with each split's known materials beyond
+the catalogue fitted (the choice stays the one made on every fold's
+materials). `--code_itself` scores each code as it is, no
 stand-in: what an
 encoder that reproduced it exactly would give, how much of each property
 the code carries. The JSON holds every fold's scores, the config and the
@@ -47,6 +47,7 @@ commit.
 """
 
 import argparse
+import dataclasses
 
 import numpy as np
 
@@ -63,8 +64,9 @@ from vtl import train
 # ground truth (labels: the supervised ceiling's stand-in).
 TEXTURE, PROPERTIES = "texture", "properties"
 REFERENCES = (TEXTURE, PROPERTIES)
-# The part of each fold's materials scored apart where a world has more than
-# the catalogue: the catalogue's own (`vtl.evaluate.WORLD_PARTS`).
+# What is scored apart where a world has more than the catalogue: the
+# catalogue's materials no split holds out (`fold_scores`), named as a run's
+# part of its held-out catalogue materials (`vtl.evaluate.WORLD_PARTS`).
 CATALOGUE = evaluate.WORLD_PARTS[0]
 # The label-free codes the distilled encoder can be given: the evaluation
 # fields that make each.
@@ -128,36 +130,39 @@ def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
   headline properties}} of every split of `data` (drawn by `split_seed`),
   the stand-in of each code (`stand_in` False: the code itself, as an
   encoder that reproduced it exactly would give it), on the folds a run
-  with that split seed deals. Parts: "unknown", each fold's materials;
-  in a world beyond the catalogue also "unknown_catalogue", its catalogue
-  materials, where a fold holds out `vtl.evaluate.MIN_PART_MATERIALS` of
-  them (`evaluate.split_held_out_parts`), NaN on the other folds."""
+  with that split seed deals. Parts: "unknown", each fold's materials
+  (splits x folds rows); in a world beyond the catalogue also
+  `CATALOGUE` (a row per split): each split's known materials beyond the
+  catalogue fit, and the catalogue's materials no split holds out are
+  scored (`vtl.evaluate.catalogue_materials`), as a run's known materials,
+  mostly random ones, are scored on its held-out catalogue materials."""
   reference = evaluate.references(data)["ground_truth"]
   headline = [i for i, n in enumerate(reference.property_names)
               if n in evaluate.HEADLINE]
   alphas = tuple(config.evaluation.probe_alphas)
   cv_data = baselines.cross_validation_data(
       data, config.evaluation.supervised_folds, split_seed)
-  fold_parts = [evaluate.split_held_out_parts(cv_data, [j])
-                for j in range(len(cv_data.splits))]
-  parts = ["unknown"] + ([CATALOGUE] if any(CATALOGUE in p
-                                             for p in fold_parts) else [])
-  out = {part: {name: [] for name in names} for part in parts}
-  for split, held_out in zip(cv_data.splits, fold_parts):
-    for name in names:
-      if name == TEXTURE:
-        latents = features
-      else:
-        code = fold_code(cv_data, split, config, name)
-        latents = (baselines.texture_code(features, code, split.known, alphas)
-                   if stand_in else code)
-      member = evaluate.member_metrics(
-          latents, split.known, reference, alphas,
-          held_out={p: rows[0] for p, rows in held_out.items()})
-      for part in parts:
-        out[part][name].append(
-            member[part]["probe_rho"][headline] if part in member
-            else np.full(len(headline), np.nan))
+  folds = {"unknown": cv_data.splits}
+  catalogue = evaluate.catalogue_materials(data)
+  if catalogue is not None:
+    held_out = np.any([split.unknown for split in data.splits], axis=0)
+    folds[CATALOGUE] = [dataclasses.replace(
+        split, name=f"{split.name}/{CATALOGUE}", known=split.known & ~catalogue,
+        unknown=catalogue & ~held_out) for split in data.splits]
+  out = {part: {name: [] for name in names} for part in folds}
+  for part, splits in folds.items():
+    for split in splits:
+      for name in names:
+        if name == TEXTURE:
+          latents = features
+        else:
+          code = fold_code(data, split, config, name)
+          latents = (baselines.texture_code(features, code, split.known,
+                                            alphas) if stand_in else code)
+        member = evaluate.member_metrics(latents, split.known, reference,
+                                         alphas, held_out={"unknown":
+                                                           split.unknown})
+        out[part][name].append(member["unknown"]["probe_rho"][headline])
   return {part: {name: np.array(rows) for name, rows in scores.items()}
           for part, scores in out.items()}
 
@@ -208,12 +213,11 @@ def main() -> None:
   parts = [p for p in ("unknown", CATALOGUE)
            if all(p in scores for scores in per_seed.values())]
   # Per split (its folds' mean): the splits are the units the intervals
-  # count, folds of one split sharing its materials. The catalogue's: the
-  # mean of the folds that score it.
+  # count, folds of one split sharing its materials.
   per_split = {part: {name: np.concatenate([
-      np.nanmean(per_seed[s][part][name].reshape(
-          len(data.splits), -1, len(properties)), axis=1) for s in seeds])
-      for name in names} for part in parts}
+      per_seed[s][part][name].reshape(len(data.splits), -1,
+                                      len(properties)).mean(axis=1)
+      for s in seeds]) for name in names} for part in parts}
   codes = [n for n in names if n not in REFERENCES]
   summary, best, tied = {}, None, []
   for part in parts:
@@ -257,12 +261,13 @@ def main() -> None:
                         for s, scores in per_seed.items()},
            "config": configuration.to_dict(config), **provenance.git_state()}
     if CATALOGUE in parts:
-      # NaN (a fold with too few catalogue materials) as null.
       out[CATALOGUE] = {
+          "what": "each split's known materials beyond the catalogue "
+                  "fitted; the catalogue's materials it does not hold out "
+                  "scored",
           "summary": summary[CATALOGUE],
-          "per_seed": {str(s): {n: [[None if np.isnan(v) else v for v in row]
-                                    for row in a.tolist()]
-                                for n, a in scores[CATALOGUE].items()}
+          "per_seed": {str(s): {n: a.tolist() for n, a in
+                                scores[CATALOGUE].items()}
                        for s, scores in per_seed.items()}}
     provenance.write_record(args.json, out)
 

@@ -218,22 +218,30 @@ def test_choose_code_scores_codes_on_the_known_materials_only(default_build):
     # on every fold: the features are it, and every code is monotone in it.
     assert scores["unknown"][name].shape == (6, 3)
     np.testing.assert_allclose(scores["unknown"][name][:, 1], 1.0)
-  # A world beyond the catalogue (its last 5 materials named as random
-  # ones): the catalogue's materials are scored apart on the folds that
-  # hold out 4 of them, NaN on the others.
-  ids = np.where(np.arange(len(data.material_ids)) < 20, data.material_ids,
-                 data.material_ids + 1000)
+  # A world beyond the catalogue: 4 materials both splits know and 3 the
+  # first holds out keep catalogue ids, the others are named as random
+  # ones. Each split's known random materials fit; the catalogue's
+  # materials no split holds out (the 4) are scored.
+  both = np.flatnonzero(data.splits[0].known & data.splits[1].known)
+  kept = np.concatenate([both[:4], np.flatnonzero(data.splits[0].unknown)[:3]])
+  assert len(both) >= 4
+  ids = np.where(np.isin(np.arange(len(data.material_ids)), kept),
+                 data.material_ids, data.material_ids + 1000)
   wider = dataclasses.replace(data, material_ids=ids)
   parted = choose_code.fold_scores(wider, config, log_hardness,
                                    ["proxies"], seed)
   catalogue = parted[choose_code.CATALOGUE]["proxies"]
-  cv_data = baselines.cross_validation_data(
-      wider, config.evaluation.supervised_folds, seed)
-  enough = np.array([(s.unknown & (ids < 1000)).sum() >= 4
-                     for s in cv_data.splits])
-  assert 0 < enough.sum() < len(enough)
-  np.testing.assert_allclose(catalogue[enough, 1], 1.0)
-  assert np.isnan(catalogue[~enough]).all()
+  scored = (ids < 1000) & ~np.any([s.unknown for s in data.splits], axis=0)
+  assert catalogue.shape == (2, 3) and scored.sum() == 4
+  np.testing.assert_allclose(catalogue[:, 1], 1.0)
+  # Its scores read none of them but the scored: the others' labels
+  # scrambled, they stay.
+  properties = data.properties.copy()
+  properties[~scored & (ids < 1000)] = 1.0
+  again = choose_code.fold_scores(
+      dataclasses.replace(wider, properties=properties), config,
+      log_hardness, ["proxies"], seed)[choose_code.CATALOGUE]["proxies"]
+  np.testing.assert_array_equal(again, catalogue)
   np.testing.assert_array_equal(parted["unknown"]["proxies"],
                                 scores["unknown"]["proxies"])
   # The codes themselves, no stand-in: the features are not read (zeros

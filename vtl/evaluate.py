@@ -520,15 +520,24 @@ def split_held_out_parts(data: data_lib.VisuoTactileData,
   ``data.splits``), one row each."""
   unknown = np.stack([data.splits[j].unknown for j in splits])
   parts = {"unknown": unknown}
-  catalogue = np.isin(data.material_ids,
-                      [m.id for m in materials_lib.CATALOGUE])
-  if (data.info.get("dataset") == "synthetic_vt" and catalogue.any()
-      and not catalogue.all()):
+  catalogue = catalogue_materials(data)
+  if catalogue is not None:
     for part, rows in zip(WORLD_PARTS, (unknown & catalogue,
                                         unknown & ~catalogue)):
       if rows.sum(axis=1).min() >= MIN_PART_MATERIALS:
         parts[part] = rows
   return parts
+
+
+def catalogue_materials(data: data_lib.VisuoTactileData) -> np.ndarray | None:
+  """(M,) bool which of a synthetic_vt world's materials are the catalogue's,
+  in a world with other materials besides; None in any other dataset."""
+  catalogue = np.isin(data.material_ids,
+                      [m.id for m in materials_lib.CATALOGUE])
+  if (data.info.get("dataset") == "synthetic_vt" and catalogue.any()
+      and not catalogue.all()):
+    return catalogue
+  return None
 
 
 def tactile_examples(data: data_lib.VisuoTactileData, run: FinishedRun
