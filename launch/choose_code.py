@@ -39,10 +39,9 @@ interval includes 0 is tied with the best: the stand-in cannot tell them
 apart). In a world beyond the catalogue also the catalogue's materials
 that no split holds out, scored with each split's known materials beyond
 the catalogue fitted (the choice stays the one made on every fold's
-materials). `--code_itself` scores each code as it is, no
-stand-in: what an
-encoder that reproduced it exactly would give, how much of each property
-the code carries. The JSON holds every fold's scores, the config and the
+materials). `--code_itself` scores each code as it is, no stand-in: what
+an encoder that reproduced it exactly would give, how much of each
+property the code carries. The JSON holds every fold's scores, the config and the
 commit.
 """
 
@@ -167,7 +166,6 @@ def fold_scores(data: data_lib.VisuoTactileData, config, features: np.ndarray,
           for part, scores in out.items()}
 
 
-
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   parser.add_argument("--config", required=True)
@@ -263,7 +261,7 @@ def main() -> None:
     if CATALOGUE in parts:
       out[CATALOGUE] = {
           "what": "each split's known materials beyond the catalogue "
-                  "fitted; the catalogue's materials it does not hold out "
+                  "fitted; the catalogue's materials no split holds out "
                   "scored",
           "summary": summary[CATALOGUE],
           "per_seed": {str(s): {n: a.tolist() for n, a in
@@ -275,6 +273,7 @@ def main() -> None:
 def _print_scores(name: str, mean: np.ndarray) -> None:
   print(f"  {name:28s} " + " / ".join(f"{v:+.2f}" for v in mean)
         + f"  (mean {mean.mean():+.3f})", flush=True)
+
 
 if __name__ == "__main__":
   main()

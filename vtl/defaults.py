@@ -122,6 +122,8 @@ def proxy_names(relief: str = "product") -> tuple[str, ...]:
     raise ValueError(f"relief={relief!r}: choose from {PROXY_RELIEF_READINGS}")
   return PROXY_NAMES if relief == "product" else (*PROXY_NAMES[:3],
                                                   "relief_range")
+
+
 # What the distilled encoder regresses (`evaluation.distilled_target`): ""
 # the principal components of the run's own model.tactile_target, or the
 # tactile proxies.
