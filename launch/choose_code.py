@@ -208,8 +208,7 @@ def main() -> None:
     print(f"split seed {seed}:", flush=True)
     for name in names:
       _print_scores(name, per_seed[seed]["unknown"][name].mean(axis=0))
-  parts = [p for p in ("unknown", CATALOGUE)
-           if all(p in scores for scores in per_seed.values())]
+  parts = list(per_seed[seeds[0]])  # every seed's: the same world's
   # Per split (its folds' mean): the splits are the units the intervals
   # count, folds of one split sharing its materials.
   per_split = {part: {name: np.concatenate([
